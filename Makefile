@@ -1,0 +1,46 @@
+# VisNav: `make demo` sets everything up and runs the approach demo; `make test` runs the tests.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-stamp
+PKGS := visnav_msgs_py visnav_sim visnav_driver visnav_estimator
+PURE_PATHS := $(shell cat config/pure_modules.txt 2>/dev/null)
+RATE ?= 4
+HARDWARE ?= 0
+
+# DDS stays on this machine; every make invocation gets a domain of its own.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= $(shell echo $$(( ($$$$ % 100) + 1 )))
+export MPLBACKEND := Agg
+
+.PHONY: setup test lint typecheck pytest demo bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip==26.3
+	$(PY) -m pip install -q -r requirements.txt
+	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	touch $(STAMP)
+
+lint: setup
+	$(VENV)/bin/ruff check src test bench conftest.py
+
+typecheck: setup
+	$(VENV)/bin/mypy --strict $(PURE_PATHS)
+
+pytest: setup
+	$(VENV)/bin/pytest -q -p no:cacheprovider
+
+test: lint typecheck pytest
+
+demo: setup
+	$(PY) -m visnav_estimator.demo --rate $(RATE) --hardware $(HARDWARE) --out bags/demo
+
+bench: setup
+	$(PY) bench/run_all.py
+
+clean:
+	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache
