@@ -1,0 +1,36 @@
+# VisNav estimator parameters for the reference `approach` scenario (SPEC §7, the seed's
+# Chapter VI). Used by `ros2 run visnav_estimator estimator_node --ros-args --params-file`
+# and by `visnav-estimate --params`.
+estimator_node:
+  ros__parameters:
+    mode: ekf_imu
+    target_frame: visnav_target
+    sensor_frame: visnav_sensor
+    # Eight beacons in a 1 x 2 x 2 m volume, target frame, m (SPEC §7).
+    beacon_ids: [1, 2, 3, 4, 5, 6, 7, 8]
+    beacon_positions: [2.0, 1.0, 1.0,   2.0, -1.0, 1.0,   2.0, -1.0, -1.0,   2.0, 1.0, -1.0,
+                       3.0, 0.5, 0.0,   3.0, -0.5, 0.0,   3.0, 0.0, 0.6,     3.0, 0.0, -0.6]
+    focal_length: 0.01            # m
+    default_sigma: 0.002          # rad, 2.0e-5 m image-plane noise / f
+    gravity: [0.0, 0.0, 0.0]      # m/s^2, target frame (space)
+    # GLSDC (seed Figure 28, eq. 4.40).
+    max_iterations: 20
+    tolerance: 1.0e-10
+    max_condition_number: 1.0e10
+    # EKF start (eq. 6.1 / 6.3) and zero-acceleration process noise (eq. 6.2).
+    initial_covariance: 1000.0
+    q_velocity: 1.0e-5            # m^2/s^3
+    q_rate: 1.0e-3                # rad^2/s^3
+    # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
+    accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
+    gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
+    q_accel_bias: 1.0e-6          # m^2/s^5
+    q_gyro_bias: 1.0e-9           # rad^2/s^3
+    outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
+    divergence_epochs: 50
+    max_position_std: 1000.0      # m
+    max_coast_time: 5.0           # s
+    imu_topic: imu
+    los_topic: los
+    measurement_qos: reliable
+    record_path: ""

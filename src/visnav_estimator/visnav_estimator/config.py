@@ -1,0 +1,370 @@
+"""Estimator configuration: every SPEC §4 parameter of ``estimator_node``, validated.
+
+One frozen :class:`EstimatorConfig` serves the live node (which declares its parameters
+from :meth:`EstimatorConfig.to_parameter_dict`) and the offline tools (which read the same
+ROS 2 parameter file with :meth:`EstimatorConfig.from_ros_yaml`).
+
+Units and frames:
+
+* ``beacon_positions``: metres, target frame, flattened ``x, y, z`` per beacon.
+* ``gravity``: m/s², target frame. ``(0, 0, 0)`` in space; ``(0, 0, -9.80665)`` for a ground
+  robot whose IMU reports specific force.
+* ``default_sigma``: rad, 1-sigma angular noise of a line of sight without ``sigma`` field.
+* ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3, ``c = 1e3``), in the
+  units of each state (m², MRP², (m/s)², (rad/s)², (m/s²)², (rad/s)²).
+* ``q_velocity`` (m²/s³) and ``q_rate`` (rad²/s³): white acceleration and angular
+  acceleration power spectral densities of the zero-acceleration model (seed eq. 6.2).
+* ``accel_noise`` (m/s^1.5 = m/s²/√Hz) and ``gyro_noise`` (rad/s^0.5 = rad/s/√Hz): IMU
+  white-noise densities per sensor axis (seed eq. 5.20). A per-sample standard deviation
+  ``s`` at sample interval ``dt`` corresponds to the density ``s * sqrt(dt)``.
+* ``q_accel_bias`` (m²/s⁵) and ``q_gyro_bias`` (rad²/s³): random-walk densities of the
+  accelerometer and gyro biases (seed eq. 5.23, ``v_a`` and ``v_omega``).
+* ``outlier_gate``: chi-square probability of the per-beacon innovation gate (2 degrees
+  of freedom); ``1.0`` disables the gate.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from visnav_estimator.errors import ConfigError
+
+__all__ = ["MODES", "QOS_PROFILES", "EstimatorConfig"]
+
+#: Filter modes of the estimator (SPEC §4).
+MODES: tuple[str, ...] = ("glsdc", "ekf", "ekf_imu")
+
+#: Measurement QoS profiles (SPEC §2).
+QOS_PROFILES: tuple[str, ...] = ("reliable", "sensor_data")
+
+#: Parameter-file keys that belong to ROS itself, not to the estimator; ignored on read.
+_ROS_KEYS: tuple[str, ...] = ("use_sim_time", "qos_overrides", "start_type_description_service")
+
+
+class _RosYamlLoader(yaml.SafeLoader):  # type: ignore[misc]
+    """YAML 1.2-style floats (``1.0e10``, ``1e-5``) as ROS parameter files write them.
+
+    PyYAML follows YAML 1.1, which reads ``1.0e10`` (no exponent sign) as a string; the
+    ROS 2 parameter parser reads it as a double, so this loader does too.
+    """
+
+
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+# SPEC §7 reference beacons (id: x, y, z in m, target frame).
+_SPEC_BEACON_IDS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7, 8)
+_SPEC_BEACON_POSITIONS: tuple[float, ...] = (
+    2.0, 1.0, 1.0,
+    2.0, -1.0, 1.0,
+    2.0, -1.0, -1.0,
+    2.0, 1.0, -1.0,
+    3.0, 0.5, 0.0,
+    3.0, -0.5, 0.0,
+    3.0, 0.0, 0.6,
+    3.0, 0.0, -0.6,
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """All estimator parameters with their defaults (SPEC §4).
+
+    Attributes:
+        mode: ``"glsdc"`` | ``"ekf"`` (zero-acceleration) | ``"ekf_imu"``.
+        target_frame: frame id of the target (OSC) frame, parent of published poses.
+        sensor_frame: frame id of the sensor (ISC) frame, child of published poses.
+        beacon_ids: beacon identifiers, shape (N,).
+        beacon_positions: beacon positions, target frame, m, flattened (3N,).
+        focal_length: sensor focal length, m (informational for LOS inputs).
+        default_sigma: line-of-sight noise used when a message lacks ``sigma``, rad.
+        gravity: gravity in the target frame, m/s², (3,).
+        max_iterations: GLSDC iteration limit (seed Figure 28).
+        tolerance: GLSDC stopping tolerance ``epsilon`` of eq. 4.40.
+        max_condition_number: GLSDC degenerate-geometry threshold on cond(P).
+        initial_covariance: ``c`` of ``P0 = c I`` (eq. 6.1, 6.3).
+        q_velocity: zero-acceleration model velocity noise density, m²/s³ (eq. 6.2).
+        q_rate: zero-acceleration model angular-rate noise density, rad²/s³ (eq. 6.2).
+        accel_noise: accelerometer white-noise density per axis, m/s²/√Hz, (3,).
+        gyro_noise: gyro white-noise density per axis, rad/s/√Hz, (3,).
+        q_accel_bias: accelerometer bias random-walk density, m²/s⁵.
+        q_gyro_bias: gyro bias random-walk density, rad²/s³.
+        outlier_gate: per-beacon chi-square gate probability (2 dof), in (0, 1].
+        divergence_epochs: consecutive epochs whose mean per-beacon NIS exceeds the gate
+            (or whose beacons are all gated out) before the filter is declared diverged.
+        max_position_std: position 1-sigma beyond which the filter is declared diverged, m.
+        max_coast_time: longest time without an accepted update before the filter is
+            re-initialized from GLSDC when beacons return, s.
+        imu_topic: IMU input topic (SPEC §2).
+        los_topic: line-of-sight input topic (SPEC §2).
+        measurement_qos: ``"reliable"`` | ``"sensor_data"`` for the measurement inputs.
+        record_path: rosbag2 directory to record into; empty for no recording.
+    """
+
+    mode: str = "ekf"
+    target_frame: str = "visnav_target"
+    sensor_frame: str = "visnav_sensor"
+    beacon_ids: tuple[int, ...] = _SPEC_BEACON_IDS
+    beacon_positions: tuple[float, ...] = _SPEC_BEACON_POSITIONS
+    focal_length: float = 0.01
+    default_sigma: float = 2.0e-3
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_iterations: int = 20
+    tolerance: float = 1.0e-10
+    max_condition_number: float = 1.0e10
+    initial_covariance: float = 1.0e3
+    q_velocity: float = 1.0e-5
+    q_rate: float = 1.0e-3
+    accel_noise: tuple[float, float, float] = (1.0e-4, 1.0e-4, 1.0e-4)
+    gyro_noise: tuple[float, float, float] = (1.3963e-5, 1.7453e-6, 1.7453e-6)
+    q_accel_bias: float = 1.0e-6
+    q_gyro_bias: float = 1.0e-9
+    outlier_gate: float = 0.99999
+    divergence_epochs: int = 50
+    max_position_std: float = 1.0e3
+    max_coast_time: float = 5.0
+    imu_topic: str = "imu"
+    los_topic: str = "los"
+    measurement_qos: str = "reliable"
+    record_path: str = ""
+
+    def __post_init__(self) -> None:
+        """Normalize sequences to tuples of the declared element type, then validate."""
+        try:
+            object.__setattr__(self, "beacon_ids", tuple(int(v) for v in self.beacon_ids))
+            object.__setattr__(
+                self, "beacon_positions", tuple(float(v) for v in self.beacon_positions)
+            )
+            for name in ("gravity", "accel_noise", "gyro_noise"):
+                value = getattr(self, name)
+                if isinstance(value, int | float):
+                    value = (float(value),) * 3
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"parameter array has a non-numeric element: {err}") from err
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Check every value; raise :class:`ConfigError` naming the bad value and why.
+
+        Raises:
+            ConfigError: on the first invalid parameter.
+        """
+        if self.mode not in MODES:
+            raise ConfigError(f"mode {self.mode!r} is not one of {MODES}")
+        if self.measurement_qos not in QOS_PROFILES:
+            raise ConfigError(
+                f"measurement_qos {self.measurement_qos!r} is not one of {QOS_PROFILES}"
+            )
+        for name in ("target_frame", "sensor_frame", "imu_topic", "los_topic"):
+            if not getattr(self, name):
+                raise ConfigError(f"{name} {getattr(self, name)!r} must not be empty")
+        if self.target_frame == self.sensor_frame:
+            raise ConfigError(
+                f"sensor_frame {self.sensor_frame!r} must differ from target_frame"
+            )
+        n = len(self.beacon_ids)
+        if n < 1:
+            raise ConfigError("beacon_ids () must name at least one beacon")
+        if len(set(self.beacon_ids)) != n:
+            raise ConfigError(f"beacon_ids {self.beacon_ids!r} contain duplicates")
+        if any(i < 0 or i > 0xFFFFFFFF for i in self.beacon_ids):
+            raise ConfigError(f"beacon_ids {self.beacon_ids!r} must fit in uint32")
+        if len(self.beacon_positions) != 3 * n:
+            raise ConfigError(
+                f"beacon_positions has {len(self.beacon_positions)} values; "
+                f"3 per beacon id ({3 * n}) expected"
+            )
+        if not all(math.isfinite(v) for v in self.beacon_positions):
+            raise ConfigError(f"beacon_positions {self.beacon_positions!r} must be finite")
+        positive = (
+            "focal_length",
+            "default_sigma",
+            "tolerance",
+            "max_condition_number",
+            "initial_covariance",
+            "max_position_std",
+            "max_coast_time",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f"{name} {value!r} must be finite and > 0")
+        non_negative = ("q_velocity", "q_rate", "q_accel_bias", "q_gyro_bias")
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"{name} {value!r} must be finite and >= 0")
+        for name in ("gravity", "accel_noise", "gyro_noise"):
+            value = getattr(self, name)
+            if len(value) != 3 or not all(math.isfinite(v) for v in value):
+                raise ConfigError(f"{name} {value!r} must be 3 finite values")
+        for name in ("accel_noise", "gyro_noise"):
+            value = getattr(self, name)
+            if any(v <= 0.0 for v in value):
+                raise ConfigError(f"{name} {value!r} must be > 0 on every axis")
+        if self.max_iterations < 1:
+            raise ConfigError(f"max_iterations {self.max_iterations!r} must be >= 1")
+        if self.divergence_epochs < 1:
+            raise ConfigError(f"divergence_epochs {self.divergence_epochs!r} must be >= 1")
+        if not (0.0 < self.outlier_gate <= 1.0):
+            raise ConfigError(f"outlier_gate {self.outlier_gate!r} must be in (0, 1]")
+
+    # ------------------------------------------------------------------ derived views
+    @property
+    def beacons(self) -> npt.NDArray[np.float64]:
+        """Beacon positions as an (N, 3) array, target frame, m."""
+        return np.asarray(self.beacon_positions, dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def beacon_id_array(self) -> npt.NDArray[np.uint32]:
+        """Beacon identifiers as an (N,) uint32 array, in the order of :attr:`beacons`."""
+        return np.asarray(self.beacon_ids, dtype=np.uint32)
+
+    def with_updates(self, **changes: Any) -> EstimatorConfig:
+        """Return a validated copy with ``changes`` applied.
+
+        Raises:
+            ConfigError: if a key is not a parameter or a value is invalid.
+        """
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise ConfigError(f"unknown estimator parameter(s) {unknown!r}")
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ ROS parameters
+    def to_parameter_dict(self) -> dict[str, Any]:
+        """Parameters as ROS-typed values (str, int, float, list[int], list[float]).
+
+        Tuples become lists so ``rclpy`` infers array types; ``gravity``, ``accel_noise`` and
+        ``gyro_noise`` are ``double[3]``.
+        """
+        out: dict[str, Any] = {}
+        for key, value in asdict(self).items():
+            out[key] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_parameter_dict(cls, params: Mapping[str, Any]) -> EstimatorConfig:
+        """Build a config from ``name -> value`` (defaults for absent names).
+
+        Integers are accepted for float parameters (YAML writes ``1000`` for ``1000.0``).
+
+        Raises:
+            ConfigError: on an unknown name, a wrongly typed value or an invalid value.
+        """
+        known = {f.name: f for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in params.items():
+            if key.startswith(_ROS_KEYS):
+                continue
+            if key not in known:
+                raise ConfigError(f"unknown estimator parameter {key!r}")
+            kwargs[key] = _coerce(key, value, getattr(cls, key))
+        return cls(**kwargs)
+
+    @classmethod
+    def from_ros_yaml(
+        cls, path: str | Path, node_name: str = "estimator_node"
+    ) -> EstimatorConfig:
+        """Read a standard ROS 2 parameter file (``--params-file`` layout).
+
+        Parameters come from ``/**: ros__parameters`` (the wildcard section, if any) and
+        are overridden by the node's own section, found as ``node_name``, ``/node_name`` or
+        any ``/namespace/node_name`` key. Keys of other nodes are ignored.
+
+        Args:
+            path: YAML file.
+            node_name: the node whose section to read.
+
+        Raises:
+            ConfigError: unreadable file, malformed YAML or layout, unknown parameter of
+                this node, or an invalid value.
+        """
+        file = Path(path)
+        try:
+            doc = yaml.load(file.read_text(encoding="utf-8"), Loader=_RosYamlLoader)
+        except OSError as err:
+            raise ConfigError(f"cannot read parameter file {str(file)!r}: {err}") from err
+        except yaml.YAMLError as err:
+            raise ConfigError(f"parameter file {str(file)!r} is not valid YAML: {err}") from err
+        if not isinstance(doc, dict):
+            raise ConfigError(
+                f"parameter file {str(file)!r} must map node names to ros__parameters"
+            )
+        merged: dict[str, Any] = {}
+        found = False
+        sections = [k for k in doc if k == "/**"] + [
+            k for k in doc if isinstance(k, str) and _is_node_key(k, node_name)
+        ]
+        for key in sections:
+            section = doc[key]
+            if not isinstance(section, dict) or not isinstance(
+                section.get("ros__parameters"), dict
+            ):
+                raise ConfigError(
+                    f"section {key!r} of {str(file)!r} lacks a ros__parameters mapping"
+                )
+            params = section["ros__parameters"]
+            if key == "/**":
+                known = {f.name for f in fields(cls)}
+                params = {k: v for k, v in params.items() if k in known}
+            merged.update(params)
+            found = True
+        if not found:
+            raise ConfigError(
+                f"parameter file {str(file)!r} has no section for node {node_name!r} or '/**'"
+            )
+        return cls.from_parameter_dict(merged)
+
+
+def _is_node_key(key: str, node_name: str) -> bool:
+    """True when a top-level YAML key addresses ``node_name`` (plain or namespaced)."""
+    return key == node_name or key.rstrip("/").split("/")[-1] == node_name
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """Check a parameter value against the type of its default; convert ints to floats."""
+    if isinstance(default, bool | str):
+        if not isinstance(value, type(default)):
+            raise ConfigError(f"{name} {value!r} must be a {type(default).__name__}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} {value!r} must be an integer")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{name} {value!r} must be a number")
+        return float(value)
+    # Arrays.
+    if isinstance(value, int | float) and not isinstance(value, bool) and len(default) == 3:
+        return value
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        raise ConfigError(f"{name} {value!r} must be an array")
+    want_int = bool(default) and isinstance(default[0], int)
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, int if want_int else int | float):
+            kind = "integers" if want_int else "numbers"
+            raise ConfigError(f"{name} {value!r} must contain only {kind}")
+    return tuple(value)
