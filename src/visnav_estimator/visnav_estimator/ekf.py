@@ -1,0 +1,683 @@
+r"""Zero-acceleration extended Kalman filter on VisNav lines of sight (seed §5.1–5.2).
+
+State (12,) ``x = [p, σ, v, ω]``
+--------------------------------
+* ``p`` (3,) sensor position in the target frame, m.
+* ``σ`` (3,) MRPs of ``A(σ)`` mapping target-frame vectors into the sensor frame
+  (eq. 4.12, 4.14); kept in the set ``|σ| <= 1``.
+* ``v`` (3,) sensor velocity ``ṗ`` in the **target** frame, m/s (constant between
+  measurements; the published twist rotates it into the sensor frame, ``v_s = A(σ) v``).
+* ``ω`` (3,) sensor angular rate in the **sensor** frame, rad/s (body rates).
+
+Model (eq. 5.16), with white noises ``d_v``, ``d_ω`` of densities ``q_v``, ``q_ω`` (eq. 6.2)::
+
+    ṗ = v,   σ̇ = ¼ B(σ) ω,   v̇ = d_v,   ω̇ = d_ω,
+    B(σ) = (1 − σᵀσ) I + 2[σ×] + 2σσᵀ                                   (4.16)
+
+    F = [[0, 0,        I, 0     ],                                    (5.17)
+         [0, ∂σ̇/∂σ,   0, ¼B(σ) ],
+         [0, 0,        0, 0     ],
+         [0, 0,        0, 0     ]],
+    ∂σ̇/∂σ = ½ (−ωσᵀ − [ω×] + (σᵀω) I + σωᵀ)                            (5.18)
+
+    Q_c = diag(0₃, 0₃, q_v I₃, q_ω I₃)   (G of §5.2: no noise on the exact kinematics)
+
+Measurement (eq. 4.17–4.18, 4.22, 4.29 via :mod:`visnav_estimator.model`), used directly
+(not the GLSDC pose), in the full-rank tangent-plane form: for beacon ``i`` with measured
+unit vector ``b̃_i``, ``T_i`` (2, 3) an orthonormal basis normal to ``b̃_i``::
+
+    e_i = T_i (b̃_i − A(σ) r_i(p))      (2,)   innovation
+    H_i = T_i [∂h_i/∂p, ∂h_i/∂σ, 0, 0] (2, 12)
+    R_i = σ_i² I₂                        (2, 2), rad²
+
+Update (eq. 5.11–5.14) with the Joseph form instead of eq. 5.12, so ``P`` stays symmetric
+positive definite under round-off and with the sub-optimal gains of a gated update::
+
+    S = H P⁻ Hᵀ + R,   K = P⁻ Hᵀ S⁻¹,   x⁺ = x⁻ + K e,
+    P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ,   NIS = eᵀ S⁻¹ e  (χ² with 2M dof)
+
+Outlier gate: each beacon's own 2-dof statistic ``e_iᵀ S_ii⁻¹ e_i`` is compared with the
+chi-square quantile ``−2 ln(1 − P_gate)``; the beacons beyond it are left out of the update.
+
+Shadow set: when ``|σ| > 1`` after a propagation or an update, ``σ → σˢ = −σ/|σ|²`` (same
+attitude) and the covariance follows with the exact Jacobian of that map::
+
+    ∂σˢ/∂σ = (2σσᵀ − |σ|² I) / |σ|⁴,   P → T P Tᵀ,   T = diag(I, ∂σˢ/∂σ, I, I)
+
+Time-multiplexed beacons (``t_offset``) are used at their own sample times: the beacons of
+an epoch are grouped by sample time, and the filter propagates to each group's time and
+updates there, in time order. A group whose time precedes the filter's time (a negative
+``t_offset``) is applied at the filter's time through the deterministic transition: its
+prediction uses the state carried back to the sample time and the Jacobian ``H Φ(τ)``.
+
+Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
+-------------------------------------------------------
+* The **state** is propagated with the exact solution of the kinematics for constant
+  ``v`` and ``ω``: ``p ← p + v Δt`` and ``A(σ) ← exp(−[ω×] Δt) A(σ)``, i.e. the MRP
+  composition ``σ ← σ_δ ⊗ σ`` with ``σ_δ = tan(|ω|Δt/4) ω/|ω|`` (eq. 4.24), so the
+  attitude never drifts off the rotation group, whatever the step.
+* The **covariance** uses Van Loan's method: one matrix exponential of
+  ``[[−F, Q_c], [0, Fᵀ]] Δt`` gives both ``Φ = e^{FΔt}`` and
+  ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step.
+  ``F`` is evaluated at the mid-step attitude, so ``Φ`` agrees with the Jacobian of the
+  exact discrete flow to ``O(Δt³)`` (``I + FΔt``: ``O(Δt²)``); the position–velocity
+  block of ``Φ`` and ``Q_d`` is exact.
+  ``I + FΔt`` drops the ``F²Δt²/2`` terms; worse, pairing it with ``Q_c Δt`` puts no process
+  noise on position and attitude at all within a step, whereas the exact ``Q_d`` has the
+  ``q_v Δt³/3`` position and ``q_v Δt²/2`` position–velocity terms (and their attitude–rate
+  counterparts through ``¼B``). Those are what keep the filter honest through a dropout
+  (long ``Δt``) and what make its NEES consistent. The position–velocity block is done in
+  closed form; the attitude–rate block (6 states) by ``scipy.linalg.expm``.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from visnav_estimator.errors import EstimatorError, MeasurementError
+from visnav_estimator.model import attitude_matrix, los_prediction, mrp_sensitivity, tangent_basis
+
+__all__ = [
+    "EkfSettings",
+    "EpochUpdate",
+    "LosEkf",
+    "LosUpdate",
+    "ZeroAccelEkf",
+    "chi2_gate_2dof",
+    "mrp_B",
+    "mrp_exp_step",
+    "mrp_rate_jacobian",
+    "shadow_jacobian",
+    "skew",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Sample times closer than this are one group of a time-multiplexed epoch, s.
+TIME_GROUP_TOLERANCE = 1e-9
+
+
+# ---------------------------------------------------------------------------- MRP maths
+def skew(v: FloatArray) -> FloatArray:
+    """Cross-product matrix ``[v×]`` (eq. 4.10) of a (3,) vector -> (3, 3)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def mrp_B(sigma: FloatArray) -> FloatArray:
+    """``B(σ) = (1 − σᵀσ) I + 2[σ×] + 2σσᵀ`` (eq. 4.16), (3, 3); ``σ̇ = ¼ B ω``."""
+    ss = float(sigma @ sigma)
+    return (1.0 - ss) * np.eye(3) + 2.0 * skew(sigma) + 2.0 * np.outer(sigma, sigma)
+
+
+def mrp_rate_jacobian(sigma: FloatArray, omega: FloatArray) -> FloatArray:
+    """``∂σ̇/∂σ = ½(−ωσᵀ − [ω×] + (σᵀω) I + σωᵀ)`` (eq. 5.18 / 5.25), (3, 3), 1/s.
+
+    Args:
+        sigma: (3,) MRPs.
+        omega: (3,) angular rate, sensor frame, rad/s.
+    """
+    return 0.5 * (
+        -np.outer(omega, sigma)
+        - skew(omega)
+        + float(sigma @ omega) * np.eye(3)
+        + np.outer(sigma, omega)
+    )
+
+
+def mrp_exp_step(sigma: FloatArray, omega: FloatArray, dt: float) -> FloatArray:
+    """Exact MRP propagation for a constant body rate: ``A(σ') = exp(−[ω×]dt) A(σ)``.
+
+    ``σ_δ = tan(|ω| dt / 4) ω / |ω|`` is the MRP of the incremental rotation (eq. 4.12 with
+    angle ``|ω| dt``) and ``σ' = σ_δ ⊗ σ`` is the composition of eq. 4.24. The result is not
+    switched to the shadow set; ``dt`` may be negative.
+
+    Args:
+        sigma: (3,) MRPs at the start.
+        omega: (3,) constant angular rate, sensor frame, rad/s.
+        dt: step, s.
+
+    Returns:
+        (3,) MRPs at ``t + dt``.
+    """
+    w = math.sqrt(float(omega @ omega))
+    angle = w * dt
+    if abs(angle) < 1e-4:
+        # tan(x/4)/w with x = w dt, series to O(x^5): dt/4 (1 + x²/48).
+        d = omega * (0.25 * dt * (1.0 + angle * angle / 48.0))
+    else:
+        d = omega * (math.tan(0.25 * angle) / w)
+    ss = float(sigma @ sigma)
+    dd = float(d @ d)
+    num = (1.0 - ss) * d + (1.0 - dd) * sigma - 2.0 * np.cross(d, sigma)
+    den = 1.0 + ss * dd - 2.0 * float(sigma @ d)
+    result: FloatArray = num / den
+    return result
+
+
+def shadow_jacobian(sigma: ArrayLike) -> FloatArray:
+    """Jacobian of the shadow-set map ``σ → −σ/|σ|²``: ``(2σσᵀ − |σ|² I)/|σ|⁴`` (3, 3).
+
+    Raises:
+        EstimatorError: for ``σ = 0`` (which has no shadow set).
+    """
+    s = np.asarray(sigma, dtype=np.float64)
+    ss = float(s @ s)
+    if ss == 0.0:
+        raise EstimatorError(f"sigma {s!r} has no shadow set")
+    result: FloatArray = (2.0 * np.outer(s, s) - ss * np.eye(3)) / (ss * ss)
+    return result
+
+
+def chi2_gate_2dof(probability: float) -> float:
+    """Chi-square quantile for 2 degrees of freedom: ``−2 ln(1 − p)``; ``inf`` for p = 1.
+
+    Raises:
+        EstimatorError: if ``probability`` is not in (0, 1].
+    """
+    if not 0.0 < probability <= 1.0:
+        raise EstimatorError(f"gate probability {probability!r} must be in (0, 1]")
+    if probability == 1.0:
+        return math.inf
+    return -2.0 * math.log1p(-probability)
+
+
+def _van_loan(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """``Φ = e^{F dt}`` and ``Q_d = ∫₀^dt e^{Fs} Q_c e^{Fᵀs} ds`` by Van Loan's method."""
+    n = F.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -F
+    M[:n, n:] = Qc
+    M[n:, n:] = F.T
+    E = scipy.linalg.expm(M * dt)
+    Phi: FloatArray = E[n:, n:].T
+    Qd = Phi @ E[:n, n:]
+    return Phi, 0.5 * (Qd + Qd.T)
+
+
+# ---------------------------------------------------------------------------- records
+@dataclass(frozen=True)
+class EkfSettings:
+    """Tuning of the line-of-sight filters.
+
+    Attributes:
+        initial_covariance: ``c`` of ``P0 = c I`` (eq. 6.1 / 6.3).
+        q_velocity: velocity random-walk density ``q_v``, m²/s³ (eq. 6.2).
+        q_rate: angular-rate random-walk density ``q_ω``, rad²/s³ (eq. 6.2).
+        outlier_gate: per-beacon chi-square gate probability (2 dof), in (0, 1].
+    """
+
+    initial_covariance: float = 1.0e3
+    q_velocity: float = 1.0e-5
+    q_rate: float = 1.0e-3
+    outlier_gate: float = 0.99999
+
+    def __post_init__(self) -> None:
+        """Validate.
+
+        Raises:
+            EstimatorError: a non-positive covariance or noise density, a bad gate.
+        """
+        if not (math.isfinite(self.initial_covariance) and self.initial_covariance > 0):
+            raise EstimatorError(
+                f"initial_covariance {self.initial_covariance!r} must be finite and > 0"
+            )
+        for name in ("q_velocity", "q_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise EstimatorError(f"{name} {value!r} must be finite and >= 0")
+        chi2_gate_2dof(self.outlier_gate)
+
+
+class LosUpdate(NamedTuple):
+    """Internals of one line-of-sight update at one sample time (FilterPy-style).
+
+    ``M`` is the number of accepted beacons, ``N`` the number offered, ``n`` the state size.
+
+    Attributes:
+        t: sample time of the group, s.
+        beacon_index: (N,) indices (into the epoch's arrays) of the beacons offered.
+        accepted: (N,) bool, beacons that passed the gate.
+        beacon_nis: (N,) each beacon's own 2-dof NIS ``e_iᵀ S_ii⁻¹ e_i``.
+        prior_x: (n,) state before the update.
+        prior_P: (n, n) covariance before the update.
+        innovation: (2M,) tangent-plane residuals of the accepted beacons, rad.
+        H: (2M, n) measurement Jacobian.
+        S: (2M, 2M) innovation covariance, rad².
+        K: (n, 2M) gain.
+        nis: ``eᵀ S⁻¹ e`` of the accepted beacons (0 when none).
+        dof: ``2M``.
+    """
+
+    t: float
+    beacon_index: NDArray[np.intp]
+    accepted: NDArray[np.bool_]
+    beacon_nis: FloatArray
+    prior_x: FloatArray
+    prior_P: FloatArray
+    innovation: FloatArray
+    H: FloatArray
+    S: FloatArray
+    K: FloatArray
+    nis: float
+    dof: int
+
+
+class EpochUpdate(NamedTuple):
+    """The updates of one epoch (one per distinct sample time) and their totals.
+
+    Attributes:
+        groups: the :class:`LosUpdate` of each sample time, in time order.
+        nis: total NIS of the epoch (sum over groups).
+        dof: total degrees of freedom (2 per accepted beacon).
+        n_offered: beacons offered.
+        n_accepted: beacons that passed the gate.
+    """
+
+    groups: tuple[LosUpdate, ...]
+    nis: float
+    dof: int
+    n_offered: int
+    n_accepted: int
+
+
+# ---------------------------------------------------------------------------- filters
+class LosEkf(abc.ABC):
+    """Shared machinery of the line-of-sight EKFs: state, LOS update, gate, shadow set.
+
+    Subclasses define the state size, the dynamics (:meth:`_transition`) and the process
+    noise; the first six states are always ``[p, σ]``.
+    """
+
+    #: State dimension.
+    n: int = 0
+
+    def __init__(self, outlier_gate: float) -> None:
+        """Create an uninitialized filter.
+
+        Args:
+            outlier_gate: per-beacon chi-square gate probability (2 dof), in (0, 1].
+        """
+        self._gate = chi2_gate_2dof(outlier_gate)
+        self._x: FloatArray | None = None
+        self._P: FloatArray | None = None
+        self._t = math.nan
+
+    # -- state access
+    @property
+    def initialized(self) -> bool:
+        """True once :meth:`initialize` has been called."""
+        return self._x is not None
+
+    @property
+    def t(self) -> float:
+        """Time of the current state, s (NaN before initialization)."""
+        return self._t
+
+    @property
+    def x(self) -> FloatArray:
+        """(n,) current state (a copy)."""
+        return self._state()[0].copy()
+
+    @property
+    def P(self) -> FloatArray:
+        """(n, n) current covariance (a copy)."""
+        return self._state()[1].copy()
+
+    @property
+    def gate(self) -> float:
+        """Per-beacon 2-dof NIS threshold."""
+        return self._gate
+
+    def set_gate(self, probability: float) -> None:
+        """Change the outlier-gate probability (in (0, 1]; 1 disables the gate)."""
+        self._gate = chi2_gate_2dof(probability)
+
+    def _state(self) -> tuple[FloatArray, FloatArray]:
+        if self._x is None or self._P is None:
+            raise EstimatorError("filter used before initialize()")
+        return self._x, self._P
+
+    def set_state(self, t: float, x: ArrayLike, P: ArrayLike) -> None:
+        """Replace time, state and covariance (e.g. to start from a known state).
+
+        Args:
+            t: time, s.
+            x: (n,) state.
+            P: (n, n) symmetric positive definite covariance.
+
+        Raises:
+            EstimatorError: wrong shapes, non-finite values or P not positive definite.
+        """
+        x_arr = np.array(x, dtype=np.float64)
+        P_arr = np.array(P, dtype=np.float64)
+        if x_arr.shape != (self.n,) or P_arr.shape != (self.n, self.n):
+            raise EstimatorError(
+                f"state shapes {x_arr.shape!r}, {P_arr.shape!r} do not match n = {self.n}"
+            )
+        if not (np.all(np.isfinite(x_arr)) and np.all(np.isfinite(P_arr)) and math.isfinite(t)):
+            raise EstimatorError(f"state at t = {t!r} must be finite")
+        P_arr = 0.5 * (P_arr + P_arr.T)
+        try:
+            np.linalg.cholesky(P_arr)
+        except np.linalg.LinAlgError as err:
+            raise EstimatorError("covariance P is not positive definite") from err
+        self._t = float(t)
+        self._x = x_arr
+        self._P = P_arr
+        self._shadow_switch()
+
+    # -- dynamics (subclasses)
+    @abc.abstractmethod
+    def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Deterministic state at ``t + dt``, ``Φ`` (n, n) and ``Q_d`` (n, n)."""
+
+    def propagate_to(self, t: float) -> None:
+        """Propagate state and covariance to time ``t`` (no-op if ``t`` is not later).
+
+        Args:
+            t: target time, s.
+        """
+        x, P = self._state()
+        dt = t - self._t
+        if dt <= 0.0:
+            return
+        x_new, Phi, Qd = self._transition(x, dt)
+        P_new = Phi @ P @ Phi.T + Qd
+        self._x = x_new
+        self._P = 0.5 * (P_new + P_new.T)
+        self._t = float(t)
+        self._shadow_switch()
+
+    def _shadow_switch(self) -> None:
+        """Switch σ to its shadow set when |σ| > 1, transforming P with the exact Jacobian."""
+        x, P = self._state()
+        s = x[3:6]
+        if float(s @ s) <= 1.0:
+            return
+        J = shadow_jacobian(s)
+        x[3:6] = -s / float(s @ s)
+        P[3:6, :] = J @ P[3:6, :]
+        P[:, 3:6] = P[:, 3:6] @ J.T
+        self._P = 0.5 * (P + P.T)
+
+    # -- measurement update
+    def update_los(
+        self,
+        t: float,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        index: NDArray[np.intp] | None = None,
+    ) -> LosUpdate:
+        """Gate and apply the lines of sight sampled at one time ``t``.
+
+        The filter first propagates to ``t`` when ``t`` is later than its time; an earlier
+        ``t`` is handled through the deterministic transition (module docstring).
+
+        Args:
+            t: sample time, s.
+            b: (N, 3) measured unit LOS vectors, sensor frame.
+            sigma: (N,) 1-sigma angular noise, rad.
+            beacons: (N, 3) positions of the measured beacons, target frame, m.
+            index: (N,) indices reported back in :attr:`LosUpdate.beacon_index`.
+
+        Returns:
+            The update's internals.
+        """
+        self.propagate_to(t)
+        x, P = self._state()
+        n_b = b.shape[0]
+        idx = np.arange(n_b) if index is None else index
+        tau = t - self._t
+        if tau < 0.0:
+            x_s, Phi, _ = self._transition(x, tau)
+        else:
+            x_s, Phi = x, None
+        pred = los_prediction(x_s[0:3], x_s[3:6], beacons)
+        T = tangent_basis(b)
+        e_all = np.einsum("nij,nj->ni", T, b - pred.h)  # (N, 2)
+        Hs = np.einsum("nij,njk->nik", T, pred.H)  # (N, 2, 6)
+        if Phi is not None:
+            Hs = Hs @ Phi[:6, :]  # (N, 2, n)
+        else:
+            Hfull = np.zeros((n_b, 2, self.n))
+            Hfull[:, :, :6] = Hs
+            Hs = Hfull
+        Hflat = Hs.reshape(2 * n_b, self.n)
+        var = np.repeat(sigma * sigma, 2)
+        PHt_all = P @ Hflat.T  # (n, 2N)
+        S_all = Hflat @ PHt_all
+        S_all[np.diag_indices_from(S_all)] += var
+        # Per-beacon 2-dof statistic from the diagonal 2x2 blocks.
+        blocks = S_all.reshape(n_b, 2, n_b, 2)[np.arange(n_b), :, np.arange(n_b), :]
+        a, c, d = blocks[:, 0, 0], blocks[:, 0, 1], blocks[:, 1, 1]
+        det = a * d - c * c
+        e0, e1 = e_all[:, 0], e_all[:, 1]
+        beacon_nis = (d * e0 * e0 - 2.0 * c * e0 * e1 + a * e1 * e1) / det
+        accepted = beacon_nis <= self._gate
+        prior_x, prior_P = x.copy(), P.copy()
+        if not np.any(accepted):
+            empty = np.zeros(0)
+            return LosUpdate(
+                t=float(t),
+                beacon_index=idx,
+                accepted=accepted,
+                beacon_nis=beacon_nis,
+                prior_x=prior_x,
+                prior_P=prior_P,
+                innovation=empty,
+                H=np.zeros((0, self.n)),
+                S=np.zeros((0, 0)),
+                K=np.zeros((self.n, 0)),
+                nis=0.0,
+                dof=0,
+            )
+        if np.all(accepted):
+            e, H, S, PHt, R = e_all.reshape(-1), Hflat, S_all, PHt_all, var
+        else:
+            rows = np.repeat(accepted, 2)
+            e = e_all[accepted].reshape(-1)
+            H = Hflat[rows]
+            S = S_all[np.ix_(rows, rows)]
+            PHt = PHt_all[:, rows]
+            R = var[rows]
+        try:
+            cho = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError as err:
+            raise EstimatorError(f"innovation covariance at t = {t!r} is not positive") from err
+        # K = P Hᵀ S⁻¹ via two triangular solves; NIS from the whitened innovation.
+        L_inv_PHtT = scipy.linalg.solve_triangular(cho, PHt.T, lower=True, check_finite=False)
+        K = scipy.linalg.solve_triangular(
+            cho.T, L_inv_PHtT, lower=False, check_finite=False
+        ).T
+        w = scipy.linalg.solve_triangular(cho, e, lower=True, check_finite=False)
+        nis = float(w @ w)
+        x_new = x + K @ e
+        IKH = np.eye(self.n) - K @ H
+        P_new = IKH @ P @ IKH.T + (K * R) @ K.T
+        self._x = x_new
+        self._P = 0.5 * (P_new + P_new.T)
+        self._shadow_switch()
+        return LosUpdate(
+            t=float(t),
+            beacon_index=idx,
+            accepted=accepted,
+            beacon_nis=beacon_nis,
+            prior_x=prior_x,
+            prior_P=prior_P,
+            innovation=e,
+            H=H,
+            S=S,
+            K=K,
+            nis=nis,
+            dof=int(e.shape[0]),
+        )
+
+    def update_epoch(
+        self,
+        stamp: float,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        t_offset: FloatArray | None = None,
+    ) -> EpochUpdate:
+        """Apply one epoch of lines of sight, each beacon at its own sample time.
+
+        Args:
+            stamp: epoch time, s.
+            b: (N, 3) measured unit LOS vectors, sensor frame.
+            sigma: (N,) 1-sigma angular noise, rad.
+            beacons: (N, 3) positions of the measured beacons, target frame, m.
+            t_offset: (N,) sample time minus ``stamp``, s; ``None`` means all zero.
+
+        Returns:
+            The epoch's updates and totals.
+
+        Raises:
+            MeasurementError: mismatched array shapes.
+        """
+        n_b = b.shape[0]
+        if b.shape != (n_b, 3) or sigma.shape != (n_b,) or beacons.shape != (n_b, 3):
+            raise MeasurementError(
+                f"epoch arrays disagree: b {b.shape!r}, sigma {sigma.shape!r}, "
+                f"beacons {beacons.shape!r}"
+            )
+        if n_b == 0:
+            self.propagate_to(stamp)
+            return EpochUpdate(groups=(), nis=0.0, dof=0, n_offered=0, n_accepted=0)
+        offsets = np.zeros(n_b) if t_offset is None else np.asarray(t_offset, dtype=np.float64)
+        if offsets.shape != (n_b,):
+            raise MeasurementError(f"t_offset shape {offsets.shape!r} does not match ({n_b},)")
+        if float(np.ptp(offsets)) <= TIME_GROUP_TOLERANCE:
+            groups = [self.update_los(stamp + float(offsets[0]), b, sigma, beacons)]
+        else:
+            order = np.argsort(offsets, kind="stable")
+            sorted_off = offsets[order]
+            breaks = np.flatnonzero(np.diff(sorted_off) > TIME_GROUP_TOLERANCE) + 1
+            groups = []
+            for members in np.split(order, breaks):
+                groups.append(
+                    self.update_los(
+                        stamp + float(offsets[members[0]]),
+                        b[members],
+                        sigma[members],
+                        beacons[members],
+                        index=members,
+                    )
+                )
+        n_acc = int(sum(int(np.count_nonzero(g.accepted)) for g in groups))
+        return EpochUpdate(
+            groups=tuple(groups),
+            nis=float(sum(g.nis for g in groups)),
+            dof=int(sum(g.dof for g in groups)),
+            n_offered=n_b,
+            n_accepted=n_acc,
+        )
+
+    # -- outputs
+    def sensor_velocity(self) -> tuple[FloatArray, FloatArray]:
+        """Velocity in the sensor frame ``v_s = A(σ) v`` and its Jacobian wrt ``[σ, v]``.
+
+        Returns:
+            ``(v_s (3,), J (3, 6))`` with ``J = [∂v_s/∂σ, ∂v_s/∂v] = [[v_s×] M(σ), A(σ)]``,
+            ``M`` the MRP sensitivity of eq. 4.29.
+        """
+        x, _ = self._state()
+        A = attitude_matrix(x[3:6])
+        v_s = A @ x[6:9]
+        J = np.empty((3, 6))
+        J[:, :3] = skew(v_s) @ mrp_sensitivity(x[3:6])
+        J[:, 3:] = A
+        return v_s, J
+
+
+class ZeroAccelEkf(LosEkf):
+    """The 12-state zero-acceleration EKF (seed §5.2, eq. 5.16–5.18, Q eq. 6.2, P0 eq. 6.1).
+
+    Typical use: :meth:`initialize` from a GLSDC pose, then :meth:`update_epoch` for each
+    line-of-sight epoch (it propagates to the sample times itself), :meth:`propagate_to`
+    to predict ahead, and :meth:`output` for the published state.
+    """
+
+    n = 12
+
+    def __init__(self, settings: EkfSettings | None = None) -> None:
+        """Create an uninitialized filter with ``settings`` (defaults: the seed's)."""
+        self.settings = settings or EkfSettings()
+        super().__init__(self.settings.outlier_gate)
+        self._Qc_sw = np.zeros((6, 6))
+        self._Qc_sw[3:, 3:] = self.settings.q_rate * np.eye(3)
+
+    def initialize(
+        self,
+        t: float,
+        p: ArrayLike,
+        sigma: ArrayLike,
+        v: ArrayLike = (0.0, 0.0, 0.0),
+        omega: ArrayLike = (0.0, 0.0, 0.0),
+        P0: ArrayLike | None = None,
+    ) -> None:
+        """Start the filter at time ``t``.
+
+        Args:
+            t: time, s.
+            p: (3,) position, target frame, m.
+            sigma: (3,) MRPs of A.
+            v: (3,) velocity, target frame, m/s.
+            omega: (3,) body rate, sensor frame, rad/s.
+            P0: (12, 12) covariance; default ``initial_covariance * I`` (eq. 6.1).
+        """
+        x = np.concatenate([np.ravel(p), np.ravel(sigma), np.ravel(v), np.ravel(omega)])
+        P = self.settings.initial_covariance * np.eye(12) if P0 is None else P0
+        self.set_state(t, x, P)
+
+    def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p, s, v, w = x[0:3], x[3:6], x[6:9], x[9:12]
+        x_new = x.copy()
+        x_new[0:3] = p + v * dt
+        x_new[3:6] = mrp_exp_step(s, w, dt)
+        # σ–ω block: F = [[∂σ̇/∂σ, ¼B], [0, 0]] held at the mid-step attitude, by Van Loan.
+        s_mid = mrp_exp_step(s, w, 0.5 * dt)
+        F_sw = np.zeros((6, 6))
+        F_sw[:3, :3] = mrp_rate_jacobian(s_mid, w)
+        F_sw[:3, 3:] = 0.25 * mrp_B(s_mid)
+        Phi_sw, Q_sw = _van_loan(F_sw, self._Qc_sw, abs(dt))
+        if dt < 0.0:
+            Phi_sw = scipy.linalg.expm(F_sw * dt)
+        Phi = np.eye(12)
+        Phi[0:3, 6:9] = dt * np.eye(3)
+        Phi[3:6, 3:6] = Phi_sw[:3, :3]
+        Phi[3:6, 9:12] = Phi_sw[:3, 3:]
+        Qd = np.zeros((12, 12))
+        qv = self.settings.q_velocity
+        adt = abs(dt)
+        Qd[0:3, 0:3] = (qv * adt**3 / 3.0) * np.eye(3)
+        Qd[0:3, 6:9] = Qd[6:9, 0:3] = (qv * adt**2 / 2.0) * np.eye(3)
+        Qd[6:9, 6:9] = (qv * adt) * np.eye(3)
+        Qd[3:6, 3:6] = Q_sw[:3, :3]
+        Qd[3:6, 9:12] = Q_sw[:3, 3:]
+        Qd[9:12, 3:6] = Q_sw[3:, :3]
+        Qd[9:12, 9:12] = Q_sw[3:, 3:]
+        return x_new, Phi, Qd
+
+    def output(self) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
+
+        ``v_s = A(σ) v`` is the velocity in the sensor frame (SPEC §1); the covariance is
+        mapped with the Jacobian of that change of frame.
+        """
+        x, P = self._state()
+        v_s, Jv = self.sensor_velocity()
+        J = np.eye(12)
+        J[6:9, 3:9] = Jv
+        out = x.copy()
+        out[6:9] = v_s
+        P_out = J @ P @ J.T
+        return out, 0.5 * (P_out + P_out.T)
