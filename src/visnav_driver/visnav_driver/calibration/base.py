@@ -432,3 +432,116 @@ class LinearCalibration(Calibration):
             sigma,
             provenance,
         )
+
+
+@dataclass(frozen=True)
+class VoltageDomain:
+    """Axis-aligned box of normalized voltages, mapped affinely onto ``[-1, 1]²``.
+
+    ``u = (V - centre) / half_width`` per axis, the Chebyshev input scaling of §3.2.2.
+
+    Attributes:
+        lo: ``(V_y, V_z)`` lower corner, dimensionless.
+        hi: ``(V_y, V_z)`` upper corner, dimensionless (> ``lo`` on both axes).
+    """
+
+    lo: tuple[float, float]
+    hi: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        lo, hi = _pair(self.lo, "domain lo"), _pair(self.hi, "domain hi")
+        if not (hi[0] > lo[0] and hi[1] > lo[1]):
+            raise CalibrationError(f"domain hi {hi!r} must exceed lo {lo!r} on both axes")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+
+    @classmethod
+    def of(cls, v: ArrayLike, margin: float = 1.0e-6) -> VoltageDomain:
+        """The bounding box of voltages ``v`` ``(N, 2)``, widened by ``margin`` per side."""
+        arr = as_voltages(v)
+        if arr.shape[0] < 2:
+            raise CalibrationError(f"a domain needs at least 2 points, got {arr.shape[0]!r}")
+        lo = arr.min(axis=0) - margin
+        hi = arr.max(axis=0) + margin
+        return cls((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
+
+    def to_unit(self, v: FloatArray) -> FloatArray:
+        """``(N, 2)`` scaled inputs ``u`` (``[-1, 1]`` inside the box) of ``(N, 2)`` voltages."""
+        lo = np.asarray(self.lo)
+        hi = np.asarray(self.hi)
+        out: FloatArray = (2.0 * v - (lo + hi)) / (hi - lo)
+        return out
+
+    def contains(self, v: FloatArray) -> NDArray[np.bool_]:
+        """``(N,)`` True where ``v`` ``(N, 2)`` lies inside the box (borders included)."""
+        lo = np.asarray(self.lo)
+        hi = np.asarray(self.hi)
+        out: NDArray[np.bool_] = np.all((v >= lo) & (v <= hi), axis=1)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready ``{"lo": [..], "hi": [..]}``."""
+        return {"lo": list(self.lo), "hi": list(self.hi)}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> VoltageDomain:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            CalibrationError: Missing or malformed entries.
+        """
+        if not isinstance(data, Mapping):
+            raise CalibrationError(f"'domain' must be an object, got {data!r}")
+        lo = get_array(data, "lo", (2,))
+        hi = get_array(data, "hi", (2,))
+        return cls((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
+
+
+def weighted_lstsq(
+    H: ArrayLike, g: ArrayLike, w: ArrayLike | None = None, rcond: float = 1.0e-12
+) -> FloatArray:
+    """Weighted least squares through the SVD of ``W^½ H`` (eq. 3.20–3.21).
+
+    Minimises ``½ (g − H x)ᵀ W (g − H x)`` with ``W = diag(w)`` without forming the
+    normal equations: ``H̄ = W^½ H = U S Vᵀ``, ``x = V S⁻¹ Uᵀ W^½ g``. Singular values
+    below ``rcond · s_max`` are dropped (minimum-norm solution).
+
+    Args:
+        H: ``(m, p)`` least-squares matrix (eq. 3.15).
+        g: ``(m,)`` or ``(m, k)`` observations (k right-hand sides sharing ``W``).
+        w: ``(m,)`` positive weights (``1/σ²``); ``None`` for unit weights.
+        rcond: Relative singular-value cut-off.
+
+    Returns:
+        ``(p,)`` or ``(p, k)`` coefficients, matching ``g``.
+
+    Raises:
+        CalibrationError: Shapes disagree, fewer rows than columns, bad weights.
+    """
+    Hm = np.asarray(H, dtype=np.float64)
+    gm = np.asarray(g, dtype=np.float64)
+    if Hm.ndim != 2 or gm.ndim not in (1, 2) or gm.shape[0] != Hm.shape[0]:
+        raise CalibrationError(
+            f"least squares needs H (m, p) and g (m,) or (m, k), got {Hm.shape!r} and {gm.shape!r}"
+        )
+    if Hm.shape[0] < Hm.shape[1]:
+        raise CalibrationError(
+            f"least squares needs at least as many points as coefficients, "
+            f"got {Hm.shape[0]!r} points for {Hm.shape[1]!r} coefficients"
+        )
+    if w is None:
+        sw = np.ones(Hm.shape[0])
+    else:
+        wm = np.asarray(w, dtype=np.float64)
+        if wm.shape != (Hm.shape[0],) or not np.all(np.isfinite(wm)) or np.any(wm <= 0.0):
+            raise CalibrationError(f"weights must be ({Hm.shape[0]},) finite and > 0")
+        sw = np.sqrt(wm)
+    Hbar = Hm * sw[:, None]
+    gbar = gm * (sw if gm.ndim == 1 else sw[:, None])
+    U, sv, Vt = np.linalg.svd(Hbar, full_matrices=False)
+    keep = sv > rcond * sv[0]
+    inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0), 0.0)
+    proj = U.T @ gbar
+    proj = proj * (inv if gm.ndim == 1 else inv[:, None])
+    out: FloatArray = Vt.T @ proj
+    return out
