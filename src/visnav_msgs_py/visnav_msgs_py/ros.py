@@ -1,0 +1,141 @@
+"""The rclpy layer: typestore ↔ rclpy message conversion and the project's QoS profiles.
+
+Pure code builds :data:`visnav_msgs_py.types.TYPESTORE` dataclasses; nodes convert them
+to rclpy messages (and back) through their common CDR form, so both sides agree byte for
+byte. QoS follows SPEC §2: measurement topics (``los``, ``imu``) are reliable by default
+with a ``sensor_data`` (best-effort, REP-2003) alternative for subscribers; outputs are
+reliable with depth 10.
+"""
+
+from __future__ import annotations
+
+import importlib
+from functools import lru_cache
+from typing import Any
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from rclpy.serialization import deserialize_message, serialize_message
+
+from visnav_msgs_py.cdr import deserialize, serialize
+
+__all__ = [
+    "MEASUREMENT_QOS_NAMES",
+    "from_rclpy",
+    "measurement_qos",
+    "msgtype_of",
+    "output_qos",
+    "rclpy_class",
+    "to_rclpy",
+]
+
+#: Accepted values of a node's ``measurement_qos`` parameter.
+MEASUREMENT_QOS_NAMES: tuple[str, ...] = ("reliable", "sensor_data")
+
+#: History depth of reliable measurement subscriptions: one second of 100 Hz epochs.
+MEASUREMENT_DEPTH = 100
+
+#: History depth of output publishers (SPEC §2: depth >= 10).
+OUTPUT_DEPTH = 10
+
+
+@lru_cache(maxsize=256)
+def rclpy_class(msgtype: str) -> Any:
+    """Return the rclpy message class of ``msgtype``.
+
+    Args:
+        msgtype: a ROS 2 type name ``"pkg/msg/Name"``, e.g. ``"sensor_msgs/msg/Imu"``.
+
+    Raises:
+        ValueError: the name is malformed or no installed package provides the type.
+    """
+    parts = msgtype.split("/")
+    if len(parts) != 3 or not all(parts) or parts[1] not in ("msg", "srv", "action"):
+        raise ValueError(f"message type must look like 'pkg/msg/Name', got {msgtype!r}")
+    package, kind, name = parts
+    try:
+        module = importlib.import_module(f"{package}.{kind}")
+        cls = getattr(module, name)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"no rclpy message class for {msgtype!r}") from err
+    return cls
+
+
+def msgtype_of(msg: Any) -> str:
+    """Return the ``"pkg/msg/Name"`` type name of an rclpy message (or message class)."""
+    cls = msg if isinstance(msg, type) else type(msg)
+    package = cls.__module__.split(".")[0]
+    return f"{package}/msg/{cls.__name__}"
+
+
+def to_rclpy(msg: Any, msgtype: str) -> Any:
+    """Convert a typestore message to the equivalent rclpy message.
+
+    Args:
+        msg: a :data:`~visnav_msgs_py.types.TYPESTORE` dataclass of ``msgtype``.
+        msgtype: its type name, e.g. ``"nav_msgs/msg/Odometry"``.
+
+    Returns:
+        An instance of the rclpy class of ``msgtype`` with the same field values.
+
+    Raises:
+        ValueError: ``msgtype`` has no rclpy class.
+    """
+    return deserialize_message(serialize(msg, msgtype), rclpy_class(msgtype))
+
+
+def from_rclpy(msg: Any, msgtype: str | None = None) -> Any:
+    """Convert an rclpy message to the equivalent typestore message.
+
+    Args:
+        msg: an rclpy message.
+        msgtype: its type name; taken from the message's class when ``None``.
+
+    Returns:
+        The :data:`~visnav_msgs_py.types.TYPESTORE` dataclass with the same field values.
+    """
+    return deserialize(serialize_message(msg), msgtype or msgtype_of(msg))
+
+
+def measurement_qos(name: str = "reliable") -> QoSProfile:
+    """Return the QoS of a measurement (``los``, ``imu``) subscription or publisher.
+
+    Args:
+        name: ``"reliable"`` (the default: reliable, keep last 100, volatile) or
+            ``"sensor_data"`` (rclpy's best-effort sensor-data profile, REP-2003).
+
+    Raises:
+        ValueError: ``name`` is neither of them.
+    """
+    if name == "reliable":
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=MEASUREMENT_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+    if name == "sensor_data":
+        return QoSProfile(
+            history=qos_profile_sensor_data.history,
+            depth=qos_profile_sensor_data.depth,
+            reliability=qos_profile_sensor_data.reliability,
+            durability=qos_profile_sensor_data.durability,
+        )
+    raise ValueError(
+        f"measurement QoS must be one of {list(MEASUREMENT_QOS_NAMES)!r}, got {name!r}"
+    )
+
+
+def output_qos() -> QoSProfile:
+    """Return the QoS of output publishers: reliable, keep last 10, volatile (SPEC §2)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=OUTPUT_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
