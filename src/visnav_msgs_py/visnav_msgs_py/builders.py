@@ -1,0 +1,701 @@
+"""Output-message builders: rosbags typestore dataclasses in the SPEC §1 conventions (pure).
+
+Every builder returns a :mod:`rosbags` typestore dataclass (``msg_class(...)``) that
+:func:`visnav_msgs_py.cdr.serialize` turns into the CDR bytes of a bag or a topic.
+
+Conventions (SPEC §1):
+
+* Position ``p`` (m) is the sensor origin in the target frame (``header.frame_id``).
+* The orientation quaternion is the ROS quaternion of ``Aᵀ`` (sensor → target), i.e.
+  the seed's quaternion of ``A(σ)`` (:func:`visnav_msgs_py.attitude.mrp_to_quat`).
+* State covariances come over the estimator's state ``[p, σ]`` (``P6``) or
+  ``[p, σ, v, ω]`` (``P12``), ``σ`` an additive MRP error, ``v`` (m/s) and ``ω``
+  (rad/s) in the sensor frame. The published pose covariance is over
+  ``[x, y, z, dθx, dθy, dθz]`` with ``dθ`` the fixed-axis rotation about the target
+  axes (``R_true = exp([dθ×]) R_est``), obtained with the linear map
+  ``T = blockdiag(I₃, J(σ)[, I₃, I₃])``, ``J = 4 Aᵀ Bᵀ / (1 + σᵀσ)²``, as
+  ``T P Tᵀ``. The twist covariance is the ``[v, ω]`` block (child = sensor frame).
+* No published covariance is all zeros: after the mapping every diagonal element is
+  floored at :data:`COVARIANCE_FLOOR` (``1e-12`` in the element's squared unit).
+
+NaN or inf anywhere, wrong shapes, negative variances and stamps that do not fit
+``builtin_interfaces/Time`` raise :class:`~visnav_msgs_py.errors.MessageBuildError`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from enum import IntEnum
+from fractions import Fraction
+from types import MappingProxyType
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from visnav_msgs_py.attitude import mrp_to_quat, ros_orientation_jacobian
+from visnav_msgs_py.errors import AttitudeError, MessageBuildError
+from visnav_msgs_py.types import msg_class
+
+__all__ = [
+    "COVARIANCE_FLOOR",
+    "DiagLevel",
+    "DiagStatus",
+    "beacon_markers",
+    "clock",
+    "diagnostic_array",
+    "diagnostics",
+    "header",
+    "imu",
+    "ns_to_time",
+    "odometry",
+    "pose_stamped",
+    "pose_with_covariance",
+    "stamp_to_ns",
+    "stamp_to_time",
+    "state_cov_to_ros",
+    "time_to_ns",
+    "time_to_stamp",
+    "twist",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Smallest published variance (each diagonal element after mapping), in the element's
+#: squared unit (m², rad², m²/s², rad²/s², m²/s⁴). Keeps a covariance from being all zeros.
+COVARIANCE_FLOOR = 1e-12
+
+_NS_PER_S = 1_000_000_000
+_INT32_MAX = 2**31 - 1
+_MAX_NS = _INT32_MAX * _NS_PER_S + _NS_PER_S - 1
+
+
+class DiagLevel(IntEnum):
+    """``diagnostic_msgs/DiagnosticStatus`` levels."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+class DiagStatus(NamedTuple):
+    """One component's health, turned into a ``diagnostic_msgs/DiagnosticStatus``.
+
+    Attributes:
+        name: Component name, e.g. ``"visnav_estimator: glsdc"``; non-empty.
+        level: :class:`DiagLevel` (or its int value 0..3).
+        message: One-line human-readable summary.
+        hardware_id: Hardware identifier (empty for software components).
+        values: Key → value pairs (``str``, ``int``, ``float`` or ``bool``; floats finite),
+            published as strings in insertion order.
+    """
+
+    name: str
+    level: int
+    message: str
+    hardware_id: str = ""
+    values: Mapping[str, str | int | float | bool] = MappingProxyType({})
+
+
+# --------------------------------------------------------------------------- time stamps
+
+
+def stamp_to_ns(stamp: float) -> int:
+    """ROS time in float seconds → integer nanoseconds, rounded exactly to the nearest ns.
+
+    The binary value of ``stamp`` is rounded (half to even) without intermediate
+    floating-point error.
+
+    Args:
+        stamp: ROS time, s, finite and non-negative.
+
+    Returns:
+        Nanoseconds since the epoch of the clock.
+
+    Raises:
+        MessageBuildError: ``stamp`` is not a real number, NaN/inf, negative, or beyond
+            ``builtin_interfaces/Time`` (``sec`` is int32).
+    """
+    if isinstance(stamp, bool) or not isinstance(stamp, int | float | np.floating | np.integer):
+        raise MessageBuildError(f"stamp must be a real number of seconds, got {stamp!r}")
+    value = float(stamp)
+    if not math.isfinite(value) or value < 0.0:
+        raise MessageBuildError(f"stamp must be finite and non-negative, got {stamp!r}")
+    t_ns = round(Fraction(value) * _NS_PER_S)
+    if t_ns > _MAX_NS:
+        raise MessageBuildError(f"stamp does not fit builtin_interfaces/Time, got {stamp!r}")
+    return int(t_ns)
+
+
+def ns_to_time(t_ns: int) -> Any:
+    """Integer nanoseconds → ``builtin_interfaces/Time`` (``sec``, ``nanosec``).
+
+    Args:
+        t_ns: Nanoseconds, ``0 <= t_ns`` and ``sec`` within int32.
+
+    Returns:
+        ``builtin_interfaces/msg/Time`` dataclass.
+
+    Raises:
+        MessageBuildError: not an integer, negative or too large.
+    """
+    if isinstance(t_ns, bool) or not isinstance(t_ns, int | np.integer):
+        raise MessageBuildError(f"t_ns must be an integer number of nanoseconds, got {t_ns!r}")
+    value = int(t_ns)
+    if value < 0 or value > _MAX_NS:
+        raise MessageBuildError(
+            f"t_ns must be within 0..{_MAX_NS} for builtin_interfaces/Time, got {t_ns!r}"
+        )
+    sec, nanosec = divmod(value, _NS_PER_S)
+    return msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
+
+
+def stamp_to_time(stamp: float) -> Any:
+    """ROS time in float seconds → ``builtin_interfaces/Time``, exact nearest nanosecond.
+
+    Args:
+        stamp: ROS time, s, finite and non-negative.
+
+    Returns:
+        ``builtin_interfaces/msg/Time`` dataclass.
+
+    Raises:
+        MessageBuildError: see :func:`stamp_to_ns`.
+    """
+    return ns_to_time(stamp_to_ns(stamp))
+
+
+def time_to_ns(time: Any) -> int:
+    """``builtin_interfaces/Time`` (rosbags or rclpy message) → integer nanoseconds.
+
+    Args:
+        time: Object with integer ``sec`` (>= 0) and ``nanosec`` (0..999,999,999).
+
+    Returns:
+        ``sec * 10⁹ + nanosec``.
+
+    Raises:
+        MessageBuildError: missing fields or values out of range.
+    """
+    try:
+        sec = int(time.sec)
+        nanosec = int(time.nanosec)
+    except (AttributeError, TypeError, ValueError) as err:
+        raise MessageBuildError(f"not a builtin_interfaces/Time: {time!r}") from err
+    if sec < 0 or not 0 <= nanosec < _NS_PER_S:
+        raise MessageBuildError(f"time out of range: sec={sec!r}, nanosec={nanosec!r}")
+    return sec * _NS_PER_S + nanosec
+
+
+def time_to_stamp(time: Any) -> float:
+    """``builtin_interfaces/Time`` → float seconds, correctly rounded (one rounding).
+
+    ``stamp_to_time`` followed by ``time_to_stamp`` returns the same float whenever the
+    float's spacing exceeds 1 ns (stamps from 2²³ s ≈ 8.4e6 s on), otherwise a float
+    within 0.5 ns plus one rounding of the original.
+
+    Args:
+        time: Object with ``sec`` and ``nanosec``.
+
+    Returns:
+        ROS time, s.
+
+    Raises:
+        MessageBuildError: see :func:`time_to_ns`.
+    """
+    return time_to_ns(time) / _NS_PER_S
+
+
+def header(stamp: float, frame_id: str) -> Any:
+    """``std_msgs/Header`` with an exact stamp.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Frame name, non-empty.
+
+    Returns:
+        ``std_msgs/msg/Header`` dataclass.
+
+    Raises:
+        MessageBuildError: bad stamp or an empty / non-string ``frame_id``.
+    """
+    return msg_class("std_msgs/msg/Header")(stamp=stamp_to_time(stamp), frame_id=_frame(frame_id))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _frame(frame_id: object, name: str = "frame_id") -> str:
+    if not isinstance(frame_id, str) or not frame_id:
+        raise MessageBuildError(f"{name} must be a non-empty string, got {frame_id!r}")
+    return frame_id
+
+
+def _array(value: Any, shape: tuple[int, ...], name: str) -> FloatArray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise MessageBuildError(f"{name} is not a numeric array: {value!r}") from err
+    if arr.shape != shape:
+        raise MessageBuildError(f"{name} must have shape {shape!r}, got shape {arr.shape!r}")
+    if not np.all(np.isfinite(arr)):
+        raise MessageBuildError(f"{name} contains NaN or inf: {arr!r}")
+    return arr
+
+
+def _covariance(value: Any, size: int, name: str) -> FloatArray:
+    """Validated symmetric ``(size, size)`` covariance with a non-negative diagonal."""
+    p = _array(value, (size, size), name)
+    diag = np.diagonal(p)
+    if np.any(diag < 0.0):
+        raise MessageBuildError(f"{name} has a negative variance on its diagonal: {diag!r}")
+    out: FloatArray = 0.5 * (p + p.T)
+    return out
+
+
+def _floored(p: FloatArray) -> FloatArray:
+    """Copy of ``p`` with every diagonal element at least ``COVARIANCE_FLOOR``."""
+    out = p.copy()
+    idx = np.arange(p.shape[0])
+    out[idx, idx] = np.maximum(out[idx, idx], COVARIANCE_FLOOR)
+    return out
+
+
+def _variance3(value: Any, name: str) -> FloatArray:
+    """Scalar, per-axis ``(3,)`` or full ``(3, 3)`` variance → ``(3, 3)`` covariance."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise MessageBuildError(f"{name} is not a numeric array: {value!r}") from err
+    if arr.shape == ():
+        arr = np.full(3, float(arr))
+    if arr.shape == (3,):
+        if not np.all(np.isfinite(arr)):
+            raise MessageBuildError(f"{name} contains NaN or inf: {arr!r}")
+        if np.any(arr < 0.0):
+            raise MessageBuildError(f"{name} has a negative variance: {arr!r}")
+        return np.diag(arr)
+    if arr.shape == (3, 3):
+        return _covariance(arr, 3, name)
+    raise MessageBuildError(f"{name} must be a scalar, (3,) or (3, 3), got shape {arr.shape!r}")
+
+
+def _sigma(value: Any) -> FloatArray:
+    return _array(value, (3,), "sigma")
+
+
+def _point(p: FloatArray) -> Any:
+    return msg_class("geometry_msgs/msg/Point")(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def _vector3(v: FloatArray) -> Any:
+    return msg_class("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _quaternion(q: FloatArray) -> Any:
+    return msg_class("geometry_msgs/msg/Quaternion")(
+        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+    )
+
+
+def _pose(position: Any, sigma: Any) -> Any:
+    p = _array(position, (3,), "position")
+    s = _sigma(sigma)
+    try:
+        q = mrp_to_quat(s)
+    except AttitudeError as err:
+        raise MessageBuildError(f"sigma is not a valid MRP: {sigma!r}") from err
+    return msg_class("geometry_msgs/msg/Pose")(position=_point(p), orientation=_quaternion(q))
+
+
+# --------------------------------------------------------------------------- covariance map
+
+
+def state_cov_to_ros(sigma: Any, P: Any) -> FloatArray:
+    """Map a ``[p, σ(, v, ω)]`` covariance to ``[p, dθ(, v, ω)]`` (SPEC §1), unfloored.
+
+    ``T = blockdiag(I₃, J(σ), I₃, I₃)`` (first 6 rows/columns for a 6×6 ``P``) with
+    ``J = 4 Aᵀ Bᵀ / (1 + σᵀσ)²`` (:func:`visnav_msgs_py.attitude.ros_orientation_jacobian`);
+    returns ``T P Tᵀ``, so pose–twist cross terms are rotated with the pose.
+
+    Args:
+        sigma: Estimated MRPs ``σ``, shape ``(3,)``; the set in which ``P`` is expressed.
+        P: Covariance, shape ``(6, 6)`` over ``[p (m, target), σ]`` or ``(12, 12)`` over
+            ``[p, σ, v (m/s, sensor), ω (rad/s, sensor)]``; symmetrized here.
+
+    Returns:
+        Mapped covariance, same shape as ``P``; orientation rows in rad about the target axes.
+
+    Raises:
+        MessageBuildError: bad shapes, NaN/inf, negative diagonal.
+    """
+    return _state_cov_to_ros(sigma, P, "P")
+
+
+def _state_cov_to_ros(sigma: Any, P: Any, name: str) -> FloatArray:
+    s = _sigma(sigma)
+    try:
+        shape = np.shape(P)
+    except ValueError as err:
+        raise MessageBuildError(f"{name} is not a numeric array: {P!r}") from err
+    if shape not in ((6, 6), (12, 12)):
+        raise MessageBuildError(f"{name} must be (6, 6) or (12, 12), got shape {shape!r}")
+    size = shape[0]
+    p = _covariance(P, size, name)
+    t = np.eye(size)
+    t[3:6, 3:6] = ros_orientation_jacobian(s)
+    out = t @ p @ t.T
+    result: FloatArray = 0.5 * (out + out.T)
+    return result
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def pose_stamped(stamp: float, frame_id: str, position: Any, sigma: Any) -> Any:
+    """``geometry_msgs/PoseStamped`` of the sensor in the target frame.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        position: Sensor position in ``frame_id``, m, shape ``(3,)``.
+        sigma: MRPs of ``A`` (target → sensor), shape ``(3,)``; the orientation is the
+            ROS quaternion of ``Aᵀ``, ``w >= 0``.
+
+    Returns:
+        ``geometry_msgs/msg/PoseStamped`` dataclass.
+
+    Raises:
+        MessageBuildError: bad stamp, frame, shapes or non-finite values.
+    """
+    return msg_class("geometry_msgs/msg/PoseStamped")(
+        header=header(stamp, frame_id), pose=_pose(position, sigma)
+    )
+
+
+def pose_with_covariance(stamp: float, frame_id: str, position: Any, sigma: Any, P6: Any) -> Any:
+    """``geometry_msgs/PoseWithCovarianceStamped`` with the SPEC §1 covariance.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        position: Sensor position in ``frame_id``, m, shape ``(3,)``.
+        sigma: MRPs of ``A``, shape ``(3,)``.
+        P6: Covariance of ``[p (m), σ (additive MRP)]``, shape ``(6, 6)``.
+
+    Returns:
+        ``geometry_msgs/msg/PoseWithCovarianceStamped``; ``covariance`` is the row-major
+        6×6 over ``[x, y, z, rot x, rot y, rot z]`` (m², rad², target axes), each diagonal
+        element floored at :data:`COVARIANCE_FLOOR`.
+
+    Raises:
+        MessageBuildError: bad stamp, frame, shapes, non-finite values, negative variance.
+    """
+    cov = _floored(_state_cov_to_ros(sigma, P6, "P6"))
+    inner = msg_class("geometry_msgs/msg/PoseWithCovariance")(
+        pose=_pose(position, sigma), covariance=cov.reshape(36)
+    )
+    return msg_class("geometry_msgs/msg/PoseWithCovarianceStamped")(
+        header=header(stamp, frame_id), pose=inner
+    )
+
+
+def twist(velocity: Any, omega: Any) -> Any:
+    """``geometry_msgs/Twist`` in the sensor frame.
+
+    Args:
+        velocity: Sensor velocity relative to the target, sensor-frame axes, m/s, ``(3,)``.
+        omega: Angular rate of the sensor frame, sensor-frame axes, rad/s, ``(3,)``.
+
+    Returns:
+        ``geometry_msgs/msg/Twist`` dataclass.
+
+    Raises:
+        MessageBuildError: bad shapes or non-finite values.
+    """
+    v = _array(velocity, (3,), "velocity")
+    w = _array(omega, (3,), "omega")
+    return msg_class("geometry_msgs/msg/Twist")(linear=_vector3(v), angular=_vector3(w))
+
+
+def odometry(
+    stamp: float,
+    frame_id: str,
+    child_frame_id: str,
+    position: Any,
+    sigma: Any,
+    velocity: Any,
+    omega: Any,
+    P12: Any,
+) -> Any:
+    """``nav_msgs/Odometry``: pose in ``frame_id`` (target), twist in ``child_frame_id`` (sensor).
+
+    The 12×12 covariance is mapped with :func:`state_cov_to_ros`; the pose covariance is
+    its ``[p, dθ]`` block and the twist covariance its ``[v, ω]`` block (the message has
+    no field for the pose–twist cross terms). Each block's diagonal is floored at
+    :data:`COVARIANCE_FLOOR`.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        child_frame_id: Child (sensor) frame.
+        position: Sensor position in the target frame, m, ``(3,)``.
+        sigma: MRPs of ``A``, ``(3,)``.
+        velocity: Sensor-frame velocity, m/s, ``(3,)``.
+        omega: Sensor-frame angular rate, rad/s, ``(3,)``.
+        P12: Covariance of ``[p, σ, v, ω]``, ``(12, 12)``.
+
+    Returns:
+        ``nav_msgs/msg/Odometry`` dataclass.
+
+    Raises:
+        MessageBuildError: bad stamp, frames, shapes, non-finite values, negative variance.
+    """
+    cov = _state_cov_to_ros(sigma, _array(P12, (12, 12), "P12"), "P12")
+    pose_cov = _floored(cov[:6, :6])
+    twist_cov = _floored(cov[6:, 6:])
+    pose = msg_class("geometry_msgs/msg/PoseWithCovariance")(
+        pose=_pose(position, sigma), covariance=pose_cov.reshape(36)
+    )
+    tw = msg_class("geometry_msgs/msg/TwistWithCovariance")(
+        twist=twist(velocity, omega), covariance=twist_cov.reshape(36)
+    )
+    return msg_class("nav_msgs/msg/Odometry")(
+        header=header(stamp, frame_id),
+        child_frame_id=_frame(child_frame_id, "child_frame_id"),
+        pose=pose,
+        twist=tw,
+    )
+
+
+def imu(stamp: float, frame_id: str, accel: Any, gyro: Any, accel_var: Any, gyro_var: Any) -> Any:
+    """``sensor_msgs/Imu`` without an orientation estimate.
+
+    ``orientation`` is the identity and ``orientation_covariance[0] = -1``, which
+    sensor_msgs/Imu defines as "no orientation estimate".
+
+    Args:
+        stamp: ROS time of the sample, s.
+        frame_id: IMU (sensor) frame.
+        accel: Specific force, IMU frame, m/s², ``(3,)``.
+        gyro: Angular rate, IMU frame, rad/s, ``(3,)``.
+        accel_var: Accelerometer noise variance, (m/s²)²: a scalar, per axis ``(3,)`` or a
+            full ``(3, 3)`` covariance.
+        gyro_var: Gyro noise variance, (rad/s)², same forms.
+
+    Returns:
+        ``sensor_msgs/msg/Imu`` dataclass; covariance diagonals floored at
+        :data:`COVARIANCE_FLOOR`.
+
+    Raises:
+        MessageBuildError: bad stamp, frame, shapes, non-finite or negative variances.
+    """
+    a = _array(accel, (3,), "accel")
+    g = _array(gyro, (3,), "gyro")
+    a_cov = _floored(_variance3(accel_var, "accel_var"))
+    g_cov = _floored(_variance3(gyro_var, "gyro_var"))
+    orientation_cov = np.zeros(9)
+    orientation_cov[0] = -1.0
+    return msg_class("sensor_msgs/msg/Imu")(
+        header=header(stamp, frame_id),
+        orientation=_quaternion(np.array([0.0, 0.0, 0.0, 1.0])),
+        orientation_covariance=orientation_cov,
+        angular_velocity=_vector3(g),
+        angular_velocity_covariance=g_cov.reshape(9),
+        linear_acceleration=_vector3(a),
+        linear_acceleration_covariance=a_cov.reshape(9),
+    )
+
+
+def _diag_value(key: object, value: object, status: str) -> Any:
+    if not isinstance(key, str) or not key:
+        raise MessageBuildError(f"diagnostic key of {status!r} must be a non-empty str: {key!r}")
+    if isinstance(value, bool | np.bool_ | str | int | np.integer):
+        text = str(value)
+    elif isinstance(value, float | np.floating):
+        if not math.isfinite(value):
+            raise MessageBuildError(f"diagnostic value {key!r} of {status!r} is {value!r}")
+        text = repr(float(value))
+    else:
+        raise MessageBuildError(
+            f"diagnostic value {key!r} of {status!r} must be str, int, float or bool: {value!r}"
+        )
+    return msg_class("diagnostic_msgs/msg/KeyValue")(key=key, value=text)
+
+
+def _diag_status(status: DiagStatus) -> Any:
+    if not isinstance(status, DiagStatus):
+        raise MessageBuildError(f"expected a DiagStatus, got {status!r}")
+    if not isinstance(status.name, str) or not status.name:
+        raise MessageBuildError(f"diagnostic name must be a non-empty string: {status.name!r}")
+    try:
+        level = DiagLevel(status.level)
+    except ValueError as err:
+        raise MessageBuildError(
+            f"diagnostic level of {status.name!r} must be 0..3, got {status.level!r}"
+        ) from err
+    for field, text in (("message", status.message), ("hardware_id", status.hardware_id)):
+        if not isinstance(text, str):
+            raise MessageBuildError(f"diagnostic {field} of {status.name!r} is not a str: {text!r}")
+    values = [_diag_value(k, v, status.name) for k, v in status.values.items()]
+    return msg_class("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=int(level),
+        name=status.name,
+        message=status.message,
+        hardware_id=status.hardware_id,
+        values=values,
+    )
+
+
+def diagnostic_array(stamp: float, statuses: Sequence[DiagStatus], frame_id: str = "") -> Any:
+    """``diagnostic_msgs/DiagnosticArray`` from :class:`DiagStatus` records.
+
+    Args:
+        stamp: ROS time, s.
+        statuses: One record per component, published in this order.
+        frame_id: Header frame; empty by convention for diagnostics.
+
+    Returns:
+        ``diagnostic_msgs/msg/DiagnosticArray`` dataclass; values as strings (floats with
+        ``repr``, so they read back exactly).
+
+    Raises:
+        MessageBuildError: bad stamp, level outside 0..3, empty name or key, NaN/inf value,
+            value of another type.
+    """
+    if not isinstance(frame_id, str):
+        raise MessageBuildError(f"frame_id must be a string, got {frame_id!r}")
+    hdr = msg_class("std_msgs/msg/Header")(stamp=stamp_to_time(stamp), frame_id=frame_id)
+    return msg_class("diagnostic_msgs/msg/DiagnosticArray")(
+        header=hdr, status=[_diag_status(s) for s in statuses]
+    )
+
+
+#: The name docs/architecture.md lists for :func:`diagnostic_array`.
+diagnostics = diagnostic_array
+
+
+def clock(stamp: float) -> Any:
+    """``rosgraph_msgs/Clock`` for ``/clock`` (sim time).
+
+    Args:
+        stamp: Simulated ROS time, s.
+
+    Returns:
+        ``rosgraph_msgs/msg/Clock`` dataclass.
+
+    Raises:
+        MessageBuildError: bad stamp.
+    """
+    return msg_class("rosgraph_msgs/msg/Clock")(clock=stamp_to_time(stamp))
+
+
+def _marker(
+    hdr: Any,
+    ns: str,
+    marker_id: int,
+    kind: int,
+    position: FloatArray,
+    scale: FloatArray,
+    color: FloatArray,
+    text: str,
+) -> Any:
+    return msg_class("visualization_msgs/msg/Marker")(
+        header=hdr,
+        ns=ns,
+        id=marker_id,
+        type=kind,
+        action=0,  # ADD
+        pose=msg_class("geometry_msgs/msg/Pose")(
+            position=_point(position), orientation=_quaternion(np.array([0.0, 0.0, 0.0, 1.0]))
+        ),
+        scale=_vector3(scale),
+        color=msg_class("std_msgs/msg/ColorRGBA")(
+            r=float(color[0]), g=float(color[1]), b=float(color[2]), a=float(color[3])
+        ),
+        lifetime=msg_class("builtin_interfaces/msg/Duration")(sec=0, nanosec=0),
+        frame_locked=False,
+        points=[],
+        colors=[],
+        texture_resource="",
+        texture=msg_class("sensor_msgs/msg/CompressedImage")(
+            header=msg_class("std_msgs/msg/Header")(
+                stamp=msg_class("builtin_interfaces/msg/Time")(sec=0, nanosec=0), frame_id=""
+            ),
+            format="",
+            data=np.zeros(0, dtype=np.uint8),
+        ),
+        uv_coordinates=[],
+        text=text,
+        mesh_resource="",
+        mesh_file=msg_class("visualization_msgs/msg/MeshFile")(
+            filename="", data=np.zeros(0, dtype=np.uint8)
+        ),
+        mesh_use_embedded_materials=False,
+    )
+
+
+def beacon_markers(
+    stamp: float,
+    frame_id: str,
+    beacon_ids: Any,
+    positions: Any,
+    diameter: float = 0.1,
+    color: Sequence[float] = (1.0, 0.6, 0.0, 1.0),
+    ns: str = "visnav_beacons",
+) -> Any:
+    """``visualization_msgs/MarkerArray``: a sphere and a text id per beacon.
+
+    Spheres are in namespace ``ns`` and labels in ``ns + "/ids"``, both with
+    ``marker id = beacon id``; the label sits one diameter above the sphere (+z of the
+    target frame) with text height = diameter. Lifetime 0 (until replaced).
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Target frame the positions are in.
+        beacon_ids: Beacon identifiers, ``(N,)`` non-negative integers, unique, within int32.
+        positions: Beacon positions in ``frame_id``, m, ``(N, 3)``.
+        diameter: Sphere diameter, m, > 0.
+        color: RGBA of the spheres, each in 0..1; labels are white.
+        ns: Marker namespace, non-empty.
+
+    Returns:
+        ``visualization_msgs/msg/MarkerArray`` dataclass with ``2 N`` markers.
+
+    Raises:
+        MessageBuildError: bad stamp, frame, shapes, ids, diameter, colour or NaN/inf.
+    """
+    hdr = header(stamp, frame_id)
+    ids = np.asarray(beacon_ids)
+    if ids.ndim != 1 or (ids.size and not np.issubdtype(ids.dtype, np.integer)):
+        raise MessageBuildError(f"beacon_ids must be a 1-D integer array, got {beacon_ids!r}")
+    if ids.size and (ids.min() < 0 or ids.max() > _INT32_MAX):
+        raise MessageBuildError(f"beacon_ids must be within 0..{_INT32_MAX}: {beacon_ids!r}")
+    if np.unique(ids).size != ids.size:
+        raise MessageBuildError(f"beacon_ids must be unique: {beacon_ids!r}")
+    pos = _array(positions, (ids.size, 3), "positions")
+    d = float(diameter)
+    if not math.isfinite(d) or d <= 0.0:
+        raise MessageBuildError(f"diameter must be finite and > 0 m, got {diameter!r}")
+    rgba = _array(color, (4,), "color")
+    if np.any((rgba < 0.0) | (rgba > 1.0)):
+        raise MessageBuildError(f"color components must be within 0..1, got {color!r}")
+    if not isinstance(ns, str) or not ns:
+        raise MessageBuildError(f"ns must be a non-empty string, got {ns!r}")
+    sphere_scale = np.full(3, d)
+    text_scale = np.array([0.0, 0.0, d])
+    white = np.ones(4)
+    label_pos = pos + np.array([0.0, 0.0, d])
+    marker_cls = msg_class("visualization_msgs/msg/Marker")
+    markers = [
+        _marker(hdr, ns, int(i), marker_cls.SPHERE, p, sphere_scale, rgba, "")
+        for i, p in zip(ids, pos, strict=True)
+    ] + [
+        _marker(
+            hdr, ns + "/ids", int(i), marker_cls.TEXT_VIEW_FACING, p, text_scale, white, str(int(i))
+        )
+        for i, p in zip(ids, label_pos, strict=True)
+    ]
+    return msg_class("visualization_msgs/msg/MarkerArray")(markers=markers)
