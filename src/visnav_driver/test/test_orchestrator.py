@@ -1,0 +1,72 @@
+"""Tests of the beacon power control (seed §2.4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from visnav_driver.errors import OrchestratorError
+from visnav_driver.orchestrator import BeaconOrchestrator, OrchestratorSettings
+from visnav_msgs_py.serial_protocol import BeaconCommand, BeaconOp
+
+
+def test_steps_by_hand() -> None:
+    orch = BeaconOrchestrator([3, 1, 2], OrchestratorSettings(initial_power=0.5))
+    start = orch.start()
+    assert start[:3] == [BeaconCommand(i, BeaconOp.ON, 0.0) for i in (3, 1, 2)]
+    assert start[3:] == [BeaconCommand(i, BeaconOp.SET_LEVEL, 0.5) for i in (3, 1, 2)]
+    # beacon 1 too bright, 2 in band, 3 too dim, 7 unknown (ignored)
+    cmds = orch.update([1, 2, 3, 7], [0.80, 0.75, 0.60, 0.1], [False, False, False, False])
+    assert cmds == [
+        BeaconCommand(1, BeaconOp.STEP_DOWN, 0.01),
+        BeaconCommand(3, BeaconOp.STEP_UP, 0.01),
+    ]
+    np.testing.assert_allclose(orch.power, [0.505, 0.495, 0.5])  # order of beacon_ids: 3, 1, 2
+    np.testing.assert_allclose(orch.level, [0.60, 0.80, 0.75])
+    # a saturated sample always steps down, and is counted
+    assert orch.update([2], [1.0], [True]) == [BeaconCommand(2, BeaconOp.STEP_DOWN, 0.01)]
+    np.testing.assert_array_equal(orch.saturated_counts, [0, 0, 1])
+    assert orch.stop() == [BeaconCommand(i, BeaconOp.OFF, 0.0) for i in (3, 1, 2)]
+
+
+def test_power_limits_are_respected() -> None:
+    orch = BeaconOrchestrator([1], OrchestratorSettings(initial_power=1.0))
+    assert orch.update([1], [0.1], [False]) == []  # already at full power: no step up
+    orch = BeaconOrchestrator([1], OrchestratorSettings(initial_power=1e-4, min_power=1e-4))
+    assert orch.update([1], [0.9], [False]) == []  # already at minimum power
+
+
+def test_closed_loop_inverse_square_approach() -> None:
+    # Received level = power · (R_sat / r)², r from the 66 m → 2.5 m min-jerk approach.
+    t = np.arange(0.0, 60.0, 0.01)
+    tau = t / 60.0
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    r = 2.5 + (66.3 - 2.5) * (1.0 - s)
+    r_sat = 80.0
+    rng = np.random.default_rng(5)
+    orch = BeaconOrchestrator([1, 2], OrchestratorSettings(initial_power=0.2))
+    levels = np.empty((t.size, 2))
+    for k in range(t.size):
+        true = orch.power * (r_sat / r[k]) ** 2 * np.array([1.0, 0.6])
+        seen = np.minimum(true * (1 + 0.003 * rng.standard_normal(2)), 1.0)
+        levels[k] = seen
+        orch.update([1, 2], seen, true >= 1.0)
+    settled = levels[t > 5.0]
+    assert np.all(np.abs(settled - 0.75) <= 0.05 * 0.75)
+    assert (r[0] / r[-1]) ** 2 > 600
+
+
+def test_settings_and_ids_validated() -> None:
+    with pytest.raises(OrchestratorError, match=r"1\.5"):
+        OrchestratorSettings(set_point=1.5)
+    with pytest.raises(OrchestratorError, match=r"0\.7"):
+        OrchestratorSettings(step=0.7)
+    with pytest.raises(OrchestratorError, match="initial_power"):
+        OrchestratorSettings(initial_power=2.0)
+    with pytest.raises(OrchestratorError, match=r"\[1, 1\]"):
+        BeaconOrchestrator([1, 1])
+    with pytest.raises(OrchestratorError, match="70000"):
+        BeaconOrchestrator([70000])
+    with pytest.raises(OrchestratorError, match="non-empty"):
+        BeaconOrchestrator([])
+    with pytest.raises(OrchestratorError, match="differ in length"):
+        BeaconOrchestrator([1]).update([1], [0.5, 0.6], [False])
