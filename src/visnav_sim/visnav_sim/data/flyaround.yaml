@@ -1,0 +1,73 @@
+# A 90 deg horizontal arc at 10 m around the beacon centroid at 10 deg/s (9 s), from
+# 45 deg on one side of the approach corridor to 45 deg on the other, looking at the centroid.
+name: flyaround
+duration: 9.0
+frames: {target: visnav_target, sensor: visnav_sensor}
+beacons:
+  ids: [1, 2, 3, 4, 5, 6, 7, 8]
+  positions:
+    - [2.0, 1.0, 1.0]
+    - [2.0, -1.0, 1.0]
+    - [2.0, -1.0, -1.0]
+    - [2.0, 1.0, -1.0]
+    - [3.0, 0.5, 0.0]
+    - [3.0, -0.5, 0.0]
+    - [3.0, 0.0, 0.6]
+    - [3.0, 0.0, -0.6]
+  emission_axis: [-1.0, 0.0, 0.0]     # LED arrays face the approach corridor (-x)
+sensor:
+  focal_length: 0.01                  # m
+  fov_half_angle_deg: 45.0
+  epoch_rate: 100.0                   # Hz
+  multiplex_slot: 0.001               # s per beacon (seed §2.3)
+  noise: {model: constant, sigma_image: 2.0e-5}   # m per axis -> 2e-3 rad
+trajectory:
+  type: arc
+  center: [2.5, 0.0, 0.0]
+  radius: 10.0
+  normal: [0.0, 0.0, 1.0]
+  start: [-1.0, 0.0, 0.0]
+  start_angle_deg: -45.0
+  rate_deg_s: 10.0
+attitude:
+  base: {type: look_at, point: centroid, up: [0.0, 0.0, 1.0]}
+  perturbation: {type: none}
+imu:                                  # the seed's Table 6
+  rate: 100.0
+  accel:
+    white_sigma: [1.0e-3, 1.0e-3, 1.0e-3]            # m/s^2
+    bias_amplitude: [0.3, 0.3, 0.3]                   # m/s^2
+    bias_frequency: [0.01, 0.005, 0.01]               # rad/s: cos(t/100), cos(t/200), sin(t/100)
+    bias_phase_deg: [90.0, 90.0, 0.0]
+    bias_walk_sigma: [1.0e-8, 1.0e-8, 1.0e-8]         # m/s^2 per sqrt(s)
+  gyro:
+    white_sigma_deg_s: [8.0e-3, 1.0e-3, 1.0e-3]
+    bias_amplitude_deg_s: [2.0, 2.0, 2.0]
+    bias_frequency: [0.01, 0.005, 0.01]               # sin(t/100), sin(t/200), cos(t/100)
+    bias_phase_deg: [0.0, 0.0, 90.0]
+    bias_walk_sigma_deg_s: [1.0e-8, 1.0e-8, 1.0e-8]
+dropouts: []
+gravity: [0.0, 0.0, 0.0]
+psd:                                  # the true distortion the calibration has to learn
+  full_scale: 0.7                     # ideal |v| at the 45 deg field-of-view edge
+  offset: [0.0004, 0.0517]            # optical centre in voltage space (seed §3.1)
+  fisheye: 0.6
+  radial: [-0.06, -0.03]
+  gain: [1.0, 0.97]
+  cross_coupling: [0.018, -0.012]
+  ripples:
+    - {axis: y, amplitude: 0.0025, wavenumber: [71.0, 23.0], phase: 0.4}
+    - {axis: y, amplitude: 0.0015, wavenumber: [-37.0, 88.0], phase: 1.9}
+    - {axis: z, amplitude: 0.0022, wavenumber: [29.0, 79.0], phase: 2.6}
+    - {axis: z, amplitude: 0.0012, wavenumber: [93.0, -41.0], phase: 0.7}
+  sigma_center: 6.7e-4                # gives an RMS near the seed's 1.4e-3 over the field
+  sigma_edge_ratio: 3.0
+energy:
+  saturation_range: 80.0              # m: full power saturates on-axis at 80 m
+  emission_exponent: 1.0
+  incidence_exponent: 1.0
+  ambient: 0.02
+  target_level: 0.7
+  detect_threshold: 0.01
+  min_power: 1.0e-4
+  terminal_full_scale: 10.0           # V
