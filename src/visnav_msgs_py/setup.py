@@ -30,7 +30,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-        # "recorder_node = visnav_msgs_py.recorder_node:main",
+            "recorder_node = visnav_msgs_py.recorder_node:main",
         ],
     },
 )
