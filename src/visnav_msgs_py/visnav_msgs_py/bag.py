@@ -37,7 +37,7 @@ from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import BagError, BagTruncatedWarning
 from visnav_msgs_py.types import TYPESTORE
 
-__all__ = ["BagMessage", "BagReader", "BagWriter"]
+__all__ = ["BagError", "BagMessage", "BagReader", "BagTruncatedWarning", "BagWriter"]
 
 #: rosbag2 metadata format version written (read by ROS 2 Jazzy and later).
 ROSBAG2_VERSION = 8

@@ -40,6 +40,7 @@ __all__ = [
     "LOS_FIELDS",
     "POINT_STEP",
     "UNIT_TOLERANCE",
+    "LosFormatError",
     "LosSet",
     "los_from_cdr",
     "los_from_pointcloud",
@@ -145,17 +146,14 @@ def _check_values(
             f"line-of-sight vector of beacon {int(ids[bad])} is not finite: "
             f"{vectors[bad].tolist()!r}"
         )
-    norm_error = np.abs(np.einsum("ij,ij->i", vectors, vectors) - 1.0)
-    # |b|² - 1 ≈ 2 (|b| - 1): compare against twice the tolerance on the norm.
-    if (norm_error > 2.0 * UNIT_TOLERANCE).any():
-        norms = np.linalg.norm(vectors, axis=1)
-        bad_mask = np.abs(norms - 1.0) > UNIT_TOLERANCE
-        if bad_mask.any():
-            bad = int(np.flatnonzero(bad_mask)[0])
-            raise LosFormatError(
-                f"line-of-sight vector of beacon {int(ids[bad])} is not a unit vector: "
-                f"|b| = {float(norms[bad])!r}"
-            )
+    norms = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    non_unit = np.abs(norms - 1.0) > UNIT_TOLERANCE
+    if non_unit.any():
+        bad = int(np.flatnonzero(non_unit)[0])
+        raise LosFormatError(
+            f"line-of-sight vector of beacon {int(ids[bad])} is not a unit vector: "
+            f"|b| = {float(norms[bad])!r}"
+        )
     if not (sigma >= 0.0).all():  # also catches NaN
         bad = int(np.flatnonzero(~(sigma >= 0.0))[0])
         raise LosFormatError(
