@@ -315,3 +315,14 @@ def test_bad_parameters_exit_nonzero_with_one_line(
     assert lines[0].startswith("recorder_node: error: ")
     assert re.search(reason, lines[0]), lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_help_prints_usage_without_starting_ros() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "visnav_msgs_py.recorder_node", "--help"],
+        env=dict(os.environ), capture_output=True, text=True, timeout=TIMEOUT, check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("usage: recorder_node")
+    for name in ("topics", "output", "qos", "use_sim_time"):
+        assert f"  {name} " in result.stdout

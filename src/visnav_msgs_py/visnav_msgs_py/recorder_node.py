@@ -1,4 +1,4 @@
-"""``recorder_node``: record chosen topics of any type to a rosbag2 MCAP bag (SPEC §5, §6).
+"""Record chosen topics of any type to a rosbag2 MCAP bag (``recorder_node``, SPEC §5, §6).
 
 Parameters (read-only once the node runs; invalid values are refused with a reason and
 an invalid start exits with status 2 and a one-line explanation):
@@ -40,6 +40,7 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.errors import BagError
+from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
 from visnav_msgs_py.ros import MEASUREMENT_QOS_NAMES, measurement_qos, output_qos, rclpy_class
 from visnav_msgs_py.types import TYPESTORE
 
@@ -53,6 +54,15 @@ DIAGNOSTICS_PERIOD = 1.0
 
 #: Exit status of a start refused for a bad parameter or output.
 EXIT_BAD_PARAMETER = 2
+
+
+#: The node's parameters, for ``--help``.
+PARAMETERS: dict[str, ParamDoc] = {
+    "topics": ParamDoc([], "full names of the topics to record, e.g. [/visnav/los, /visnav/imu]"),
+    "output": ParamDoc("", "bag directory to create (rosbag2, MCAP); must not exist yet"),
+    "qos": ParamDoc("reliable", f"subscription QoS, one of {list(MEASUREMENT_QOS_NAMES)}"),
+    "use_sim_time": ParamDoc(False, "log messages at /clock time instead of system time"),
+}
 
 
 class RecorderError(Exception):
@@ -111,7 +121,7 @@ class RecorderNode(Node):
                 Parameter.Type.STRING_ARRAY,
                 ParameterDescriptor(
                     type=ParameterType.PARAMETER_STRING_ARRAY,
-                    description="full names of the topics to record, e.g. ['/visnav/los']",
+                    description=PARAMETERS["topics"].description,
                     read_only=True,
                 ),
             ).value
@@ -120,7 +130,7 @@ class RecorderNode(Node):
                 "",
                 ParameterDescriptor(
                     type=ParameterType.PARAMETER_STRING,
-                    description="bag directory to create (rosbag2, MCAP); must not exist yet",
+                    description=PARAMETERS["output"].description,
                     read_only=True,
                 ),
             ).value
@@ -129,7 +139,7 @@ class RecorderNode(Node):
                 "reliable",
                 ParameterDescriptor(
                     type=ParameterType.PARAMETER_STRING,
-                    description="subscription QoS: reliable | sensor_data",
+                    description=PARAMETERS["qos"].description,
                     read_only=True,
                 ),
             ).value
@@ -291,7 +301,11 @@ def _drain(executor: SingleThreadedExecutor, node: RecorderNode) -> None:
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM; return the process exit status."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    argv = sys.argv if args is None else args
+    if wants_help(argv):
+        print(usage_text(NODE_NAME, __doc__.strip().splitlines()[0] if __doc__ else "", PARAMETERS))
+        return 0
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = _Stop()
     previous = {
         sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)
