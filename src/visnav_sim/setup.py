@@ -30,8 +30,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-        # "sim_node = visnav_sim.sim_node:main",
-        # "visnav-sim = visnav_sim.cli:main",
+            "sim_node = visnav_sim.sim_node:main",
+            "visnav-sim = visnav_sim.cli:main",
         ],
     },
 )

@@ -23,8 +23,9 @@ an ideal image point ``(ȳ, z̄)`` in m:
 3. PSD non-linearity growing toward the edge: ``u ← u (1 + k1 ρ² + k2 ρ⁴)``,
    ``ρ = |u| / full_scale``;
 4. axis gains and cross-coupling: ``V̄ = [[g_y, c_yz], [c_zy, g_z]] u``;
-5. fine local structure: ``V̄_axis += Σ a sin(k_y u_y + k_z u_z + φ)`` (wavelengths far
-   shorter than a 25th-order global polynomial resolves);
+5. fine local structure: ``V̄_axis += Σ a (sin(k_y u_y + k_z u_z + φ) − sin φ)``
+   (wavelengths far shorter than a 25th-order global polynomial resolves; zero at the
+   centre, so the optical centre stays at the offset);
 6. optical-centre offset: ``V = V̄ + (V_yo, V_zo)`` (seed: 0.0004, 0.0517).
 
 Voltage noise: ``σ_V = σ_c (1 + (ratio − 1) ρ_i²)`` with ``ρ_i`` the ideal normalized
@@ -139,7 +140,7 @@ class TrueDistortion:
         v = u @ self._mix.T
         if self._rip_amp.size:
             phase = u @ self._rip_k.T + self._rip_phase  # (..., R)
-            terms = self._rip_amp * np.sin(phase)
+            terms = self._rip_amp * (np.sin(phase) - np.sin(self._rip_phase))
             v = v + np.stack(
                 [np.sum(terms * (self._rip_axis == ax), axis=-1) for ax in (0, 1)], axis=-1
             )

@@ -43,6 +43,7 @@ from visnav_sim.scenario import (
     MinJerkTrajectory,
     Scenario,
     SineEulerPerturbation,
+    SplineTrajectory,
     Trajectory,
 )
 
@@ -286,10 +287,21 @@ def truth_at(scenario: Scenario, t: float | npt.ArrayLike) -> TruthState:
     return TruthState(tt, p, v, a, sigma, omega, alpha, A)
 
 
+def _horizon(scenario: Scenario) -> float:
+    """End of the search for range crossings: the run, or the trajectory's own end if later."""
+    traj = scenario.trajectory
+    if isinstance(traj, MinJerkTrajectory):
+        return max(scenario.duration, traj.duration)
+    if isinstance(traj, SplineTrajectory):
+        return max(scenario.duration, float(traj.times[-1]))
+    return scenario.duration
+
+
 def _first_range_crossing(scenario: Scenario, target: float) -> float:
     rate = scenario.sensor.epoch_rate
-    n = max(round(scenario.duration * rate * 10), 2)
-    grid = np.linspace(0.0, scenario.duration, n + 1)
+    horizon = _horizon(scenario)
+    n = max(round(horizon * rate * 10), 2)
+    grid = np.linspace(0.0, horizon, n + 1)
     p, _, _ = position_derivatives(scenario.trajectory, grid)
     rng = np.linalg.norm(p - scenario.beacon_centroid, axis=1) - target
     idx = np.flatnonzero(np.sign(rng[:-1]) != np.sign(rng[1:]))
@@ -315,7 +327,9 @@ def dropout_windows(scenario: Scenario) -> tuple[DropoutWindow, ...]:
     """Resolve the scenario's dropouts to time windows centred on their time or range.
 
     A range-defined window is centred on the first time the range to the beacon centroid
-    crosses that value.
+    crosses that value along the trajectory (searched to the end of the run or of the
+    trajectory's own profile, whichever is later, so a shortened run keeps the windows
+    of the full one; windows after the end of the run simply never apply).
 
     Raises:
         TrajectoryError: a dropout range is never reached.
