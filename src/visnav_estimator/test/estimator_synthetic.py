@@ -111,3 +111,46 @@ def attitude_error(sigma_est: FloatArray, R_true: Rotation) -> FloatArray:
     """Small rotation (3,) rad between estimate and truth, sensor frame: A_est = exp(-[e×]) A."""
     R_est = Rotation.from_mrp(sigma_est)
     return np.asarray((R_true.inv() * R_est).as_rotvec(), dtype=np.float64)
+
+
+class ImuRun(NamedTuple):
+    """Truth with IMU samples: epochs t (K,), truth, accel (K,3), gyro (K,3), biases."""
+
+    truth: Truth
+    accel: FloatArray
+    gyro: FloatArray
+    accel_bias: FloatArray
+    gyro_bias: FloatArray
+
+
+def imu_truth(
+    rng: np.random.Generator,
+    n: int,
+    dt: float = 0.01,
+    p0: tuple[float, float, float] = (-8.0, 3.0, 2.0),
+    v0: tuple[float, float, float] = (0.8, -0.3, -0.2),
+    a0: tuple[float, float, float] = (-0.02, 0.01, 0.015),
+    w0: tuple[float, float, float] = (0.02, -0.03, 0.01),
+    accel_bias: tuple[float, float, float] = (0.05, -0.03, 0.04),
+    gyro_bias: tuple[float, float, float] = (0.01, -0.02, 0.015),
+    accel_noise: float = 1e-3,
+    gyro_noise: float = 1e-4,
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> ImuRun:
+    """Constant target-frame acceleration and body rate; IMU with constant biases.
+
+    ``accel_noise`` and ``gyro_noise`` are per-sample standard deviations (density =
+    value * sqrt(dt)).
+    """
+    t = np.arange(n) * dt
+    p = np.asarray(p0) + np.outer(t, v0) + 0.5 * np.outer(t * t, a0)
+    v = np.asarray(v0) + np.outer(t, a0)
+    R0 = look_at(np.asarray(p0), BEACONS.mean(axis=0))
+    R = R0 * Rotation.from_rotvec(np.outer(t, w0))
+    w = np.tile(np.asarray(w0, dtype=np.float64), (n, 1))
+    f = R.inv().apply(np.asarray(a0) - np.asarray(gravity))
+    ba = np.tile(np.asarray(accel_bias, dtype=np.float64), (n, 1))
+    bg = np.tile(np.asarray(gyro_bias, dtype=np.float64), (n, 1))
+    accel = f + ba + accel_noise * rng.standard_normal((n, 3))
+    gyro = w + bg + gyro_noise * rng.standard_normal((n, 3))
+    return ImuRun(Truth(t=t, p=p, R=R, v=v, w=w), accel, gyro, ba, bg)

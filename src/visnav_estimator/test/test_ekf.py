@@ -15,8 +15,10 @@ from visnav_estimator.ekf import (
     chi2_gate_2dof,
     mrp_B,
     mrp_exp_step,
+    mrp_exp_steps,
     mrp_rate_jacobian,
     shadow_jacobian,
+    tangent_frames,
 )
 from visnav_estimator.errors import EstimatorError, MeasurementError
 
@@ -33,9 +35,9 @@ def _fd_jacobian(f, x, eps=1e-6):
     return np.column_stack(cols)
 
 
-def _started_filter(truth, settings=None, k=0):
+def _started_filter(truth, settings=None, k=0, P0=None):
     ekf = ZeroAccelEkf(settings or EkfSettings())
-    ekf.initialize(truth.t[k], truth.p[k], truth.sigma[k], truth.v[k], truth.w[k])
+    ekf.initialize(truth.t[k], truth.p[k], truth.sigma[k], truth.v[k], truth.w[k], P0)
     return ekf
 
 
@@ -50,6 +52,24 @@ def test_mrp_exp_step_matches_scipy_rotation() -> None:
         if got @ got > 1.0:
             got = -got / (got @ got)
         np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_mrp_exp_steps_vectorized_matches_single_steps() -> None:
+    s, w = np.array([0.3, -0.2, 0.1]), np.array([0.5, -1.0, 2.0])
+    dts = np.array([-0.01, -1e-6, 0.0, 0.003, 0.2])
+    want = np.stack([mrp_exp_step(s, w, float(dt)) for dt in dts])
+    np.testing.assert_allclose(mrp_exp_steps(s, w, dts), want, atol=1e-15)
+
+
+def test_tangent_frames_are_orthonormal_and_normal() -> None:
+    rng = np.random.default_rng(11)
+    b = rng.normal(size=(500, 3))
+    b[:3] = [[0, 0, 1.0], [0, 0, -1.0], [1.0, 0, 0]]
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    T = tangent_frames(b)
+    eye = np.broadcast_to(np.eye(2), (500, 2, 2))
+    np.testing.assert_allclose(T @ T.transpose(0, 2, 1), eye, atol=1e-14)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", T, b), 0.0, atol=1e-15)
 
 
 def test_mrp_exp_step_small_angle_branch_is_continuous() -> None:
@@ -203,23 +223,33 @@ def test_outlier_is_gated_out() -> None:
     assert up2.n_accepted == 8
 
 
-def test_time_multiplexed_epoch_equals_sequential_updates() -> None:
+def test_time_multiplexed_epoch_sequential_and_batch_agree() -> None:
     rng = np.random.default_rng(6)
     truth = random_walk_truth(rng, 3)
     b = measure(rng, truth.p[1], truth.R[1])
     sig = np.full(8, NOISE)
     offsets = np.array([0.0, 0.0, 0.001, 0.001, 0.002, 0.003, 0.004, 0.005])
-    a = _started_filter(truth)
-    up = a.update_epoch(0.01, b, sig, BEACONS, offsets)
+    # A settled filter (the regime of a running estimator).
+    P0 = np.diag([1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3 + [1e-5] * 3)
+    a = _started_filter(truth, P0=P0)
+    up = a.update_epoch(0.01, b, sig, BEACONS, offsets, sequential=True)
     assert [round(g.t, 6) for g in up.groups] == [0.01, 0.011, 0.012, 0.013, 0.014, 0.015]
     assert a.t == pytest.approx(0.015)
-    s = _started_filter(truth)
+    s = _started_filter(truth, P0=P0)
     for t_off in np.unique(offsets):
         m = offsets == t_off
         s.propagate_to(0.01 + t_off)
         s.update_los(0.01 + t_off, b[m], sig[m], BEACONS[m])
     np.testing.assert_allclose(a.x, s.x, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(a.P, s.P, rtol=1e-12, atol=1e-18)
+    # Batch form: one propagation to 0.015 s, every beacon predicted at its own time.
+    batch = _started_filter(truth, P0=P0)
+    upb = batch.update_epoch(0.01, b, sig, BEACONS, offsets)
+    assert len(upb.groups) == 1 and upb.dof == 16 and batch.t == pytest.approx(0.015)
+    std = np.sqrt(np.diag(a.P))
+    assert np.all(np.abs(batch.x - a.x) < 3e-3 * std)
+    scale = np.sqrt(np.outer(np.diag(a.P), np.diag(a.P)))
+    assert np.max(np.abs(batch.P - a.P) / scale) < 3e-3
 
 
 def test_negative_offset_uses_the_transition_back_to_the_sample_time() -> None:

@@ -38,17 +38,30 @@ positive definite under round-off and with the sub-optimal gains of a gated upda
 
 Outlier gate: each beacon's own 2-dof statistic ``e_iᵀ S_ii⁻¹ e_i`` is compared with the
 chi-square quantile ``−2 ln(1 − P_gate)``; the beacons beyond it are left out of the update.
+The gate opens only after the first :data:`GATE_WARMUP_UPDATES` updates following an
+initialization: while a filter started far off (the seed's 80 % start with ``P0 = 1e3 I``)
+is still converging, its linearization errors exceed its covariance and a gate would
+reject the very measurements that correct it.
 
 Shadow set: when ``|σ| > 1`` after a propagation or an update, ``σ → σˢ = −σ/|σ|²`` (same
 attitude) and the covariance follows with the exact Jacobian of that map::
 
     ∂σˢ/∂σ = (2σσᵀ − |σ|² I) / |σ|⁴,   P → T P Tᵀ,   T = diag(I, ∂σˢ/∂σ, I, I)
 
-Time-multiplexed beacons (``t_offset``) are used at their own sample times: the beacons of
-an epoch are grouped by sample time, and the filter propagates to each group's time and
-updates there, in time order. A group whose time precedes the filter's time (a negative
-``t_offset``) is applied at the filter's time through the deterministic transition: its
-prediction uses the state carried back to the sample time and the Jacobian ``H Φ(τ)``.
+Time-multiplexed beacons (``t_offset``): each beacon is predicted at its own sample time
+``t_i``. Two equivalent methods are provided (:meth:`LosEkf.update_epoch`):
+
+* ``sequential``: group the beacons by sample time, propagate to each group's time and
+  update there, in time order (one propagation and one update per group).
+* ``batch`` (default): propagate once to the latest sample time ``t_ref`` and update all
+  beacons together, each predicted from the state carried back deterministically to its
+  own time, ``x_i = f(x(t_ref), τ_i)``, ``τ_i = t_i − t_ref <= 0``, with Jacobian
+  ``H_i Φ(τ_i)``, ``Φ(τ) = I + Fτ + F²τ²/2`` (``|F τ| <= 1e-2`` here, so the truncation is
+  below 1e-7). The two agree to first order in the process noise over the epoch's spread
+  (a few ms): for the reference scenario the neglected term is below 1e-5 of the
+  measurement variance, while the batch form costs one propagation and one update per
+  epoch instead of one per beacon. A sample time earlier than the filter's time (negative
+  ``t_offset``) is handled the same way in both methods.
 
 Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
 -------------------------------------------------------
@@ -61,13 +74,12 @@ Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
   ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step.
   ``F`` is evaluated at the mid-step attitude, so ``Φ`` agrees with the Jacobian of the
   exact discrete flow to ``O(Δt³)`` (``I + FΔt``: ``O(Δt²)``); the position–velocity
-  block of ``Φ`` and ``Q_d`` is exact.
+  blocks of ``Φ`` and ``Q_d`` are exact.
   ``I + FΔt`` drops the ``F²Δt²/2`` terms; worse, pairing it with ``Q_c Δt`` puts no process
   noise on position and attitude at all within a step, whereas the exact ``Q_d`` has the
   ``q_v Δt³/3`` position and ``q_v Δt²/2`` position–velocity terms (and their attitude–rate
   counterparts through ``¼B``). Those are what keep the filter honest through a dropout
-  (long ``Δt``) and what make its NEES consistent. The position–velocity block is done in
-  closed form; the attitude–rate block (6 states) by ``scipy.linalg.expm``.
+  (long ``Δt``) and what make its NEES consistent.
 """
 
 from __future__ import annotations
@@ -82,7 +94,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from visnav_estimator.errors import EstimatorError, MeasurementError
-from visnav_estimator.model import attitude_matrix, los_prediction, mrp_sensitivity, tangent_basis
+from visnav_estimator.model import attitude_matrix, los_prediction, mrp_sensitivity
 
 __all__ = [
     "EkfSettings",
@@ -91,14 +103,20 @@ __all__ = [
     "LosUpdate",
     "ZeroAccelEkf",
     "chi2_gate_2dof",
+    "cross3",
     "mrp_B",
     "mrp_exp_step",
+    "mrp_exp_steps",
     "mrp_rate_jacobian",
     "shadow_jacobian",
     "skew",
+    "tangent_frames",
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: Updates after an initialization before the outlier gate applies.
+GATE_WARMUP_UPDATES = 20
 
 #: Sample times closer than this are one group of a time-multiplexed epoch, s.
 TIME_GROUP_TOLERANCE = 1e-9
@@ -108,6 +126,34 @@ TIME_GROUP_TOLERANCE = 1e-9
 def skew(v: FloatArray) -> FloatArray:
     """Cross-product matrix ``[v×]`` (eq. 4.10) of a (3,) vector -> (3, 3)."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product of two (3,) vectors (cheaper than ``np.cross`` for one pair)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def tangent_frames(b: FloatArray) -> FloatArray:
+    """Orthonormal bases (N, 2, 3) of the planes normal to unit vectors ``b`` (N, 3).
+
+    Same contract as :func:`visnav_estimator.model.tangent_basis` (rows orthonormal and
+    normal to ``b_i``), built without cross products for the filters' hot path: the
+    branch-free construction of Duff et al. (2017), well conditioned for every ``b``.
+    """
+    x, y, z = b[:, 0], b[:, 1], b[:, 2]
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    c = x * y * a
+    out = np.empty((b.shape[0], 2, 3))
+    out[:, 0, 0] = 1.0 + sign * x * x * a
+    out[:, 0, 1] = sign * c
+    out[:, 0, 2] = -sign * x
+    out[:, 1, 0] = c
+    out[:, 1, 1] = sign + y * y * a
+    out[:, 1, 2] = -y
+    return out
 
 
 def mrp_B(sigma: FloatArray) -> FloatArray:
@@ -155,9 +201,26 @@ def mrp_exp_step(sigma: FloatArray, omega: FloatArray, dt: float) -> FloatArray:
         d = omega * (math.tan(0.25 * angle) / w)
     ss = float(sigma @ sigma)
     dd = float(d @ d)
-    num = (1.0 - ss) * d + (1.0 - dd) * sigma - 2.0 * np.cross(d, sigma)
+    num = (1.0 - ss) * d + (1.0 - dd) * sigma - 2.0 * cross3(d, sigma)
     den = 1.0 + ss * dd - 2.0 * float(sigma @ d)
     result: FloatArray = num / den
+    return result
+
+
+def mrp_exp_steps(sigma: FloatArray, omega: FloatArray, dt: FloatArray) -> FloatArray:
+    """:func:`mrp_exp_step` for many steps ``dt`` (M,) from one state -> (M, 3) MRPs."""
+    w = math.sqrt(float(omega @ omega))
+    angle = w * dt
+    small = np.abs(angle) < 1e-4
+    coef = np.where(small, 0.25 * dt * (1.0 + angle * angle / 48.0), 0.0)
+    if w > 0.0 and not np.all(small):
+        coef = np.where(small, coef, np.tan(0.25 * angle) / w)
+    d = coef[:, None] * omega[None, :]
+    ss = float(sigma @ sigma)
+    dd = np.einsum("ij,ij->i", d, d)
+    num = (1.0 - ss) * d + (1.0 - dd)[:, None] * sigma[None, :] - 2.0 * (d @ skew(sigma))
+    den = 1.0 + ss * dd - 2.0 * (d @ sigma)
+    result: FloatArray = num / den[:, None]
     return result
 
 
@@ -308,6 +371,7 @@ class LosEkf(abc.ABC):
         self._x: FloatArray | None = None
         self._P: FloatArray | None = None
         self._t = math.nan
+        self._updates = 0
 
     # -- state access
     @property
@@ -371,12 +435,21 @@ class LosEkf(abc.ABC):
         self._t = float(t)
         self._x = x_arr
         self._P = P_arr
+        self._updates = 0
         self._shadow_switch()
 
     # -- dynamics (subclasses)
     @abc.abstractmethod
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Deterministic state at ``t + dt``, ``Φ`` (n, n) and ``Q_d`` (n, n)."""
+        """Deterministic state at ``t + dt`` (dt > 0), ``Φ`` (n, n) and ``Q_d`` (n, n)."""
+
+    @abc.abstractmethod
+    def _jacobian(self, x: FloatArray) -> FloatArray:
+        """``F = ∂f/∂x`` (n, n) at ``x``."""
+
+    @abc.abstractmethod
+    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Deterministic ``(p, σ)`` (N, 3) each at ``t + τ_i`` for short ``τ`` (N,) <= 0."""
 
     def propagate_to(self, t: float) -> None:
         """Propagate state and covariance to time ``t`` (no-op if ``t`` is not later).
@@ -410,19 +483,20 @@ class LosEkf(abc.ABC):
     # -- measurement update
     def update_los(
         self,
-        t: float,
+        t: float | FloatArray,
         b: FloatArray,
         sigma: FloatArray,
         beacons: FloatArray,
         index: NDArray[np.intp] | None = None,
     ) -> LosUpdate:
-        """Gate and apply the lines of sight sampled at one time ``t``.
+        """Gate and apply lines of sight, each predicted at its own sample time.
 
-        The filter first propagates to ``t`` when ``t`` is later than its time; an earlier
-        ``t`` is handled through the deterministic transition (module docstring).
+        The filter propagates to the latest sample time (if later than its own); beacons
+        sampled earlier are predicted through the deterministic transition back to their
+        time (module docstring, "batch").
 
         Args:
-            t: sample time, s.
+            t: sample time, s: a float for all beacons or an (N,) array.
             b: (N, 3) measured unit LOS vectors, sensor frame.
             sigma: (N,) 1-sigma angular noise, rad.
             beacons: (N, 3) positions of the measured beacons, target frame, m.
@@ -431,48 +505,62 @@ class LosEkf(abc.ABC):
         Returns:
             The update's internals.
         """
-        self.propagate_to(t)
-        x, P = self._state()
         n_b = b.shape[0]
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (n_b,))
+        self.propagate_to(float(np.max(times)))
+        x, P = self._state()
         idx = np.arange(n_b) if index is None else index
-        tau = t - self._t
-        if tau < 0.0:
-            x_s, Phi, _ = self._transition(x, tau)
+        tau = times - self._t
+        T = tangent_frames(b)
+        if np.all(tau == 0.0):
+            pred = los_prediction(x[0:3], x[3:6], beacons)
+            h = pred.h
+            Hs = np.zeros((n_b, 2, self.n))
+            Hs[:, :, :6] = np.einsum("nij,njk->nik", T, pred.H)
         else:
-            x_s, Phi = x, None
-        pred = los_prediction(x_s[0:3], x_s[3:6], beacons)
-        T = tangent_basis(b)
-        e_all = np.einsum("nij,nj->ni", T, b - pred.h)  # (N, 2)
-        Hs = np.einsum("nij,njk->nik", T, pred.H)  # (N, 2, 6)
-        if Phi is not None:
-            Hs = Hs @ Phi[:6, :]  # (N, 2, n)
-        else:
-            Hfull = np.zeros((n_b, 2, self.n))
-            Hfull[:, :, :6] = Hs
-            Hs = Hfull
+            # Each beacon from the pose carried back to its sample time; Jacobian H Φ(τ).
+            p_i, s_i = self._retrodict(x, tau)
+            d = beacons - p_i
+            r = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+            h = np.einsum("nij,nj->ni", attitude_matrix(s_i), r)
+            pred = los_prediction(x[0:3], x[3:6], beacons)
+            F = self._jacobian(x)
+            F6 = F[:6]
+            F2_6 = F6 @ F
+            Phi6 = (
+                np.eye(6, self.n)[None]
+                + tau[:, None, None] * F6[None]
+                + (0.5 * tau * tau)[:, None, None] * F2_6[None]
+            )
+            Hs = np.einsum("nij,njk,nkl->nil", T, pred.H, Phi6)
+        e_all = np.einsum("nij,nj->ni", T, b - h)  # (N, 2)
         Hflat = Hs.reshape(2 * n_b, self.n)
         var = np.repeat(sigma * sigma, 2)
         PHt_all = P @ Hflat.T  # (n, 2N)
         S_all = Hflat @ PHt_all
         S_all[np.diag_indices_from(S_all)] += var
         # Per-beacon 2-dof statistic from the diagonal 2x2 blocks.
-        blocks = S_all.reshape(n_b, 2, n_b, 2)[np.arange(n_b), :, np.arange(n_b), :]
-        a, c, d = blocks[:, 0, 0], blocks[:, 0, 1], blocks[:, 1, 1]
-        det = a * d - c * c
+        ar = np.arange(n_b)
+        blocks = S_all.reshape(n_b, 2, n_b, 2)[ar, :, ar, :]
+        a, c, dd = blocks[:, 0, 0], blocks[:, 0, 1], blocks[:, 1, 1]
         e0, e1 = e_all[:, 0], e_all[:, 1]
-        beacon_nis = (d * e0 * e0 - 2.0 * c * e0 * e1 + a * e1 * e1) / det
-        accepted = beacon_nis <= self._gate
+        beacon_nis = (dd * e0 * e0 - 2.0 * c * e0 * e1 + a * e1 * e1) / (a * dd - c * c)
+        if self._updates < GATE_WARMUP_UPDATES:
+            accepted = np.ones(n_b, dtype=np.bool_)
+        else:
+            accepted = beacon_nis <= self._gate
+        self._updates += 1
         prior_x, prior_P = x.copy(), P.copy()
+        t_out = float(self._t)
         if not np.any(accepted):
-            empty = np.zeros(0)
             return LosUpdate(
-                t=float(t),
+                t=t_out,
                 beacon_index=idx,
                 accepted=accepted,
                 beacon_nis=beacon_nis,
                 prior_x=prior_x,
                 prior_P=prior_P,
-                innovation=empty,
+                innovation=np.zeros(0),
                 H=np.zeros((0, self.n)),
                 S=np.zeros((0, 0)),
                 K=np.zeros((self.n, 0)),
@@ -491,22 +579,21 @@ class LosEkf(abc.ABC):
         try:
             cho = np.linalg.cholesky(S)
         except np.linalg.LinAlgError as err:
-            raise EstimatorError(f"innovation covariance at t = {t!r} is not positive") from err
+            raise EstimatorError(
+                f"innovation covariance at t = {t_out!r} is not positive definite"
+            ) from err
         # K = P Hᵀ S⁻¹ via two triangular solves; NIS from the whitened innovation.
-        L_inv_PHtT = scipy.linalg.solve_triangular(cho, PHt.T, lower=True, check_finite=False)
-        K = scipy.linalg.solve_triangular(
-            cho.T, L_inv_PHtT, lower=False, check_finite=False
-        ).T
+        Y = scipy.linalg.solve_triangular(cho, PHt.T, lower=True, check_finite=False)
+        K = scipy.linalg.solve_triangular(cho.T, Y, lower=False, check_finite=False).T
         w = scipy.linalg.solve_triangular(cho, e, lower=True, check_finite=False)
         nis = float(w @ w)
-        x_new = x + K @ e
         IKH = np.eye(self.n) - K @ H
         P_new = IKH @ P @ IKH.T + (K * R) @ K.T
-        self._x = x_new
+        self._x = x + K @ e
         self._P = 0.5 * (P_new + P_new.T)
         self._shadow_switch()
         return LosUpdate(
-            t=float(t),
+            t=t_out,
             beacon_index=idx,
             accepted=accepted,
             beacon_nis=beacon_nis,
@@ -527,6 +614,7 @@ class LosEkf(abc.ABC):
         sigma: FloatArray,
         beacons: FloatArray,
         t_offset: FloatArray | None = None,
+        sequential: bool = False,
     ) -> EpochUpdate:
         """Apply one epoch of lines of sight, each beacon at its own sample time.
 
@@ -536,6 +624,8 @@ class LosEkf(abc.ABC):
             sigma: (N,) 1-sigma angular noise, rad.
             beacons: (N, 3) positions of the measured beacons, target frame, m.
             t_offset: (N,) sample time minus ``stamp``, s; ``None`` means all zero.
+            sequential: one propagation and update per distinct sample time instead of
+                the batch form (module docstring).
 
         Returns:
             The epoch's updates and totals.
@@ -555,23 +645,24 @@ class LosEkf(abc.ABC):
         offsets = np.zeros(n_b) if t_offset is None else np.asarray(t_offset, dtype=np.float64)
         if offsets.shape != (n_b,):
             raise MeasurementError(f"t_offset shape {offsets.shape!r} does not match ({n_b},)")
-        if float(np.ptp(offsets)) <= TIME_GROUP_TOLERANCE:
+        spread = float(np.ptp(offsets))
+        if spread <= TIME_GROUP_TOLERANCE:
             groups = [self.update_los(stamp + float(offsets[0]), b, sigma, beacons)]
+        elif not sequential:
+            groups = [self.update_los(stamp + offsets, b, sigma, beacons)]
         else:
             order = np.argsort(offsets, kind="stable")
-            sorted_off = offsets[order]
-            breaks = np.flatnonzero(np.diff(sorted_off) > TIME_GROUP_TOLERANCE) + 1
-            groups = []
-            for members in np.split(order, breaks):
-                groups.append(
-                    self.update_los(
-                        stamp + float(offsets[members[0]]),
-                        b[members],
-                        sigma[members],
-                        beacons[members],
-                        index=members,
-                    )
+            breaks = np.flatnonzero(np.diff(offsets[order]) > TIME_GROUP_TOLERANCE) + 1
+            groups = [
+                self.update_los(
+                    stamp + offsets[members],
+                    b[members],
+                    sigma[members],
+                    beacons[members],
+                    index=members,
                 )
+                for members in np.split(order, breaks)
+            ]
         n_acc = int(sum(int(np.count_nonzero(g.accepted)) for g in groups))
         return EpochUpdate(
             groups=tuple(groups),
@@ -612,8 +703,9 @@ class ZeroAccelEkf(LosEkf):
         """Create an uninitialized filter with ``settings`` (defaults: the seed's)."""
         self.settings = settings or EkfSettings()
         super().__init__(self.settings.outlier_gate)
-        self._Qc_sw = np.zeros((6, 6))
-        self._Qc_sw[3:, 3:] = self.settings.q_rate * np.eye(3)
+        self._Qc = np.zeros((12, 12))
+        self._Qc[6:9, 6:9] = self.settings.q_velocity * np.eye(3)
+        self._Qc[9:12, 9:12] = self.settings.q_rate * np.eye(3)
 
     def initialize(
         self,
@@ -638,34 +730,26 @@ class ZeroAccelEkf(LosEkf):
         P = self.settings.initial_covariance * np.eye(12) if P0 is None else P0
         self.set_state(t, x, P)
 
+    def _jacobian(self, x: FloatArray) -> FloatArray:
+        F = np.zeros((12, 12))
+        F[0:3, 6:9] = np.eye(3)
+        F[3:6, 3:6] = mrp_rate_jacobian(x[3:6], x[9:12])
+        F[3:6, 9:12] = 0.25 * mrp_B(x[3:6])
+        return F
+
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        p, s, v, w = x[0:3], x[3:6], x[6:9], x[9:12]
         x_new = x.copy()
-        x_new[0:3] = p + v * dt
-        x_new[3:6] = mrp_exp_step(s, w, dt)
-        # σ–ω block: F = [[∂σ̇/∂σ, ¼B], [0, 0]] held at the mid-step attitude, by Van Loan.
-        s_mid = mrp_exp_step(s, w, 0.5 * dt)
-        F_sw = np.zeros((6, 6))
-        F_sw[:3, :3] = mrp_rate_jacobian(s_mid, w)
-        F_sw[:3, 3:] = 0.25 * mrp_B(s_mid)
-        Phi_sw, Q_sw = _van_loan(F_sw, self._Qc_sw, abs(dt))
-        if dt < 0.0:
-            Phi_sw = scipy.linalg.expm(F_sw * dt)
-        Phi = np.eye(12)
-        Phi[0:3, 6:9] = dt * np.eye(3)
-        Phi[3:6, 3:6] = Phi_sw[:3, :3]
-        Phi[3:6, 9:12] = Phi_sw[:3, 3:]
-        Qd = np.zeros((12, 12))
-        qv = self.settings.q_velocity
-        adt = abs(dt)
-        Qd[0:3, 0:3] = (qv * adt**3 / 3.0) * np.eye(3)
-        Qd[0:3, 6:9] = Qd[6:9, 0:3] = (qv * adt**2 / 2.0) * np.eye(3)
-        Qd[6:9, 6:9] = (qv * adt) * np.eye(3)
-        Qd[3:6, 3:6] = Q_sw[:3, :3]
-        Qd[3:6, 9:12] = Q_sw[:3, 3:]
-        Qd[9:12, 3:6] = Q_sw[3:, :3]
-        Qd[9:12, 9:12] = Q_sw[3:, 3:]
+        x_new[0:3] = x[0:3] + x[6:9] * dt
+        x_new[3:6] = mrp_exp_step(x[3:6], x[9:12], dt)
+        # F held at the mid-step attitude, Φ and Q_d by Van Loan.
+        x_mid = x.copy()
+        x_mid[3:6] = mrp_exp_step(x[3:6], x[9:12], 0.5 * dt)
+        Phi, Qd = _van_loan(self._jacobian(x_mid), self._Qc, dt)
         return x_new, Phi, Qd
+
+    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        p = x[0:3] + tau[:, None] * x[6:9]
+        return p, mrp_exp_steps(x[3:6], x[9:12], tau)
 
     def output(self) -> tuple[FloatArray, FloatArray]:
         """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).

@@ -1,0 +1,325 @@
+r"""VisNav/IMU extended Kalman filter: 15 states with sensor biases (seed §5.3).
+
+State (15,) ``x = [p, σ, v, b_a, b_g]`` (eq. 5.22)
+---------------------------------------------------
+* ``p`` (3,) sensor position, target frame, m; ``σ`` (3,) MRPs of ``A(σ)`` (target →
+  sensor, eq. 4.14), ``|σ| <= 1``; ``v`` (3,) velocity ``ṗ``, target frame, m/s.
+* ``b_a`` (3,) accelerometer bias, sensor frame, m/s²; ``b_g`` (3,) gyro bias, sensor
+  frame, rad/s. The IMU frame is the sensor frame.
+
+IMU model (eq. 5.20) with specific force ``f`` (what an accelerometer reports)::
+
+    ã = f + b_a + η_a,   ω̃ = ω + b_g + η_g,   f = A(σ)(p̈ − g)
+
+``g`` is the gravity parameter in the target frame (SPEC §4: zero in space, ``(0, 0,
+−9.80665)`` for a ground robot). Dynamics (eq. 5.23) with ``f̂ = ã − b_a``, ``ω̂ = ω̃ − b_g``::
+
+    ṗ = v,   σ̇ = ¼ B(σ)(ω̂ − η_g),   v̇ = Aᵀ(σ)(f̂ − η_a) + g,   ḃ_a = ν_a,   ḃ_g = ν_g
+
+Jacobian (eq. 5.24–5.25; ``M(σ) = 4Bᵀ(σ)/(1+σᵀσ)²`` as in eq. 4.29)::
+
+    F = [[0, 0,              I, 0,   0    ],
+         [0, ∂σ̇/∂σ,         0, 0,  −¼B(σ)],
+         [0, −Aᵀ[f̂×] M(σ),  0, −Aᵀ, 0    ],
+         [0, 0,              0, 0,   0    ],
+         [0, 0,              0, 0,   0    ]]
+    ∂σ̇/∂σ = ½(−ω̂σᵀ − [ω̂×] + (σᵀω̂) I + σω̂ᵀ)                     (5.25)
+
+and noise ``w = [0, η_g, η_a, ν_a, ν_g]`` (eq. 5.26) enters through
+``G = diag(0, −¼B, −Aᵀ, I, I)`` (eq. 5.27), ``Q_c = G diag(0, N_g², N_a², q_ba I, q_bg I) Gᵀ``
+with the white-noise densities ``N_a`` (m/s²/√Hz), ``N_g`` (rad/s/√Hz) per axis (eq. 6.4
+gives the seed's values; SPEC §7 / Table 6 those of the reference scenario).
+
+Propagation runs at the IMU rate: each sample is held (zero-order hold) until the next
+one, and a line-of-sight epoch between samples propagates with the held sample to its
+sample time(s) and updates there (the update, gate, Joseph form, shadow set and
+``t_offset`` handling are those of :class:`visnav_estimator.ekf.LosEkf`). The state is
+integrated exactly for the held ``f̂`` and ``ω̂``: the attitude by the MRP exponential of
+:func:`visnav_estimator.ekf.mrp_exp_step`, and with ``Aᵀ(t) = Aᵀ(σ₀) exp([ω̂×]t)``::
+
+    v ← v + Aᵀ(σ₀) Γ₁ f̂ + g Δt,         Γ₁ = ∫₀^Δt exp([ω̂×]s) ds
+    p ← p + v Δt + Aᵀ(σ₀) Γ₂ f̂ + g Δt²/2, Γ₂ = ∫₀^Δt ∫₀^s exp([ω̂×]u) du ds
+
+The covariance uses Van Loan's matrix exponential of the mid-step linearization (``Φ``
+and ``Q_d`` consistent, rather than eq. 5.10's ``I + FΔt`` and ``Q Δt``). With two
+beacons the update still applies their four constraints; with none, the filter coasts on
+the IMU and ``P`` grows by ``Q_d`` alone.
+
+The output angular rate is ``ω = ω̃ − b_g`` of the latest gyro sample; its covariance adds
+the gyro's per-sample white-noise variance ``N_g²/Δt_imu`` to that of ``b_g``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from visnav_estimator.ekf import (
+    LosEkf,
+    _van_loan,
+    chi2_gate_2dof,
+    cross3,
+    mrp_B,
+    mrp_exp_step,
+    mrp_exp_steps,
+    mrp_rate_jacobian,
+    skew,
+)
+from visnav_estimator.errors import EstimatorError, MeasurementError
+from visnav_estimator.model import attitude_matrix, mrp_sensitivity
+
+__all__ = ["ImuEkf", "ImuEkfSettings", "ImuSample", "rotation_integrals"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ImuEkfSettings:
+    """Tuning of the VisNav/IMU filter.
+
+    Attributes:
+        initial_covariance: ``c`` of ``P0 = c I`` (eq. 6.3).
+        accel_noise: accelerometer white-noise density per axis, m/s²/√Hz, (3,).
+        gyro_noise: gyro white-noise density per axis, rad/s/√Hz, (3,).
+        q_accel_bias: accelerometer bias random-walk density, m²/s⁵.
+        q_gyro_bias: gyro bias random-walk density, rad²/s³.
+        gravity: gravity in the target frame, m/s², (3,).
+        outlier_gate: per-beacon chi-square gate probability (2 dof), in (0, 1].
+    """
+
+    initial_covariance: float = 1.0e3
+    accel_noise: tuple[float, float, float] = (1.0e-4, 1.0e-4, 1.0e-4)
+    gyro_noise: tuple[float, float, float] = (1.3963e-5, 1.7453e-6, 1.7453e-6)
+    q_accel_bias: float = 1.0e-6
+    q_gyro_bias: float = 1.0e-9
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    outlier_gate: float = 0.99999
+
+    def __post_init__(self) -> None:
+        """Validate.
+
+        Raises:
+            EstimatorError: non-positive covariance or noise, wrong lengths, bad gate.
+        """
+        if not (math.isfinite(self.initial_covariance) and self.initial_covariance > 0):
+            raise EstimatorError(
+                f"initial_covariance {self.initial_covariance!r} must be finite and > 0"
+            )
+        for name in ("accel_noise", "gyro_noise"):
+            value = getattr(self, name)
+            if len(value) != 3 or not all(math.isfinite(v) and v > 0 for v in value):
+                raise EstimatorError(f"{name} {value!r} must be 3 finite values > 0")
+        for name in ("q_accel_bias", "q_gyro_bias"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise EstimatorError(f"{name} {value!r} must be finite and >= 0")
+        if len(self.gravity) != 3 or not all(math.isfinite(v) for v in self.gravity):
+            raise EstimatorError(f"gravity {self.gravity!r} must be 3 finite values")
+        chi2_gate_2dof(self.outlier_gate)
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU sample.
+
+    Attributes:
+        stamp: sample time, s.
+        accel: (3,) specific force, sensor frame, m/s².
+        gyro: (3,) angular rate, sensor frame, rad/s.
+    """
+
+    stamp: float
+    accel: FloatArray
+    gyro: FloatArray
+
+
+def rotation_integrals(omega: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """``Γ₁ = ∫₀^dt e^{[ω×]s} ds`` and ``Γ₂ = ∫₀^dt ∫₀^s e^{[ω×]u} du ds`` (3, 3).
+
+    Closed forms (Rodrigues), with a Taylor series for small ``θ = |ω| dt``::
+
+        Γ₁ = dt I + (1 − cos θ)/|ω|² [ω×] + (θ − sin θ)/|ω|³ [ω×]²
+        Γ₂ = dt²/2 I + (θ − sin θ)/|ω|³ [ω×] + (θ²/2 − 1 + cos θ)/|ω|⁴ [ω×]²
+
+    Args:
+        omega: (3,) angular rate, rad/s.
+        dt: interval, s.
+    """
+    w = math.sqrt(float(omega @ omega))
+    th = w * dt
+    W = skew(omega)
+    W2 = W @ W
+    if abs(th) < 1e-2:
+        t2 = th * th
+        c1 = dt * dt * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+        c2 = dt**3 * (1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
+        c3 = dt**4 * (1.0 / 24.0 - t2 / 720.0 + t2 * t2 / 40320.0)
+    else:
+        c1 = (1.0 - math.cos(th)) / w**2
+        c2 = (th - math.sin(th)) / w**3
+        c3 = (0.5 * th * th - 1.0 + math.cos(th)) / w**4
+    G1 = dt * np.eye(3) + c1 * W + c2 * W2
+    G2 = 0.5 * dt * dt * np.eye(3) + c2 * W + c3 * W2
+    return G1, G2
+
+
+class ImuEkf(LosEkf):
+    """The 15-state VisNav/IMU EKF (seed §5.3, eq. 5.20–5.27, Q eq. 6.4, P0 eq. 6.3).
+
+    Feed IMU samples with :meth:`on_imu` and line-of-sight epochs with
+    :meth:`update_epoch`, both in time order. The filter needs one IMU sample held before
+    it can propagate.
+    """
+
+    n = 15
+
+    def __init__(self, settings: ImuEkfSettings | None = None) -> None:
+        """Create an uninitialized filter with ``settings`` (defaults: SPEC §7 IMU)."""
+        self.settings = settings or ImuEkfSettings()
+        super().__init__(self.settings.outlier_gate)
+        self._imu: ImuSample | None = None
+        self._imu_dt = math.nan
+        self._g = np.asarray(self.settings.gravity, dtype=np.float64)
+        self._Na2 = np.asarray(self.settings.accel_noise, dtype=np.float64) ** 2
+        self._Ng2 = np.asarray(self.settings.gyro_noise, dtype=np.float64) ** 2
+
+    @property
+    def imu(self) -> ImuSample | None:
+        """The held IMU sample (``None`` before the first)."""
+        return self._imu
+
+    def initialize(
+        self,
+        t: float,
+        p: ArrayLike,
+        sigma: ArrayLike,
+        v: ArrayLike = (0.0, 0.0, 0.0),
+        accel_bias: ArrayLike = (0.0, 0.0, 0.0),
+        gyro_bias: ArrayLike = (0.0, 0.0, 0.0),
+        P0: ArrayLike | None = None,
+    ) -> None:
+        """Start the filter at time ``t``.
+
+        Args:
+            t: time, s.
+            p: (3,) position, target frame, m.
+            sigma: (3,) MRPs of A.
+            v: (3,) velocity, target frame, m/s.
+            accel_bias: (3,) accelerometer bias, sensor frame, m/s².
+            gyro_bias: (3,) gyro bias, sensor frame, rad/s.
+            P0: (15, 15) covariance; default ``initial_covariance * I`` (eq. 6.3).
+        """
+        x = np.concatenate(
+            [np.ravel(p), np.ravel(sigma), np.ravel(v), np.ravel(accel_bias), np.ravel(gyro_bias)]
+        )
+        P = self.settings.initial_covariance * np.eye(15) if P0 is None else P0
+        self.set_state(t, x, P)
+
+    def on_imu(self, stamp: float, accel: ArrayLike, gyro: ArrayLike) -> None:
+        """Propagate to ``stamp`` with the held sample, then hold this one.
+
+        Before :meth:`initialize` the sample is only held.
+
+        Args:
+            stamp: sample time, s.
+            accel: (3,) specific force, sensor frame, m/s².
+            gyro: (3,) angular rate, sensor frame, rad/s.
+
+        Raises:
+            MeasurementError: wrong shapes or non-finite values.
+        """
+        a = np.array(accel, dtype=np.float64)
+        g = np.array(gyro, dtype=np.float64)
+        if a.shape != (3,) or g.shape != (3,):
+            raise MeasurementError(f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g)) and math.isfinite(stamp)):
+            raise MeasurementError(f"IMU sample at {stamp!r} is not finite: {a!r}, {g!r}")
+        if self._imu is not None and stamp > self._imu.stamp:
+            self._imu_dt = stamp - self._imu.stamp
+        if self.initialized:
+            self.propagate_to(stamp)
+        self._imu = ImuSample(float(stamp), a, g)
+
+    def _held(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Bias-corrected held sample ``(f̂, ω̂)``, sensor frame."""
+        if self._imu is None:
+            raise EstimatorError("the IMU filter cannot propagate before its first IMU sample")
+        return self._imu.accel - x[9:12], self._imu.gyro - x[12:15]
+
+    def _jacobian(self, x: FloatArray) -> FloatArray:
+        f, w = self._held(x)
+        s = x[3:6]
+        At = attitude_matrix(s).T
+        F = np.zeros((15, 15))
+        F[0:3, 6:9] = np.eye(3)
+        F[3:6, 3:6] = mrp_rate_jacobian(s, w)
+        F[3:6, 12:15] = -0.25 * mrp_B(s)
+        F[6:9, 3:6] = -At @ skew(f) @ mrp_sensitivity(s)
+        F[6:9, 9:12] = -At
+        return F
+
+    def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        f, w = self._held(x)
+        p, s, v = x[0:3], x[3:6], x[6:9]
+        At = attitude_matrix(s).T
+        G1, G2 = rotation_integrals(w, dt)
+        x_new = x.copy()
+        x_new[0:3] = p + v * dt + At @ (G2 @ f) + 0.5 * dt * dt * self._g
+        x_new[3:6] = mrp_exp_step(s, w, dt)
+        x_new[6:9] = v + At @ (G1 @ f) + dt * self._g
+        # Linearization at the mid-step attitude; Van Loan for Φ and Q_d.
+        x_mid = x.copy()
+        x_mid[3:6] = mrp_exp_step(s, w, 0.5 * dt)
+        F = self._jacobian(x_mid)
+        Am_t = -F[6:9, 9:12]
+        Bm = -F[3:6, 12:15]
+        Qc = np.zeros((15, 15))
+        Qc[3:6, 3:6] = (Bm * self._Ng2) @ Bm.T
+        Qc[6:9, 6:9] = (Am_t * self._Na2) @ Am_t.T
+        Qc[9:12, 9:12] = self.settings.q_accel_bias * np.eye(3)
+        Qc[12:15, 12:15] = self.settings.q_gyro_bias * np.eye(3)
+        Phi, Qd = _van_loan(F, Qc, dt)
+        return x_new, Phi, Qd
+
+    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        f, w = self._held(x)
+        At = attitude_matrix(x[3:6]).T
+        acc = At @ f + self._g
+        jerk = At @ cross3(w, f)  # d/dt of Aᵀ f̂ for the held sample
+        p = (
+            x[0:3]
+            + tau[:, None] * x[6:9]
+            + (0.5 * tau * tau)[:, None] * acc
+            + (tau**3 / 6.0)[:, None] * jerk
+        )
+        return p, mrp_exp_steps(x[3:6], w, tau)
+
+    def biases(self) -> tuple[FloatArray, FloatArray]:
+        """Bias estimates ``[b_a, b_g]`` (6,) and their covariance (6, 6)."""
+        x, P = self._state()
+        return x[9:15].copy(), P[9:15, 9:15].copy()
+
+    def output(self) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
+
+        ``v_s = A(σ) v`` (sensor frame), ``ω = ω̃ − b_g`` of the held gyro sample (zero
+        when none is held).
+        """
+        x, P = self._state()
+        v_s, Jv = self.sensor_velocity()
+        J = np.zeros((12, 15))
+        J[0:6, 0:6] = np.eye(6)
+        J[6:9, 3:9] = Jv
+        J[9:12, 12:15] = -np.eye(3)
+        out = np.empty(12)
+        out[0:6] = x[0:6]
+        out[6:9] = v_s
+        gyro: FloatArray = self._imu.gyro if self._imu is not None else x[12:15]
+        out[9:12] = gyro - x[12:15]
+        P_out = J @ P @ J.T
+        if math.isfinite(self._imu_dt) and self._imu_dt > 0.0:
+            P_out[9:12, 9:12] += np.diag(self._Ng2 / self._imu_dt)
+        return out, 0.5 * (P_out + P_out.T)
