@@ -70,3 +70,21 @@ def test_settings_and_ids_validated() -> None:
         BeaconOrchestrator([])
     with pytest.raises(OrchestratorError, match="differ in length"):
         BeaconOrchestrator([1]).update([1], [0.5, 0.6], [False])
+
+
+def test_unknown_power_uses_relative_steps_only() -> None:
+    orch = BeaconOrchestrator([4, 5])  # no initial power: the sensor's powers are kept
+    assert orch.start() == [BeaconCommand(4, BeaconOp.ON, 0.0), BeaconCommand(5, BeaconOp.ON, 0.0)]
+    assert np.all(np.isnan(orch.power))
+    cmds = orch.update([4, 5], [0.2, 0.99], [False, False])
+    assert cmds == [
+        BeaconCommand(5, BeaconOp.STEP_DOWN, 0.01),
+        BeaconCommand(4, BeaconOp.STEP_UP, 0.01),
+    ]
+    assert orch.resume() == orch.start()  # powers still unknown: nothing absolute to restore
+    known = BeaconOrchestrator([4], OrchestratorSettings(initial_power=0.3))
+    known.update([4], [0.2], [False])
+    assert known.resume() == [
+        BeaconCommand(4, BeaconOp.ON, 0.0),
+        BeaconCommand(4, BeaconOp.SET_LEVEL, pytest.approx(0.303)),
+    ]

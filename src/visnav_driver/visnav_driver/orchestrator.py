@@ -18,7 +18,8 @@ received level ``e`` (fraction of saturation), set point ``s`` and dead band ``d
 
 One step per beacon per cycle, so the command rate equals the measurement rate. The
 orchestrator keeps its own model of each beacon's commanded power (clamped to
-``[min_power, 1]`` like the sensor), so it never asks for a step the beacon cannot take.
+``[min_power, 1]`` like the sensor, once an absolute level was commanded), so it never
+asks for a step the beacon cannot take.
 It emits :class:`visnav_msgs_py.serial_protocol.BeaconCommand` records; the driver frames
 and sends them.
 """
@@ -45,14 +46,16 @@ class OrchestratorSettings:
         set_point: Target peak received level, fraction of saturation (0 < s < 1).
         step: Relative power step per command (0.01 = 1 %).
         deadband: Relative half-width of the no-command band around the set point.
-        initial_power: Commanded power at start, fraction of the beacon's maximum.
+        initial_power: Absolute power commanded at start, fraction of the beacon's
+            maximum; ``None`` leaves the sensor's powers as they are (the control law
+            only uses relative steps, so it needs no absolute power).
         min_power: Smallest power the beacon accepts, fraction of maximum.
     """
 
     set_point: float = 0.75
     step: float = 0.01
     deadband: float = 0.01
-    initial_power: float = 1.0
+    initial_power: float | None = None
     min_power: float = 1e-4
 
     def __post_init__(self) -> None:
@@ -64,7 +67,7 @@ class OrchestratorSettings:
             raise OrchestratorError(f"deadband must be in [0, 0.5), got {self.deadband!r}")
         if not 0.0 < self.min_power <= 1.0:
             raise OrchestratorError(f"min_power must be in (0, 1], got {self.min_power!r}")
-        if not self.min_power <= self.initial_power <= 1.0:
+        if self.initial_power is not None and not self.min_power <= self.initial_power <= 1.0:
             raise OrchestratorError(
                 f"initial_power must be in [min_power, 1], got {self.initial_power!r}"
             )
@@ -95,7 +98,8 @@ class BeaconOrchestrator:
         self._ids = ids
         self._order = np.argsort(ids)
         self._sorted = ids[self._order]
-        self._power = np.full(ids.size, self.settings.initial_power)
+        p0 = self.settings.initial_power
+        self._power = np.full(ids.size, np.nan if p0 is None else p0)
         self._level = np.full(ids.size, np.nan)
         self._saturated = np.zeros(ids.size, dtype=np.int64)
         self._samples = np.zeros(ids.size, dtype=np.int64)
@@ -107,7 +111,8 @@ class BeaconOrchestrator:
 
     @property
     def power(self) -> FloatArray:
-        """``(N,)`` commanded power of each beacon, fraction of maximum."""
+        """``(N,)`` commanded power of each beacon, fraction of maximum (NaN: unknown,
+        no absolute level commanded yet)."""
         return self._power.copy()
 
     @property
@@ -121,10 +126,20 @@ class BeaconOrchestrator:
         return self._saturated.copy()
 
     def start(self) -> list[BeaconCommand]:
-        """Commands that switch every beacon on at the initial power."""
+        """Commands that switch every beacon on (at the initial power, when set)."""
+        on = [BeaconCommand(int(i), int(BeaconOp.ON), 0.0) for i in self._ids]
         p = self.settings.initial_power
+        if p is None:
+            return on
+        return on + [BeaconCommand(int(i), int(BeaconOp.SET_LEVEL), p) for i in self._ids]
+
+    def resume(self) -> list[BeaconCommand]:
+        """Commands that switch every beacon on at its current commanded power (after a
+        reconnection: the sensor may have been power-cycled)."""
+        known = np.isfinite(self._power)
         return [BeaconCommand(int(i), int(BeaconOp.ON), 0.0) for i in self._ids] + [
-            BeaconCommand(int(i), int(BeaconOp.SET_LEVEL), p) for i in self._ids
+            BeaconCommand(int(i), int(BeaconOp.SET_LEVEL), float(p))
+            for i, p in zip(self._ids[known], self._power[known], strict=True)
         ]
 
     def stop(self) -> list[BeaconCommand]:
@@ -174,8 +189,9 @@ class BeaconOrchestrator:
         self._saturated[idx] += sat
         self._level[idx] = np.where(sat, np.maximum(e, 1.0), e)
         power = self._power[idx]
-        down = (sat | (e > s.set_point * (1.0 + s.deadband))) & (power > s.min_power)
-        up = ~sat & (e < s.set_point * (1.0 - s.deadband)) & (power < 1.0)
+        # An unknown (NaN) power never blocks a step: the sensor clamps it.
+        down = (sat | (e > s.set_point * (1.0 + s.deadband))) & ~(power <= s.min_power)
+        up = ~sat & (e < s.set_point * (1.0 - s.deadband)) & ~(power >= 1.0)
         self._power[idx] = np.clip(
             np.where(down, power * (1.0 - s.step), np.where(up, power * (1.0 + s.step), power)),
             s.min_power,
