@@ -30,7 +30,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-        # "driver_node = visnav_driver.driver_node:main",
+            "driver_node = visnav_driver.driver_node:main",
         # "visnav-calibrate = visnav_driver.calibrate_cli:main",
         ],
     },
