@@ -11,7 +11,13 @@ arrays, invalid settings or parameters, or reading a pose from a result that has
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "EstimatorError", "GlsdcError", "MeasurementError"]
+__all__ = [
+    "ConfigError",
+    "EstimatorError",
+    "GlsdcError",
+    "InitializerError",
+    "MeasurementError",
+]
 
 
 class EstimatorError(Exception):
@@ -28,3 +34,7 @@ class MeasurementError(EstimatorError, ValueError):
 
 class GlsdcError(EstimatorError):
     """GLSDC misused, e.g. reading the pose of a result that did not converge."""
+
+
+class InitializerError(EstimatorError):
+    """The closed-form pose initializer found no pose consistent with the measurements."""
