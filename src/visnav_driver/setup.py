@@ -31,7 +31,7 @@ setup(
     entry_points={
         "console_scripts": [
             "driver_node = visnav_driver.driver_node:main",
-        # "visnav-calibrate = visnav_driver.calibrate_cli:main",
+            "visnav-calibrate = visnav_driver.calibrate_cli:main",
         ],
     },
 )
