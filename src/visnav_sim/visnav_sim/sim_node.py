@@ -8,7 +8,8 @@ it with ``--ros-args -r __ns:=/visnav`` to get SPEC §2's ``/visnav/...``):
 - ``/clock`` (rosgraph_msgs/Clock) when ``rate_factor != 1``: before the messages of a
   time, the clock is set to that time, so nodes with ``use_sim_time`` follow and the
   clock never goes backwards (also across ``loop`` restarts);
-- ``/diagnostics`` once a second (wall time): scenario, epoch, sim time, beacons seen.
+- ``/diagnostics`` once a second (wall time), at the start and at the end: scenario,
+  seed, epoch, lap, epochs published, beacons seen in the last epoch.
 
 The message bytes are those of the offline bag (:mod:`visnav_sim.bagwrite`) for the same
 scenario and seed. Stamps: with ``rate_factor == 1`` the node's clock at the start plus
@@ -27,7 +28,8 @@ invalid start exits with status 2 and a one-line explanation):
 - ``start_time`` (double, 0.0, >= 0): ROS time of scenario time 0 on ``/clock``;
 - ``target_frame`` / ``sensor_frame`` (string, ``visnav_target`` / ``visnav_sensor``);
 - ``wait_for_subscribers`` (int, 0, >= 0): hold the start until that many
-  subscriptions match ``los`` (lets a recorder or a test see the first epoch).
+  subscriptions match each of ``los``, ``imu``, ``truth/odom`` (and ``/clock`` when
+  published), so a recorder or a test sees the first epoch.
 
 At the end of the scenario (``loop: false``) the node logs one line and exits 0.
 """
@@ -82,7 +84,7 @@ PARAMETERS: dict[str, ParamDoc] = {
     "start_time": ParamDoc(0.0, "ROS time of scenario time 0 on /clock, s, >= 0"),
     "target_frame": ParamDoc("visnav_target", "target (parent) frame id"),
     "sensor_frame": ParamDoc("visnav_sensor", "sensor (child) frame id"),
-    "wait_for_subscribers": ParamDoc(0, "hold the start until this many los subscriptions"),
+    "wait_for_subscribers": ParamDoc(0, "hold the start until this many subscriptions per topic"),
 }
 
 _TYPES = {
@@ -218,7 +220,10 @@ class SimNode(Node):
         if self.finished:
             return
         if self._wall_start is None:
-            if self._pubs[TOPIC_LOS].get_subscription_count() < self.wait_for:
+            pubs = list(self._pubs.values())
+            if self._clock_pub is not None:
+                pubs.append(self._clock_pub)
+            if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
                 return
             self._wall_start = time.monotonic()
             self._time_base = (
@@ -226,6 +231,7 @@ class SimNode(Node):
                 if self.sim_clock
                 else self.get_clock().now().nanoseconds * 1e-9
             )
+            self.publish_diagnostics()
         elapsed = (time.monotonic() - self._wall_start) * self.rate_factor
         t = self.world.epoch_times
         while not self.finished and self._lap * self.lap_length + t[self._k] <= elapsed + 1e-9:
@@ -250,6 +256,7 @@ class SimNode(Node):
                     f"scenario {self.scenario.name!r} finished: {self.epochs_published} epochs "
                     f"published, sim time {self.scenario.duration:g} s"
                 )
+                self.publish_diagnostics()
 
     def publish_diagnostics(self) -> None:
         """Publish the simulator's state on ``/diagnostics``."""

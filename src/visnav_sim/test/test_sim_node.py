@@ -1,0 +1,164 @@
+"""Tests of sim_node over localhost DDS: every epoch arrives, /clock never goes backwards."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, PointCloud2
+from visnav_msgs_py.los import los_from_pointcloud
+from visnav_msgs_py.ros import measurement_qos, output_qos
+from visnav_sim.sim_node import SimNode, SimNodeError, check_parameter
+
+pytestmark = pytest.mark.ros
+
+SIM = [sys.executable, "-m", "visnav_sim.sim_node"]
+
+
+@pytest.fixture()
+def ros() -> Iterator[None]:
+    rclpy.init()
+    try:
+        yield
+    finally:
+        rclpy.try_shutdown()
+
+
+class Listener(Node):
+    """Collects what the simulator publishes under /visnav; sets ``done`` on the last epoch."""
+
+    def __init__(self, expected_epochs: int) -> None:
+        super().__init__("sim_listener")
+        self.expected = expected_epochs
+        self.los_stamps: list[int] = []
+        self.beacons: list[int] = []
+        self.imu_stamps: list[int] = []
+        self.odom_stamps: list[int] = []
+        self.clock_ns: list[int] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.done = threading.Event()
+        self.create_subscription(PointCloud2, "/visnav/los", self._los, measurement_qos())
+        self.create_subscription(Imu, "/visnav/imu", self._imu, measurement_qos())
+        self.create_subscription(Odometry, "/visnav/truth/odom", self._odom, measurement_qos())
+        self.create_subscription(Clock, "/clock", self._on_clock, output_qos())
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, output_qos())
+
+    @staticmethod
+    def _ns(stamp: object) -> int:
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)  # type: ignore[attr-defined]
+
+    def _los(self, msg: PointCloud2) -> None:
+        los = los_from_pointcloud(msg)
+        self.los_stamps.append(self._ns(msg.header.stamp))
+        self.beacons.append(int(los.beacon_ids.size))
+        self._check()
+
+    def _imu(self, msg: Imu) -> None:
+        self.imu_stamps.append(self._ns(msg.header.stamp))
+        self._check()
+
+    def _odom(self, msg: Odometry) -> None:
+        self.odom_stamps.append(self._ns(msg.header.stamp))
+        self._check()
+
+    def _diag(self, msg: DiagnosticArray) -> None:
+        self.diagnostics.append(msg)
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.clock_ns.append(self._ns(msg.clock))
+
+    def _check(self) -> None:
+        if min(len(self.los_stamps), len(self.imu_stamps), len(self.odom_stamps)) >= self.expected:
+            self.done.set()
+
+
+def test_rate_factor_10_delivers_every_epoch_and_a_monotonic_clock(ros: None) -> None:
+    listener = Listener(expected_epochs=201)
+    executor = SingleThreadedExecutor()
+    executor.add_node(listener)
+    proc = subprocess.Popen(
+        [*SIM, "--ros-args", "-r", "__ns:=/visnav", "-p", "rate_factor:=10.0",
+         "-p", "duration:=2.0", "-p", "seed:=3", "-p", "wait_for_subscribers:=1",
+         "-p", "start_time:=50.0"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        last = 50_000_000_000 + 200 * 10_000_000
+
+        def complete() -> bool:
+            return (
+                listener.done.is_set()
+                and bool(listener.clock_ns) and listener.clock_ns[-1] == last
+                and any(s.message == "finished" for d in listener.diagnostics for s in d.status)
+            )
+
+        while not complete() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        out, _ = proc.communicate(timeout=30.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        executor.shutdown()
+        listener.destroy_node()
+    assert listener.done.is_set(), out
+    assert proc.returncode == 0, out
+    assert "finished: 201 epochs published" in out
+    expected = [50_000_000_000 + k * 10_000_000 for k in range(201)]
+    assert listener.los_stamps == expected  # every epoch, in order, none lost
+    assert listener.imu_stamps == expected
+    assert listener.odom_stamps == expected
+    assert listener.beacons == [8] * 201
+    clock = np.array(listener.clock_ns)
+    assert clock.size >= 150
+    assert np.all(np.diff(clock) >= 0)
+    assert clock[-1] == expected[-1]
+    final = [s for d in listener.diagnostics for s in d.status if s.message == "finished"]
+    assert final and final[-1].name == "sim_node: world"
+    values = {kv.key: kv.value for kv in final[-1].values}
+    assert values["epochs_published"] == "201" and values["beacons_seen"] == "8"
+
+
+def test_node_parameters_are_validated(ros: None) -> None:
+    with pytest.raises(SimNodeError, match=r"rate_factor must be a finite number > 0, got 0\.0"):
+        SimNode(parameter_overrides=[Parameter("rate_factor", value=0.0)])
+    with pytest.raises(SimNodeError, match=r"unknown scenario 'mars'"):
+        SimNode(parameter_overrides=[Parameter("scenario", value="mars")])
+    node = SimNode(parameter_overrides=[Parameter("duration", value=0.5),
+                                        Parameter("rate_factor", value=4.0)])
+    try:
+        assert node.world.n_epochs == 51 and node.sim_clock
+        result = node.set_parameters([Parameter("rate_factor", value=2.0)])[0]
+        assert not result.successful and "rate_factor" in result.reason
+    finally:
+        node.destroy_node()
+    assert check_parameter("seed", -2) == "seed must be >= 0, got -2"
+    assert check_parameter("sensor_frame", "") == "sensor_frame must not be empty"
+    assert check_parameter("duration", 3.0) is None
+
+
+def test_invalid_start_exits_2_with_one_line_and_help_exits_0() -> None:
+    bad = subprocess.run([*SIM, "--ros-args", "-p", "seed:=-4"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == "sim_node: error: seed must be >= 0, got -4"
+    wrong_type = subprocess.run([*SIM, "--ros-args", "-p", "rate_factor:=fast"],
+                                capture_output=True, text=True, timeout=60)
+    assert wrong_type.returncode == 2
+    assert wrong_type.stderr.strip().startswith("sim_node: error:")
+    helped = subprocess.run([*SIM, "--help"], capture_output=True, text=True, timeout=60)
+    assert helped.returncode == 0
+    assert "rate_factor" in helped.stdout and "wait_for_subscribers" in helped.stdout
