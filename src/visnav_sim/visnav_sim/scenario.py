@@ -61,6 +61,7 @@ Unknown keys are refused, so a typo never silently falls back to a default.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -400,9 +401,7 @@ class Scenario:
         """
         if not (math.isfinite(duration) and duration > 0.0):
             raise ScenarioError(f"duration must be positive and finite, got {duration!r}")
-        fields = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        fields["duration"] = float(duration)
-        return Scenario(**fields)
+        return dataclasses.replace(self, duration=float(duration))
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -478,7 +477,9 @@ def _unit(vec: FloatArray, where: str) -> FloatArray:
 
 
 def _times(value: Any, where: str) -> FloatArray:
-    arr = _vector(value, len(value) if isinstance(value, list) else -1, where)
+    if not isinstance(value, list):
+        raise ScenarioError(f"{where}: expected a list of times, got {value!r}")
+    arr = _vector(value, len(value), where)
     if arr.size < 2 or np.any(np.diff(arr) <= 0.0):
         raise ScenarioError(f"{where}: need >= 2 strictly increasing times, got {value!r}")
     return arr
