@@ -180,3 +180,19 @@ def test_imu_samples_partition_the_run() -> None:
 def test_bad_seed() -> None:
     with pytest.raises(WorldError, match=r"seed must be a non-negative int, got -1"):
         World(_short("approach", 0.1), -1)
+
+
+def test_voltage_noise_matches_its_sigma_within_5_percent() -> None:
+    """48k points of the hold run: (v − v_true) / σ_V has unit RMS on both axes."""
+    world = World(load_scenario("hold"), seed=12)
+    B = world.batch
+    z_y, z_z = [], []
+    for k, ep in enumerate(world.epochs()):
+        idx = np.searchsorted(world.scenario.beacon_ids, ep.los.beacon_ids)
+        sig = B.v_sigma0[k, idx]
+        z_y.append((ep.los.v_y - B.v_true[k, idx, 0]) / sig)
+        z_z.append((ep.los.v_z - B.v_true[k, idx, 1]) / sig)
+    for z in (np.concatenate(z_y), np.concatenate(z_z)):
+        assert z.size == 8 * world.n_epochs
+        assert float(np.sqrt(np.mean(z**2))) == pytest.approx(1.0, rel=0.05)
+        assert abs(float(np.mean(z))) < 5.0 / math.sqrt(z.size)

@@ -57,7 +57,7 @@ from visnav_msgs_py.builders import DiagLevel, DiagStatus
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
 from visnav_msgs_py.ros import measurement_qos, output_qos
-from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY
+from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY, msg_class
 
 from visnav_msgs_py import builders
 from visnav_sim.bagwrite import TOPIC_IMU, TOPIC_LOS, TOPIC_TRUTH, epoch_messages
@@ -213,7 +213,7 @@ class SimNode(Node):
     def _publish_clock(self, t_ns: int) -> None:
         if self._clock_pub is None or t_ns <= self.last_clock_ns:
             return
-        self._clock_pub.publish(serialize(builders.clock(t_ns * 1e-9), CLOCK))
+        self._clock_pub.publish(serialize(msg_class(CLOCK)(clock=builders.ns_to_time(t_ns)), CLOCK))
         self.last_clock_ns = t_ns
 
     def _tick(self) -> None:
