@@ -11,8 +11,8 @@ it with ``--ros-args -r __ns:=/visnav`` to get SPEC §2's ``/visnav/...``):
 - ``/diagnostics`` once a second (wall time), at the start and at the end: scenario,
   seed, epoch, lap, epochs published, beacons seen in the last epoch.
 
-The message bytes are those of the offline bag (:mod:`visnav_sim.bagwrite`) for the same
-scenario and seed. Stamps: with ``rate_factor == 1`` the node's clock at the start plus
+The messages are built by the offline bag writer (:mod:`visnav_sim.bagwrite`): for the
+same scenario, seed and start time they are byte for byte those of the bag. Stamps: with ``rate_factor == 1`` the node's clock at the start plus
 the scenario time; otherwise ``start_time`` plus the scenario time on ``/clock``.
 Epochs are paced by a steady wall-clock timer; every epoch whose time has come is
 published in order (a late tick catches up, none is skipped).
