@@ -12,8 +12,9 @@ it with ``--ros-args -r __ns:=/visnav`` to get SPEC §2's ``/visnav/...``):
   seed, epoch, lap, epochs published, beacons seen in the last epoch.
 
 The messages are built by the offline bag writer (:mod:`visnav_sim.bagwrite`): for the
-same scenario, seed and start time they are byte for byte those of the bag. Stamps: with ``rate_factor == 1`` the node's clock at the start plus
-the scenario time; otherwise ``start_time`` plus the scenario time on ``/clock``.
+same scenario, seed and start time they are byte for byte those of the bag. Stamps: with
+``rate_factor == 1`` the node's clock at the start plus the scenario time; otherwise
+``start_time`` plus the scenario time on ``/clock``.
 Epochs are paced by a steady wall-clock timer; every epoch whose time has come is
 published in order (a late tick catches up, none is skipped).
 
