@@ -136,7 +136,7 @@ def test_weighted_averaging_is_c1_across_every_cell_edge() -> None:
     )
     cal = fit_local(v, target, F)
     gy, gz = cal.grid
-    cmat = cal._cmat
+    cmat, order = cal.coefficients, cal.order
     along = rng.uniform(0.0, gz, 300)
     for axis in (0, 1):
         edges = np.arange(1, (gy if axis == 0 else gz)).astype(float)
@@ -146,11 +146,11 @@ def test_weighted_averaging_is_c1_across_every_cell_edge() -> None:
         lo_i = (c_edge - 1).astype(np.intp)
         hi_i = c_edge.astype(np.intp)
         if axis == 0:
-            a = blend(cmat, c_edge, c_free, lo_i, i_free, derivative=True)
-            b = blend(cmat, c_edge, c_free, hi_i, i_free, derivative=True)
+            a = blend(cmat, order, c_edge, c_free, lo_i, i_free, derivative=True)
+            b = blend(cmat, order, c_edge, c_free, hi_i, i_free, derivative=True)
         else:
-            a = blend(cmat, c_free, c_edge, i_free, lo_i, derivative=True)
-            b = blend(cmat, c_free, c_edge, i_free, hi_i, derivative=True)
+            a = blend(cmat, order, c_free, c_edge, i_free, lo_i, derivative=True)
+            b = blend(cmat, order, c_free, c_edge, i_free, hi_i, derivative=True)
         assert a[1] is not None and b[1] is not None
         assert np.max(np.abs(a[0] - b[0])) < 1e-9 * 1e-3  # value jump (surface ~1e-3)
         assert np.max(np.abs(a[1] - b[1])) < 1e-9 * 1e-3  # both slopes

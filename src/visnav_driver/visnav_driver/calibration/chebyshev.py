@@ -16,7 +16,8 @@ formed.
 Evaluation is vectorized over points: the tables ``T_k(u_y)``, ``T_k(u_z)`` ``(N, n+1)``
 come from the three-term recurrence, the coefficients are laid out as a triangular
 matrix ``C (n+1, n+1)`` with ``C[p, q] = a`` of ``T_p(u_y) T_q(u_z)``, and
-``ȳ = Σ_q (T_y C)[:, q] T_z[:, q]`` — one matrix product per chunk of points.
+``ȳ = Σ_q (Cᵀ T_y)[q] T_z[q]`` — one matrix product per chunk of points, on tables
+stored as rows ``(n+1, N)`` so that every step runs over contiguous memory.
 """
 
 from __future__ import annotations
@@ -91,6 +92,23 @@ def chebyshev_table(x: FloatArray, order: int) -> FloatArray:
     two_x = 2.0 * x
     for k in range(2, order + 1):
         out[..., k] = two_x * out[..., k - 1] - out[..., k - 2]
+    return out
+
+
+def chebyshev_rows(x: FloatArray, order: int) -> FloatArray:
+    """``T_0(x) … T_order(x)`` as rows: ``(order + 1, N)`` for ``x`` ``(N,)``.
+
+    The row layout keeps every recurrence step and the evaluation product contiguous,
+    the fast path of :meth:`ChebyshevCalibration.apply`.
+    """
+    out = np.empty((order + 1, x.shape[0]))
+    out[0] = 1.0
+    if order >= 1:
+        out[1] = x
+    two_x = 2.0 * x
+    for k in range(2, order + 1):
+        np.multiply(two_x, out[k - 1], out=out[k])
+        out[k] -= out[k - 2]
     return out
 
 
@@ -185,6 +203,9 @@ class ChebyshevCalibration(Calibration):
         coef.setflags(write=False)
         self.coefficients: FloatArray = coef
         self._cmat = coefficient_matrix(coef, self.order)
+        n1 = self.order + 1
+        # rows k * (n+1) + q, columns p: C[p, q, k]
+        self._crows = np.ascontiguousarray(self._cmat.transpose(2, 1, 0).reshape(2 * n1, n1))
 
     @property
     def n_coefficients(self) -> int:
@@ -195,11 +216,13 @@ class ChebyshevCalibration(Calibration):
         """``(N, 2)`` image coordinates (m) of ``(N, 2)`` normalized voltages."""
         arr = as_voltages(v)
         out = np.empty_like(arr)
+        n1 = self.order + 1
         for start in range(0, arr.shape[0], CHUNK):
             u = self.domain.to_unit(arr[start : start + CHUNK])
-            ty = chebyshev_table(u[:, 0], self.order)
-            tz = chebyshev_table(u[:, 1], self.order)
-            out[start : start + CHUNK] = evaluate_tables(ty, tz, self._cmat)
+            ty = chebyshev_rows(u[:, 0], self.order)  # (n+1, M)
+            tz = chebyshev_rows(u[:, 1], self.order)
+            inner = (self._crows @ ty).reshape(2, n1, -1)  # Σ_p C[p, q, k] T_p(u_y)
+            out[start : start + CHUNK] = np.sum(inner * tz, axis=1).T
         return out
 
     def jacobian(self, v: ArrayLike) -> FloatArray:

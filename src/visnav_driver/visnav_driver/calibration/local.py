@@ -47,7 +47,6 @@ from visnav_driver.calibration.base import (
     get_number,
 )
 from visnav_driver.calibration.chebyshev import (
-    CHUNK,
     axis_weights,
     basis_indices,
     chebyshev_table,
@@ -60,6 +59,8 @@ from visnav_driver.calibration.chebyshev import (
 )
 
 DEFAULT_GRID = (12, 12)
+#: Points per chunk of the local evaluation (keeps the gathered coefficients in cache).
+LOCAL_CHUNK = 16384
 DEFAULT_LOCAL_ORDER = 3
 
 
@@ -76,7 +77,8 @@ def smoothstep_derivative(x: FloatArray) -> FloatArray:
 
 
 def blend(
-    cmat: FloatArray,
+    coef: FloatArray,
+    order: int,
     cy: FloatArray,
     cz: FloatArray,
     iy: NDArray[np.intp],
@@ -86,8 +88,9 @@ def blend(
     """Weighted average (eq. 3.22) of the four corner surfaces of given cells.
 
     Args:
-        cmat: ``(G_y+1, G_z+1, q+1, q+1, k)`` triangular coefficient layouts of the
-            mesh-point surfaces.
+        coef: ``(G_y+1, G_z+1, n_terms(q), k)`` mesh-point surface coefficients
+            (:func:`~.chebyshev.basis_indices` order).
+        order: Degree ``q`` of the surfaces.
         cy, cz: ``(N,)`` positions in cell units (``0 … G``).
         iy, iz: ``(N,)`` cell indices to evaluate with (normally ``floor(c)`` clipped);
             forcing them lets a caller evaluate the same edge from both sides.
@@ -96,35 +99,38 @@ def blend(
     Returns:
         ``(values (N, k), slopes (N, k, 2) per cell unit or None)``.
     """
-    q = cmat.shape[2] - 1
+    nt = coef.shape[2]
+    p, q = basis_indices(order)
+    stride = coef.shape[1]
+    flat = coef.reshape(-1, nt, coef.shape[3])
     s = cy - iy
     t = cz - iz
     hs = (smoothstep(1.0 - s), smoothstep(s))
     ht = (smoothstep(1.0 - t), smoothstep(t))
     if derivative:
-        dhs = (-smoothstep_derivative(1.0 - s), smoothstep_derivative(s))
-        dht = (-smoothstep_derivative(1.0 - t), smoothstep_derivative(t))
-        tys = [chebyshev_table_derivative(s - a, q) for a in (0, 1)]
-        tzs = [chebyshev_table_derivative(t - b, q) for b in (0, 1)]
+        ty = [chebyshev_table_derivative(s - a, order) for a in (0, 1)]
+        tz = [chebyshev_table_derivative(t - b, order) for b in (0, 1)]
     else:
-        tys = [(chebyshev_table(s - a, q), chebyshev_table(s - a, q)) for a in (0, 1)]
-        tzs = [(chebyshev_table(t - b, q), chebyshev_table(t - b, q)) for b in (0, 1)]
-    k = cmat.shape[4]
+        ty = [(chebyshev_table(s - a, order), s) for a in (0, 1)]
+        tz = [(chebyshev_table(t - b, order), t) for b in (0, 1)]
+    k = coef.shape[3]
     value = np.zeros((cy.shape[0], k))
     slope = np.zeros((cy.shape[0], k, 2)) if derivative else None
-    for a in (0, 1):
-        ty, dty = tys[a]
+    if derivative:
+        dhs = (-smoothstep_derivative(1.0 - s), smoothstep_derivative(s))
+        dht = (-smoothstep_derivative(1.0 - t), smoothstep_derivative(t))
+    for a in (0, 1):  # the four corners of each cell
         for b in (0, 1):
-            tz, dtz = tzs[b]
-            c = cmat[iy + a, iz + b]  # (N, q+1, q+1, k)
-            x = np.einsum("np,npqk,nq->nk", ty, c, tz)
-            w = (hs[a] * ht[b])[:, None]
-            value += w * x
+            c = flat[(iy + a) * stride + (iz + b)]  # (N, nt, k)
+            basis = ty[a][0][:, p] * tz[b][0][:, q]
+            x = np.einsum("nt,ntk->nk", basis, c)
+            w = hs[a] * ht[b]
+            value += w[:, None] * x
             if slope is not None:
-                xs = np.einsum("np,npqk,nq->nk", dty, c, tz)
-                xt = np.einsum("np,npqk,nq->nk", ty, c, dtz)
-                slope[:, :, 0] += (dhs[a] * ht[b])[:, None] * x + w * xs
-                slope[:, :, 1] += (hs[a] * dht[b])[:, None] * x + w * xt
+                xs = np.einsum("nt,ntk->nk", ty[a][1][:, p] * tz[b][0][:, q], c)
+                xt = np.einsum("nt,ntk->nk", ty[a][0][:, p] * tz[b][1][:, q], c)
+                slope[:, :, 0] += (dhs[a] * ht[b])[:, None] * x + w[:, None] * xs
+                slope[:, :, 1] += (hs[a] * dht[b])[:, None] * x + w[:, None] * xt
     return value, slope
 
 
@@ -183,10 +189,6 @@ class LocalCalibration(Calibration):
         self.coefficients: FloatArray = coef
         self.valid: NDArray[np.bool_] = val
         self.covered: NDArray[np.bool_] = cov
-        p, q = basis_indices(self.order)
-        cm = np.zeros((gy + 1, gz + 1, self.order + 1, self.order + 1, 2))
-        cm[:, :, p, q, :] = coef
-        self._cmat = cm
         self._cell_ok = cov & val[:-1, :-1] & val[1:, :-1] & val[:-1, 1:] & val[1:, 1:]
 
     @property
@@ -210,16 +212,17 @@ class LocalCalibration(Calibration):
         """``(N, 2)`` image coordinates (m) of ``(N, 2)`` voltages (eq. 3.22)."""
         arr = as_voltages(v)
         out = np.empty_like(arr)
-        for start in range(0, arr.shape[0], CHUNK):
-            cy, cz, iy, iz = self.cells(arr[start : start + CHUNK])
-            out[start : start + CHUNK] = blend(self._cmat, cy, cz, iy, iz)[0]
+        for start in range(0, arr.shape[0], LOCAL_CHUNK):
+            cy, cz, iy, iz = self.cells(arr[start : start + LOCAL_CHUNK])
+            value, _ = blend(self.coefficients, self.order, cy, cz, iy, iz)
+            out[start : start + LOCAL_CHUNK] = value
         return out
 
     def jacobian(self, v: ArrayLike) -> FloatArray:
         """``(N, 2, 2)`` derivative ``∂(ȳ, z̄)/∂(V_y, V_z)``, m per unit voltage."""
         arr = as_voltages(v)
         cy, cz, iy, iz = self.cells(arr)
-        _, slope = blend(self._cmat, cy, cz, iy, iz, derivative=True)
+        _, slope = blend(self.coefficients, self.order, cy, cz, iy, iz, derivative=True)
         assert slope is not None
         width = (np.asarray(self.domain.hi) - np.asarray(self.domain.lo)) / np.asarray(self.grid)
         out: FloatArray = slope / width
