@@ -231,20 +231,18 @@ def read_csv(path: str | os.PathLike[str], focal_length: float | None = None) ->
     names = [c.strip() for c in lines[body_start].split(",")]
     if len(set(names)) != len(names):
         raise CalibrationError(f"{source}: duplicate column names in {names!r}")
-    rows = [ln for ln in lines[body_start + 1 :] if ln.strip()]
+    rows = [ln.split(",") for ln in lines[body_start + 1 :] if ln.strip()]
+    if not rows:
+        raise CalibrationError(f"{source}: no data rows")
+    for i, row in enumerate(rows):
+        if len(row) != len(names):
+            raise CalibrationError(
+                f"{source}: data row {i + 1} does not have {len(names)} values: {row!r}"
+            )
     try:
-        table = np.array([[float(x) for x in ln.split(",")] for ln in rows], dtype=np.float64)
+        table = np.array([[float(x) for x in row] for row in rows], dtype=np.float64)
     except ValueError as err:
         raise CalibrationError(f"{source}: non-numeric value ({err})") from err
-    if table.ndim != 2 or table.shape[1] != len(names):
-        bad = next(
-            (i for i, ln in enumerate(rows) if len(ln.split(",")) != len(names)), 0
-        )
-        raise CalibrationError(
-            f"{source}: row {bad + 1} does not have {len(names)} values: {rows[bad]!r}"
-            if rows
-            else f"{source}: no data rows"
-        )
     columns = {name: table[:, i] for i, name in enumerate(names)}
     return from_columns(columns, meta.get("set", Path(source).stem), focal_length, meta, source)
 

@@ -1,0 +1,104 @@
+"""Tests of visnav-calibrate on a small simulated lab data set."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from visnav_driver.calibrate_cli import main
+from visnav_driver.calibration import TwoStepCalibration, load_calibration
+from visnav_driver.calibration.dataset import read_dataset
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from visnav_sim.lab import main as lab_main
+
+    out = tmp_path_factory.mktemp("lab")
+    assert lab_main(["--out", str(out / "d"), "--step", "2.5", "--seed", "5"]) == 0
+    return out / "d"
+
+
+def test_fit_writes_a_loadable_calibration_and_plots(
+    lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "cal.json"
+    args = ["--data", str(lab / "calibration.csv"), "--out", str(out), "--order", "10",
+            "--grid", "4x4", "--sweep", "5:8", "--plots", str(tmp_path / "png")]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    for word in ("traditional", "chebyshev 10", "two_step 10+4x4/3", "noise floor",
+                 "order sweep", "sweep minimum at order", "sigma(r) =", "1 in"):
+        assert word in text
+    cal = load_calibration(out, focal_length=0.01)
+    assert isinstance(cal, TwoStepCalibration)
+    assert cal.global_map.order == 10 and cal.local_map.grid == (4, 4)
+    doc = json.loads(out.read_text())
+    assert doc["provenance"]["tool"].startswith("visnav-calibrate")
+    assert doc["provenance"]["data"] == str(lab / "calibration.csv")
+    val = read_dataset(lab / "validation.csv")
+    err = cal.apply(val.v) - val.yz
+    assert np.sqrt(np.mean(err**2)) < 1e-4  # well below the 6e-4 m of the raw linear map
+    assert cal.sigma(np.array([0.0]))[0] > 0 and cal.sigma(np.array([0.009]))[0] > 1e-6
+    pngs = sorted(p.name for p in (tmp_path / "png").iterdir())
+    assert pngs == ["order_sweep.png", "residuals_chebyshev.png", "residuals_traditional.png",
+                    "residuals_two_step.png", "sigma_r.png"]
+    assert all((tmp_path / "png" / p).stat().st_size > 1000 for p in pngs)
+
+
+def test_bag_input_and_check(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cheb.json"
+    args = ["--data", str(lab / "lab_bag"), "--out", str(out), "--model", "chebyshev",
+            "--order", "8", "--no-sweep"]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(["--check", str(out), "--validation", str(lab / "validation.csv")]) == 0
+    report = capsys.readouterr().out
+    assert "chebyshev calibration, f = 0.01 m, 90 coefficients" in report
+    assert main(["--check", str(out), "--focal-length", "0.02"]) == 2
+    assert "does not match the expected 0.02 m" in capsys.readouterr().err
+
+
+def test_range_dependent_from_two_sets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from visnav_sim.lab import main as lab_main
+
+    for r in ("2", "20"):
+        assert lab_main(["--out", str(tmp_path / r), "--step", "3", "--range", r,
+                         "--pupil-offset", "0.01", "--no-bag"]) == 0
+    out = tmp_path / "rd.json"
+    args = ["--data", str(tmp_path / "20" / "calibration.csv"),
+            "--data", str(tmp_path / "2" / "calibration.csv"),
+            "--out", str(out), "--model", "chebyshev", "--order", "8", "--no-sweep"]
+    assert main(args) == 0
+    cal = load_calibration(out)
+    assert cal.model_name == "range_dependent"
+    assert list(cal.ranges) == [2.0, 20.0]  # type: ignore[attr-defined]
+    capsys.readouterr()
+
+
+def test_refusals_and_exit_codes(
+    lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "visnav-calibration", "version": 7}')
+    assert main(["--check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("visnav-calibrate: ") and "unsupported calibration file version 7" in err
+    assert err.count("\n") == 1
+    assert main(["--data", str(lab / "calibration.csv")]) == 2
+    assert "--data and --out are required" in capsys.readouterr().err
+    assert main(["--data", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o.json")]) == 2
+    assert "no validation set given" in capsys.readouterr().err
+    args = ["--data", str(lab / "calibration.csv"), "--out", str(tmp_path / "no" / "c.json"),
+            "--model", "traditional", "--no-sweep"]
+    assert main(args) == 1
+    assert "cannot write calibration file" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "visnav-calibrate" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        main(["--grid", "ax"])
+    assert exc.value.code == 2
