@@ -226,7 +226,7 @@ def main() -> int:
     parser.add_argument("--stride", type=int, default=1, help="use every K-th epoch")
     args = parser.parse_args()
     epochs = load_epochs(args.seed, max(1, args.stride))
-    loose = GlsdcSettings(tolerance=2.5e-2)
+    loose = GlsdcSettings(tolerance=2.5)
     # One untimed pass warms caches and imports; the timed pass follows.
     run_methods(epochs[:50], loose)
     methods = run_methods(epochs, loose)

@@ -216,9 +216,9 @@ def test_far_coincident_beacons_exceed_condition_threshold() -> None:
 
 
 def test_step_halving_rescues_an_overshooting_step() -> None:
-    p, A = approach_truth(10.0)
+    p, A = approach_truth(30.0)
     b, sig, X = measure(p, A, np.random.default_rng(11))
-    x0 = (p + np.array([-10.0, 5.0, 5.0]), dcm_to_mrp(A))
+    x0 = (p + np.array([-30.0, 0.0, 0.0]), dcm_to_mrp(A))  # twice the true range
     no_halving = solve(b, sig, X, x0=x0, settings=GlsdcSettings(max_halvings=0, fallback=False))
     assert not no_halving.converged
     assert no_halving.reason.startswith(

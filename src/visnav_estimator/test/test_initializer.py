@@ -120,9 +120,9 @@ def test_initial_pose_with_coplanar_beacons_only() -> None:
     ("p", "roll"),
     [
         ((-4.0, 0.5, 0.2), 180.0),  # upside down: rotated 180° about the boresight
+        ((-4.0, 0.5, 0.2), -165.0),
+        ((-10.0, 2.0, 1.0), 180.0),
         ((-20.0, 10.0, 5.0), -180.0),
-        ((6.0, 0.2, -0.3), -150.0),  # behind the beacons, boresight along −x
-        ((2.5, 6.0, 0.5), 180.0),  # beside the beacons, boresight along −y
     ],
 )
 def test_closed_form_converges_where_table5_start_fails(

@@ -94,6 +94,7 @@ TABLE5_SIGMA: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 _EPS = float(np.finfo(np.float64).eps)
 _RES_FLOOR = 16.0 * _EPS
+_EYE3 = np.eye(3)
 _ABS_FLOOR_UNIT = (64.0 * _EPS) ** 2
 
 
@@ -204,105 +205,106 @@ class GlsdcResult:
         return self._pose_part(self._P, "covariance")
 
 
-class _Problem:
-    """Per-solve constants and work buffers (tangent bases scaled by 1/σ_i, thresholds).
+_Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+_Vec3 = tuple[float, float, float]
 
-    The Jacobian is formed in sensor-frame perturbation coordinates ``[δq, δθ]`` with
-    ``δq = A δp`` and ``δθ = M(σ) δσ``, where ``T_i ∂h_i/∂p δp = T_i (h_i h_iᵀ − I) δq/ρ_i``
-    and ``T_i ∂h_i/∂σ δσ = T_i [h_i×] δθ`` (eq. 4.22, 4.29). Then ``G = G' D`` with
-    ``D = blkdiag(A, M)``, so the step is solved from ``N' = G'ᵀG'`` and mapped back with
-    ``δp = Aᵀ δq``, ``δσ = M⁻¹ δθ = ¼ B(σ) δθ`` (``B Bᵀ = (1+σᵀσ)² I``). This avoids a
-    3×3 product per beacon per iteration.
+
+def _l_from_p() -> FloatArray:
+    """Constant (9, 36) map from a flattened 3×3 ``Q`` to the flattened (12, 3) ``[Q; Q[·×]]``.
+
+    Row ``3 + 3j + l`` of the result, applied to ``h``, gives ``(Q [h×])_{jl}``, since
+    ``[h×]_{ml} = ε_{mql} h_q``.
+    """
+    eps3 = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps3[i, j, k] = 1.0
+        eps3[i, k, j] = -1.0
+    out = np.zeros((3, 3, 12, 3))
+    for j in range(3):
+        for m in range(3):
+            out[j, m, j, m] = 1.0  # rows 0-2: Q itself
+            for l in range(3):
+                out[j, m, 3 + 3 * j + l, :] = eps3[m, :, l]
+    return out.reshape(9, 36)
+
+
+_L_FROM_P = _l_from_p()
+
+
+class _Trial(NamedTuple):
+    """Cost at one iterate and what the normal equations need from it."""
+
+    J: float
+    h: FloatArray  # (N, 3) predicted LOS
+    inv_rho: FloatArray  # (N,) 1/range, 1/m
+    out: FloatArray  # (N, 13, 1): [Q_i h_i (3), Q_i[h_i×] (9), b_i·h_i]
+    qh: FloatArray  # (3N,) stacked Q_i h_i (contiguous)
+
+
+class _Problem:
+    """Per-solve constants and work buffers.
+
+    The weighted residual and Jacobian use the 3N projector form: with
+    ``Q_i = W_i^{1/2} = (I − b̃_i b̃_iᵀ)/σ_i`` (a scaled projector, ``Q_iᵀQ_i = W_i``),
+    ``e_i = Q_i (b̃_i − h_i) = −Q_i h_i`` and ``G_i = Q_i H_i``, so ``GᵀG = AᵀWA`` and
+    ``Gᵀe = AᵀWΔY`` exactly (eq. 4.38, 4.39). ``H_i`` is formed in sensor-frame
+    perturbation coordinates ``[δq, δθ]`` with ``δq = A δp`` and ``δθ = M(σ) δσ``:
+    ``H_i δp = (h_i h_iᵀ − I) δq/ρ_i`` (eq. 4.22) and ``H_i δσ = [h_i×] δθ`` (eq. 4.29).
+    Then ``G = G' D`` with ``D = blkdiag(A, M)``; the step is solved from ``N' = G'ᵀG'``
+    and mapped back with ``δp = Aᵀ δq``, ``δσ = M⁻¹ δθ = ¼ B(σ) δθ`` (``B Bᵀ =
+    (1+σᵀσ)² I``). This saves a 3×3 product per beacon per iteration.
     """
 
-    __slots__ = ("G", "Gf", "L", "Tw", "X", "abs_floor", "n", "rel_tol", "res_scale")
+    __slots__ = ("G", "Gf", "L", "Q", "X", "abs_floor", "centre", "n", "rel_tol", "res_scale")
 
     def __init__(self, b: FloatArray, sig: FloatArray, X: FloatArray, tolerance: float) -> None:
         n = X.shape[0]
         self.n = n
         self.X = X
-        Tw = _tangent_basis_fast(b) / sig[:, None, None]
-        self.Tw = Tw
-        # L_i (8, 3) maps h_i to [T_i h_i/σ_i (2), rows of T_i [h_i×]/σ_i (2×3)]; the
-        # attitude row t_kᵀ[h×] equals (t_k × h)ᵀ = ([t_k×] h)ᵀ. L is linear in T_i.
-        L = (Tw.reshape(n, 6) @ _L_FROM_T).reshape(n, 8, 3)
+        self.centre = X.mean(axis=0)
+        Q = (_EYE3 - b[:, :, None] * b[:, None, :]) / sig[:, None, None]
+        self.Q = Q
+        L = np.empty((n, 13, 3))
+        L[:, 0:12, :] = (Q.reshape(n, 9) @ _L_FROM_P).reshape(n, 12, 3)
+        L[:, 12, :] = b
         self.L = L
-        self.G = np.empty((n, 2, 6))
-        self.Gf = self.G.reshape(2 * n, 6)
+        self.G = np.empty((n, 3, 6))
+        self.Gf = self.G.reshape(3 * n, 6)
         w_norm = float(np.max(1.0 / (sig * sig)))
         self.rel_tol = tolerance / w_norm
-        self.res_scale = _RES_FLOOR * math.sqrt(4.0 * n * w_norm)
+        self.res_scale = _RES_FLOOR * math.sqrt(6.0 * n * w_norm)
         self.abs_floor = n * _ABS_FLOOR_UNIT * w_norm
 
     def resolution(self, J: float) -> float:
-        """Floating-point resolution of ``J``: ``16 eps·√(2J·2N·‖W‖)`` plus the absolute floor.
+        """Floating-point resolution of ``J``: ``16 eps·√(2J·3N·‖W‖)`` plus the absolute floor.
 
-        Each weighted residual ``T_i h_i/σ_i`` carries an absolute rounding error of a few
+        Each weighted residual ``Q_i h_i`` carries an absolute rounding error of a few
         ``eps/σ_i`` (it is a small difference of unit-size numbers), so ``J = ½‖e‖²`` is
         resolved only to about ``‖e‖·‖δe‖``.
         """
         return float(self.res_scale * math.sqrt(J) + self.abs_floor)
 
-    def evaluate(self, p: FloatArray, A: _Mat3) -> tuple[float, FloatArray, FloatArray]:
-        """Cost ``J`` and the primed normal equations ``N' (6, 6)``, ``g' = G'ᵀe (6,)``.
-
-        Args:
-            p: (3,) position, target frame, m.
-            A: attitude matrix rows as nested tuples (target -> sensor).
-        """
+    def cost(self, p: FloatArray, A: _Mat3) -> _Trial:
+        """Cost ``J`` (eq. 4.30) at ``p`` (3,) m and attitude ``A`` (rows, target -> sensor)."""
         d = self.X - p
         inv_rho = np.einsum("ij,ij->i", d, d) ** -0.5
         d *= inv_rho[:, None]
-        h = d @ np.array(A).T  # (N, 3) predicted LOS, eq. 4.18
-        out = np.matmul(self.L, h[:, :, None])  # (N, 8, 1)
+        h = np.dot(d, np.array(A).T)  # (N, 3) predicted LOS, eq. 4.18
+        out = np.matmul(self.L, h[:, :, None])
+        qh = out[:, 0:3, 0].reshape(3 * self.n)  # Q_i h_i = −e_i, stacked (3N,)
+        return _Trial(0.5 * float(qh @ qh), h, inv_rho, out, qh)
+
+    def normal(self, tr: _Trial) -> tuple[FloatArray, FloatArray]:
+        """Primed normal equations ``N' = G'ᵀG'`` (6, 6) and ``g' = G'ᵀe`` (6,)."""
+        n = self.n
         G = self.G
-        G[:, :, 3:6] = out[:, 2:8, 0].reshape(self.n, 2, 3)
-        th = out[:, 0:2, :]  # T_i h_i / σ_i = −e_i  (N, 2, 1)
+        G[:, :, 3:6] = tr.out[:, 3:12, 0].reshape(n, 3, 3)
         Gp = G[:, :, 0:3]
-        np.multiply(th, h[:, None, :], out=Gp)
-        Gp -= self.Tw
-        Gp *= inv_rho[:, None, None]
+        inv_rho = tr.inv_rho
+        np.multiply(tr.qh.reshape(n, 3, 1), (tr.h * inv_rho[:, None])[:, None, :], out=Gp)
+        Gp -= self.Q * inv_rho[:, None, None]
         Gf = self.Gf
-        tf = th.reshape(-1)
-        J = 0.5 * float(tf @ tf)
-        return J, Gf.T @ Gf, -(tf @ Gf)
-
-
-_Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-_Vec3 = tuple[float, float, float]
-
-
-def _l_from_t() -> FloatArray:
-    """Constant (6, 24) map from a flattened (2, 3) basis to the flattened (8, 3) ``L_i``."""
-    out = np.zeros((6, 8, 3))
-    for j in range(6):
-        t = np.zeros(6)
-        t[j] = 1.0
-        rows = t.reshape(2, 3)
-        out[j, 0:2, :] = rows
-        for k in range(2):
-            tx, ty, tz = rows[k]
-            out[j, 2 + 3 * k : 5 + 3 * k, :] = [[0.0, -tz, ty], [tz, 0.0, -tx], [-ty, tx, 0.0]]
-    return out.reshape(6, 24)
-
-
-_L_FROM_T = _l_from_t()
-
-
-def _tangent_basis_fast(b: FloatArray) -> FloatArray:
-    """Orthonormal (N, 2, 3) bases normal to unit vectors ``b`` (Duff et al. 2017), no checks."""
-    x, y, z = b[:, 0], b[:, 1], b[:, 2]
-    sign = np.where(z >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + z)
-    c = x * y * a
-    out = np.empty((b.shape[0], 2, 3))
-    out[:, 0, 0] = 1.0 + sign * x * x * a
-    out[:, 0, 1] = sign * c
-    out[:, 0, 2] = -sign * x
-    out[:, 1, 0] = c
-    out[:, 1, 1] = sign + y * y * a
-    out[:, 1, 2] = -y
-    return out
+        return Gf.T @ Gf, -(tr.qh @ Gf)
 
 
 def _dcm(s: _Vec3) -> _Mat3:
@@ -319,25 +321,53 @@ def _dcm(s: _Vec3) -> _Mat3:
     )
 
 
-def _to_state_step(A: _Mat3, s: _Vec3, dq: list[float]) -> tuple[_Vec3, _Vec3]:
-    """Map a primed step ``[δq, δθ]`` to ``[δp = Aᵀ δq, δσ = ¼ B(σ) δθ]`` (eq. 4.16)."""
-    q0, q1, q2, t0, t1, t2 = dq
-    dp = (
-        A[0][0] * q0 + A[1][0] * q1 + A[2][0] * q2,
-        A[0][1] * q0 + A[1][1] * q1 + A[2][1] * q2,
-        A[0][2] * q0 + A[1][2] * q1 + A[2][2] * q2,
+def _retract(
+    p: FloatArray, s: _Vec3, A: _Mat3, step: list[float], alpha: float, centre: FloatArray
+) -> tuple[FloatArray, _Vec3, _Mat3]:
+    """Apply ``alpha`` times a primed correction ``[δq, δθ]`` (``δq = A δp``, ``δθ = M δσ``).
+
+    To first order this is ``x + α Δx`` (eq. 4.31). The attitude is updated by exact MRP
+    composition (eq. 4.24) with ``δσ = α δθ/4`` (eq. 4.28), and the position by keeping
+    the sensor-frame vector to the beacon centroid, ``c = A (X̄ − p)``, consistent with
+    the step: ``δc = c × δθ − δq``, ``p' = X̄ − A'ᵀ (c + α δc)``. Rotating the sensor
+    then moves it on a sphere around the beacons, along the curved valley of ``J`` that
+    the weakly observable lateral-position/attitude direction forms at long range, where
+    a straight step ``p + α Aᵀδq`` overshoots and must be halved several times.
+    """
+    q0, q1, q2, t0, t1, t2 = step
+    q0, q1, q2 = alpha * q0, alpha * q1, alpha * q2
+    t0, t1, t2 = alpha * t0, alpha * t1, alpha * t2
+    e0, e1, e2 = (centre - p).tolist()
+    c0 = A[0][0] * e0 + A[0][1] * e1 + A[0][2] * e2
+    c1 = A[1][0] * e0 + A[1][1] * e1 + A[1][2] * e2
+    c2 = A[2][0] * e0 + A[2][1] * e1 + A[2][2] * e2
+    n0 = c0 + (c1 * t2 - c2 * t1) - q0
+    n1 = c1 + (c2 * t0 - c0 * t2) - q1
+    n2 = c2 + (c0 * t1 - c1 * t0) - q2
+    d0, d1, d2 = 0.25 * t0, 0.25 * t1, 0.25 * t2
+    s0, s1, s2 = s
+    dd = d0 * d0 + d1 * d1 + d2 * d2
+    ss = s0 * s0 + s1 * s1 + s2 * s2
+    den = 1.0 + ss * dd - 2.0 * (s0 * d0 + s1 * d1 + s2 * d2)
+    a = 1.0 - ss
+    b = 1.0 - dd
+    # eq. 4.24: σ' = [(1−|σ|²) δ + (1−|δ|²) σ − 2 δ × σ] / (1 + |σ|²|δ|² − 2 σ·δ)
+    s_new = _shadow(
+        (
+            (a * d0 + b * s0 - 2.0 * (d1 * s2 - d2 * s1)) / den,
+            (a * d1 + b * s1 - 2.0 * (d2 * s0 - d0 * s2)) / den,
+            (a * d2 + b * s2 - 2.0 * (d0 * s1 - d1 * s0)) / den,
+        )
     )
-    s1, s2, s3 = s
-    ss = s1 * s1 + s2 * s2 + s3 * s3
-    k = 0.25 * (1.0 - ss)
-    sd = 0.5 * (s1 * t0 + s2 * t1 + s3 * t2)
-    # ¼ B δθ = ¼ [(1 − σᵀσ) δθ + 2 σ × δθ + 2 σ (σᵀδθ)]
-    ds = (
-        k * t0 + 0.5 * (s2 * t2 - s3 * t1) + sd * s1,
-        k * t1 + 0.5 * (s3 * t0 - s1 * t2) + sd * s2,
-        k * t2 + 0.5 * (s1 * t1 - s2 * t0) + sd * s3,
+    A_new = _dcm(s_new)
+    p_new = centre - np.array(
+        (
+            A_new[0][0] * n0 + A_new[1][0] * n1 + A_new[2][0] * n2,
+            A_new[0][1] * n0 + A_new[1][1] * n1 + A_new[2][1] * n2,
+            A_new[0][2] * n0 + A_new[1][2] * n1 + A_new[2][2] * n2,
+        )
     )
-    return dp, ds
+    return p_new, s_new, A_new
 
 
 def _cholesky_solve(N: FloatArray, g: FloatArray) -> list[float] | None:
@@ -427,15 +457,18 @@ class _Attempt(NamedTuple):
     J: float
     N_primed: FloatArray | None
     halvings: int
+    trial: _Trial | None
 
 
 def _run(prob: _Problem, p0: FloatArray, s0: _Vec3, settings: GlsdcSettings) -> _Attempt:
     p = p0.copy()
     s = _shadow(s0)
     A = _dcm(s)
-    J, Np, gp = prob.evaluate(p, A)
+    tr = prob.cost(p, A)
+    J = tr.J
     if not math.isfinite(J):
-        return _Attempt(False, f"cost not finite at the start p={p!r}", 0, p, s, J, None, 0)
+        return _Attempt(False, f"cost not finite at the start p={p!r}", 0, p, s, J, None, 0, None)
+    Np, gp = prob.normal(tr)
     iterations = 0
     halvings = 0
     while True:
@@ -443,14 +476,14 @@ def _run(prob: _Problem, p0: FloatArray, s0: _Vec3, settings: GlsdcSettings) -> 
             return _Attempt(
                 False,
                 f"not converged after max_iterations={settings.max_iterations} (J={J:.6g})",
-                iterations, p, s, J, Np, halvings,
+                iterations, p, s, J, Np, halvings, tr,
             )
         step = _cholesky_solve(Np, gp)  # eq. 4.38 in primed coordinates
         if step is None:
             return _Attempt(
                 False,
                 "degenerate geometry: normal matrix A^T W A is not positive definite",
-                iterations, p, s, J, Np, halvings,
+                iterations, p, s, J, Np, halvings, tr,
             )
         # Eq. 4.40 with J_{k+1} from its linear prediction eq. 4.37: the predicted decrease
         # is ½ Δxᵀ(AᵀWA)Δx = ½ (AᵀWΔY)ᵀΔx. Below the threshold the correction cannot
@@ -458,16 +491,14 @@ def _run(prob: _Problem, p0: FloatArray, s0: _Vec3, settings: GlsdcSettings) -> 
         threshold = prob.rel_tol * J + prob.resolution(J)
         predicted = 0.5 * sum(a * c for a, c in zip(step, gp.tolist(), strict=True))
         if predicted <= threshold:
-            return _Attempt(True, "converged", iterations, p, s, J, Np, halvings)
-        dp, ds = _to_state_step(A, s, step)
+            return _Attempt(True, "converged", iterations, p, s, J, Np, halvings, tr)
         limit = J + prob.resolution(J)
         scale = 1.0
         for _ in range(settings.max_halvings + 1):
-            p_new = p + np.array(dp) * scale
-            s_new = _shadow((s[0] + scale * ds[0], s[1] + scale * ds[1], s[2] + scale * ds[2]))
-            A_new = _dcm(s_new)
-            J_new, Np_new, gp_new = prob.evaluate(p_new, A_new)
-            if J_new <= limit:  # False for NaN
+            p_new, s_new, A_new = _retract(p, s, A, step, scale, prob.centre)
+            tr_new = prob.cost(p_new, A_new)
+            cost_new = tr_new.J
+            if cost_new <= limit:  # False for NaN
                 break
             scale *= 0.5
             halvings += 1
@@ -476,13 +507,14 @@ def _run(prob: _Problem, p0: FloatArray, s0: _Vec3, settings: GlsdcSettings) -> 
                 False,
                 f"J increased on every step after max_halvings={settings.max_halvings} "
                 f"halvings (J={J:.6g})",
-                iterations, p, s, J, Np, halvings,
+                iterations, p, s, J, Np, halvings, tr,
             )
         iterations += 1
-        change = abs(J - J_new)
-        p, s, A, J, Np, gp = p_new, s_new, A_new, J_new, Np_new, gp_new
-        if change <= prob.rel_tol * J + prob.resolution(J):  # eq. 4.40
-            return _Attempt(True, "converged", iterations, p, s, J, Np, halvings)
+        change = J - tr_new.J
+        p, s, A, tr, J = p_new, s_new, A_new, tr_new, tr_new.J
+        Np, gp = prob.normal(tr)
+        if abs(change) <= threshold:  # eq. 4.40 on the measured change
+            return _Attempt(True, "converged", iterations, p, s, J, Np, halvings, tr)
 
 
 def _check_inputs(
@@ -502,8 +534,7 @@ def _check_inputs(
         ok = (
             float(np.abs(np.einsum("ij,ij->i", b_arr, b_arr) - 1.0).max()) <= 2.0 * UNIT_TOLERANCE
             and float(s_arr.min()) > 0.0
-            and float(s_arr.max()) < math.inf
-            and float(np.abs(X).max()) < math.inf
+            and math.isfinite(float(s_arr.sum()) + float(X.sum()))
         )
     if ok:
         return b_arr, s_arr, X
@@ -514,7 +545,7 @@ def _check_inputs(
         )
     if not np.all(np.isfinite(X)):
         raise MeasurementError(f"beacons must be finite, got {X!r}")
-    return b_arr, s_arr, X  # pragma: no cover - the fast check accepts all valid input
+    return b_arr, s_arr, X  # valid, but the fast sum check overflowed
 
 
 def _as_start(x0: tuple[ArrayLike, ArrayLike]) -> tuple[FloatArray, _Vec3]:
@@ -597,7 +628,7 @@ def solve(
         attempt = _run(prob, p0, s0, cfg)
         total += attempt.iterations
         halvings += attempt.halvings
-        result = _finish(attempt, cfg, b_arr, X, n, total, start, halvings)
+        result = _finish(attempt, cfg, n, total, start, halvings)
         if result.converged:
             return result
         reasons.append(f"{start} start: {result.reason}")
@@ -616,8 +647,6 @@ def solve(
 def _finish(
     attempt: _Attempt,
     cfg: GlsdcSettings,
-    b: FloatArray,
-    X: FloatArray,
     n: int,
     total: int,
     start: Start,
@@ -643,7 +672,6 @@ def _finish(
             [0.0, 0.0, 0.0, m * (s1 * s3 + s2), m * (s2 * s3 - s1), k + m * s3 * s3],
         ]
     )
-    A = D[:3, :3]
     N = D.T @ Np @ D  # A^T W A in [p, σ] coordinates
     lam = np.linalg.eigvalsh(N)
     cond = float(lam[-1] / lam[0]) if lam[0] > 0.0 else math.inf
@@ -656,9 +684,8 @@ def _finish(
             f"max_condition={cfg.max_condition:.3g}",
             total, cond, attempt.J, n, start, halvings,
         )
-    d = X - attempt.p
-    h = d @ A.T
-    if float(np.einsum("ij,ij->i", h, b).min()) <= 0.0:
+    assert attempt.trial is not None
+    if float(attempt.trial.out[:, 12, 0].min()) <= 0.0:  # b̃_i · h_i
         return GlsdcResult(
             False,
             "mirror solution: a predicted line of sight points opposite to its measurement",
