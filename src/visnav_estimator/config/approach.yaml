@@ -17,15 +17,18 @@ estimator_node:
     max_iterations: 20
     tolerance: 1.0e-10
     max_condition_number: 1.0e10
-    # EKF start (eq. 6.1 / 6.3) and zero-acceleration process noise (eq. 6.2).
+    # EKF start (eq. 6.1 / 6.3). Zero-acceleration process noise: tuned from eq. 6.2's
+    # 1e-5 / 1e-3 to cover the approach's 0.1 m/s^2 accelerations (NEES 450 -> 5.7; see
+    # visnav_estimator.config).
     initial_covariance: 1000.0
-    q_velocity: 1.0e-5            # m^2/s^3
-    q_rate: 1.0e-3                # rad^2/s^3
+    q_velocity: 1.0e-2            # m^2/s^3
+    q_rate: 1.0e-4                # rad^2/s^3
     # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
     accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
     gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
-    q_accel_bias: 1.0e-6          # m^2/s^5
-    q_gyro_bias: 1.0e-9           # rad^2/s^3
+    # Bias random walks wide enough for Table 6's sinusoidal bias drift (eq. 6.4: 1e-4).
+    q_accel_bias: 1.0e-4          # m^2/s^5
+    q_gyro_bias: 1.0e-6           # rad^2/s^3
     outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
     divergence_epochs: 50
     max_position_std: 1000.0      # m

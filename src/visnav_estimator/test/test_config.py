@@ -17,7 +17,8 @@ def test_defaults_are_valid_and_match_the_seed() -> None:
     c = EstimatorConfig()
     assert c.mode == "ekf"
     assert c.initial_covariance == 1e3  # eq. 6.1
-    assert (c.q_velocity, c.q_rate) == (1e-5, 1e-3)  # eq. 6.2
+    assert (c.q_velocity, c.q_rate) == (1e-2, 1e-4)  # tuned from eq. 6.2 (module doc)
+    assert c.q_accel_bias == 1e-4  # eq. 6.4
     assert c.beacons.shape == (8, 3)
     np.testing.assert_array_equal(c.beacons[4], [3.0, 0.5, 0.0])
     assert c.beacon_id_array.dtype == np.uint32

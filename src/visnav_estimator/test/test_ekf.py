@@ -7,12 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 from visnav_estimator.ekf import (
     EkfSettings,
     ZeroAccelEkf,
     chi2_gate_2dof,
+    expm_small,
     mrp_B,
     mrp_exp_step,
     mrp_exp_steps,
@@ -111,6 +113,14 @@ def test_shadow_switch_keeps_attitude_and_transforms_covariance() -> None:
     J = shadow_jacobian(s)
     np.testing.assert_allclose(ekf.P[3:6, 3:6], J @ P[3:6, 3:6] @ J.T, rtol=1e-12)
     np.testing.assert_allclose(ekf.P[3:6, 0:3], J @ P[3:6, 0:3], rtol=1e-12)
+
+
+def test_expm_small_matches_scipy() -> None:
+    rng = np.random.default_rng(12)
+    for scale in (1e-3, 0.3, 5.0):
+        M = rng.normal(size=(24, 24)) * scale
+        want = scipy.linalg.expm(M)
+        np.testing.assert_allclose(expm_small(M), want, rtol=1e-11, atol=1e-13 * np.abs(want).max())
 
 
 def test_chi2_gate_matches_scipy() -> None:

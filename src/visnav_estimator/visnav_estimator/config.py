@@ -21,6 +21,20 @@ Units and frames:
   accelerometer and gyro biases (seed eq. 5.23, ``v_a`` and ``v_omega``).
 * ``outlier_gate``: chi-square probability of the per-beacon innovation gate (2 degrees
   of freedom); ``1.0`` disables the gate.
+
+Process-noise defaults (tuned; the seed's values are kept in mind but do not fit):
+
+* ``q_velocity = 1e-2`` m²/s³, ``q_rate = 1e-4`` rad²/s³ instead of eq. 6.2's ``1e-5`` and
+  ``1e-3``. The reference approach accelerates at up to 0.1 m/s² (a minimum-jerk profile
+  over 60 s); a white-acceleration density of ``1e-5`` lets the velocity wander only
+  3 mm/s per √s, so the zero-acceleration filter lags by metres at 30–60 m and its NEES
+  of position+attitude is about 450 instead of 6 (approach, seed 1). ``1e-2`` covers the
+  acceleration (NEES ≈ 5.7) and keeps the errors about 10× below GLSDC at long range.
+  The body rates change slowly (≤ 1e-3 rad/s²), so ``q_rate = 1e-4`` suffices.
+* ``q_accel_bias = 1e-4`` m²/s⁵ (eq. 6.4's value) and ``q_gyro_bias = 1e-6`` rad²/s³: the
+  Table 6 biases are sinusoids, drifting up to 3e-3 m/s³ and 3.5e-4 rad/s², far faster
+  than their 1e-8 random walk; a bias random walk must cover that drift over the filter's
+  memory (q ≈ drift² × 10 s). With 1e-6 / 1e-9 the IMU filter's NEES is about 2400.
 """
 
 from __future__ import annotations
@@ -132,12 +146,12 @@ class EstimatorConfig:
     tolerance: float = 1.0e-10
     max_condition_number: float = 1.0e10
     initial_covariance: float = 1.0e3
-    q_velocity: float = 1.0e-5
-    q_rate: float = 1.0e-3
+    q_velocity: float = 1.0e-2
+    q_rate: float = 1.0e-4
     accel_noise: tuple[float, float, float] = (1.0e-4, 1.0e-4, 1.0e-4)
     gyro_noise: tuple[float, float, float] = (1.3963e-5, 1.7453e-6, 1.7453e-6)
-    q_accel_bias: float = 1.0e-6
-    q_gyro_bias: float = 1.0e-9
+    q_accel_bias: float = 1.0e-4
+    q_gyro_bias: float = 1.0e-6
     outlier_gate: float = 0.99999
     divergence_epochs: int = 50
     max_position_std: float = 1.0e3

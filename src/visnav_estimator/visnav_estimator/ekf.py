@@ -87,14 +87,13 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from visnav_estimator.errors import EstimatorError, MeasurementError
-from visnav_estimator.model import attitude_matrix, los_prediction, mrp_sensitivity
+from visnav_estimator.model import attitude_matrix, los_prediction
 
 __all__ = [
     "EkfSettings",
@@ -104,7 +103,10 @@ __all__ = [
     "ZeroAccelEkf",
     "chi2_gate_2dof",
     "cross3",
+    "dcm",
+    "expm_small",
     "mrp_B",
+    "mrp_M",
     "mrp_exp_step",
     "mrp_exp_steps",
     "mrp_rate_jacobian",
@@ -156,10 +158,29 @@ def tangent_frames(b: FloatArray) -> FloatArray:
     return out
 
 
+_I3 = np.eye(3)
+
+
+def dcm(sigma: FloatArray) -> FloatArray:
+    """``A(σ)`` of eq. 4.14 for one (3,) MRP vector (no input checks; the hot-path form of
+    :func:`visnav_estimator.model.attitude_matrix`)."""
+    ss = float(sigma @ sigma)
+    S = skew(sigma)
+    result: FloatArray = _I3 + (8.0 * (S @ S) - 4.0 * (1.0 - ss) * S) / (1.0 + ss) ** 2
+    return result
+
+
+def mrp_M(sigma: FloatArray) -> FloatArray:
+    """``M(σ) = 4 Bᵀ(σ)/(1+σᵀσ)²`` of eq. 4.29 (3, 3): ``∂(A r)/∂σ = [A r ×] M``."""
+    ss = float(sigma @ sigma)
+    result: FloatArray = (4.0 / (1.0 + ss) ** 2) * mrp_B(sigma).T
+    return result
+
+
 def mrp_B(sigma: FloatArray) -> FloatArray:
     """``B(σ) = (1 − σᵀσ) I + 2[σ×] + 2σσᵀ`` (eq. 4.16), (3, 3); ``σ̇ = ¼ B ω``."""
     ss = float(sigma @ sigma)
-    return (1.0 - ss) * np.eye(3) + 2.0 * skew(sigma) + 2.0 * np.outer(sigma, sigma)
+    return (1.0 - ss) * _I3 + 2.0 * skew(sigma) + 2.0 * np.outer(sigma, sigma)
 
 
 def mrp_rate_jacobian(sigma: FloatArray, omega: FloatArray) -> FloatArray:
@@ -172,7 +193,7 @@ def mrp_rate_jacobian(sigma: FloatArray, omega: FloatArray) -> FloatArray:
     return 0.5 * (
         -np.outer(omega, sigma)
         - skew(omega)
-        + float(sigma @ omega) * np.eye(3)
+        + float(sigma @ omega) * _I3
         + np.outer(sigma, omega)
     )
 
@@ -251,14 +272,41 @@ def chi2_gate_2dof(probability: float) -> float:
     return -2.0 * math.log1p(-probability)
 
 
+def expm_small(M: FloatArray) -> FloatArray:
+    """Matrix exponential by scaling and squaring with a Taylor series (n, n).
+
+    The argument is scaled by ``2^-s`` until its 1-norm is at most 1/2, the series is
+    summed until a term falls below 1e-17 of the sum (at most 24 terms; the remainder is
+    then below 2^-24/24! relative), and the result squared ``s`` times. For the filters'
+    steps (``‖F Δt‖ ≈ 1e-2``) this is 5–7 small matrix products, much cheaper than a
+    general Padé ``expm`` call.
+    """
+    norm = float(np.max(np.sum(np.abs(M), axis=0)))
+    s = 0
+    if norm > 0.5:
+        s = math.ceil(math.log2(norm / 0.5))
+        M = M / (2.0**s)
+    n = M.shape[0]
+    result = np.eye(n) + M
+    term = M
+    for k in range(2, 25):
+        term = term @ M / k
+        result = result + term
+        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(result))):
+            break
+    for _ in range(s):
+        result = result @ result
+    return result
+
+
 def _van_loan(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
     """``Φ = e^{F dt}`` and ``Q_d = ∫₀^dt e^{Fs} Q_c e^{Fᵀs} ds`` by Van Loan's method."""
     n = F.shape[0]
     M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -F
-    M[:n, n:] = Qc
-    M[n:, n:] = F.T
-    E = scipy.linalg.expm(M * dt)
+    M[:n, :n] = -F * dt
+    M[:n, n:] = Qc * dt
+    M[n:, n:] = F.T * dt
+    E = expm_small(M)
     Phi: FloatArray = E[n:, n:].T
     Qd = Phi @ E[:n, n:]
     return Phi, 0.5 * (Qd + Qd.T)
@@ -576,17 +624,22 @@ class LosEkf(abc.ABC):
             S = S_all[np.ix_(rows, rows)]
             PHt = PHt_all[:, rows]
             R = var[rows]
+        # K = P Hᵀ S⁻¹ and the NIS from one solve with S (symmetric positive definite).
+        rhs = np.empty((S.shape[0], self.n + 1))
+        rhs[:, : self.n] = PHt.T
+        rhs[:, self.n] = e
         try:
-            cho = np.linalg.cholesky(S)
+            Y = np.linalg.solve(S, rhs)
         except np.linalg.LinAlgError as err:
             raise EstimatorError(
-                f"innovation covariance at t = {t_out!r} is not positive definite"
+                f"innovation covariance at t = {t_out!r} is singular"
             ) from err
-        # K = P Hᵀ S⁻¹ via two triangular solves; NIS from the whitened innovation.
-        Y = scipy.linalg.solve_triangular(cho, PHt.T, lower=True, check_finite=False)
-        K = scipy.linalg.solve_triangular(cho.T, Y, lower=False, check_finite=False).T
-        w = scipy.linalg.solve_triangular(cho, e, lower=True, check_finite=False)
-        nis = float(w @ w)
+        K = cast(FloatArray, Y[:, : self.n].T)
+        nis = float(e @ Y[:, self.n])
+        if not nis >= 0.0:
+            raise EstimatorError(
+                f"innovation covariance at t = {t_out!r} is not positive definite (NIS {nis!r})"
+            )
         IKH = np.eye(self.n) - K @ H
         P_new = IKH @ P @ IKH.T + (K * R) @ K.T
         self._x = x + K @ e
@@ -681,10 +734,10 @@ class LosEkf(abc.ABC):
             ``M`` the MRP sensitivity of eq. 4.29.
         """
         x, _ = self._state()
-        A = attitude_matrix(x[3:6])
+        A = dcm(x[3:6])
         v_s = A @ x[6:9]
         J = np.empty((3, 6))
-        J[:, :3] = skew(v_s) @ mrp_sensitivity(x[3:6])
+        J[:, :3] = skew(v_s) @ mrp_M(x[3:6])
         J[:, 3:] = A
         return v_s, J
 
@@ -732,7 +785,7 @@ class ZeroAccelEkf(LosEkf):
 
     def _jacobian(self, x: FloatArray) -> FloatArray:
         F = np.zeros((12, 12))
-        F[0:3, 6:9] = np.eye(3)
+        F[0:3, 6:9] = _I3
         F[3:6, 3:6] = mrp_rate_jacobian(x[3:6], x[9:12])
         F[3:6, 9:12] = 0.25 * mrp_B(x[3:6])
         return F

@@ -62,18 +62,21 @@ from visnav_estimator.ekf import (
     _van_loan,
     chi2_gate_2dof,
     cross3,
+    dcm,
     mrp_B,
     mrp_exp_step,
     mrp_exp_steps,
+    mrp_M,
     mrp_rate_jacobian,
     skew,
 )
 from visnav_estimator.errors import EstimatorError, MeasurementError
-from visnav_estimator.model import attitude_matrix, mrp_sensitivity
 
 __all__ = ["ImuEkf", "ImuEkfSettings", "ImuSample", "rotation_integrals"]
 
 FloatArray = NDArray[np.float64]
+
+_I3 = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -185,6 +188,9 @@ class ImuEkf(LosEkf):
         self._g = np.asarray(self.settings.gravity, dtype=np.float64)
         self._Na2 = np.asarray(self.settings.accel_noise, dtype=np.float64) ** 2
         self._Ng2 = np.asarray(self.settings.gyro_noise, dtype=np.float64) ** 2
+        self._Qc_bias = np.diag(
+            [self.settings.q_accel_bias] * 3 + [self.settings.q_gyro_bias] * 3
+        ).astype(np.float64)
 
     @property
     def imu(self) -> ImuSample | None:
@@ -252,19 +258,19 @@ class ImuEkf(LosEkf):
     def _jacobian(self, x: FloatArray) -> FloatArray:
         f, w = self._held(x)
         s = x[3:6]
-        At = attitude_matrix(s).T
+        At = dcm(s).T
         F = np.zeros((15, 15))
-        F[0:3, 6:9] = np.eye(3)
+        F[0:3, 6:9] = _I3
         F[3:6, 3:6] = mrp_rate_jacobian(s, w)
         F[3:6, 12:15] = -0.25 * mrp_B(s)
-        F[6:9, 3:6] = -At @ skew(f) @ mrp_sensitivity(s)
+        F[6:9, 3:6] = -At @ skew(f) @ mrp_M(s)
         F[6:9, 9:12] = -At
         return F
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         f, w = self._held(x)
         p, s, v = x[0:3], x[3:6], x[6:9]
-        At = attitude_matrix(s).T
+        At = dcm(s).T
         G1, G2 = rotation_integrals(w, dt)
         x_new = x.copy()
         x_new[0:3] = p + v * dt + At @ (G2 @ f) + 0.5 * dt * dt * self._g
@@ -279,14 +285,13 @@ class ImuEkf(LosEkf):
         Qc = np.zeros((15, 15))
         Qc[3:6, 3:6] = (Bm * self._Ng2) @ Bm.T
         Qc[6:9, 6:9] = (Am_t * self._Na2) @ Am_t.T
-        Qc[9:12, 9:12] = self.settings.q_accel_bias * np.eye(3)
-        Qc[12:15, 12:15] = self.settings.q_gyro_bias * np.eye(3)
+        Qc[9:15, 9:15] = self._Qc_bias
         Phi, Qd = _van_loan(F, Qc, dt)
         return x_new, Phi, Qd
 
     def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
         f, w = self._held(x)
-        At = attitude_matrix(x[3:6]).T
+        At = dcm(x[3:6]).T
         acc = At @ f + self._g
         jerk = At @ cross3(w, f)  # d/dt of Aᵀ f̂ for the held sample
         p = (

@@ -1,0 +1,568 @@
+"""The VisNav estimation pipeline as one object, shared by the live node and offline tools.
+
+:class:`Estimator` turns line-of-sight sets (:class:`visnav_msgs_py.los.LosSet`) and IMU
+samples into state estimates, in the order they arrive:
+
+1. **Validate** each input; a bad one raises :class:`RejectedMeasurement` with a reason
+   (unknown or duplicate beacon id, a stamp not later than the last one processed,
+   non-finite values) and leaves the estimator unchanged, so a node can count and log it.
+2. **GLSDC** every epoch (seed §4.4): warm-started from the previous converged solution
+   (or the filter's pose), cold-started from the Table 5 guess otherwise. Its result is
+   reported with every output (``/visnav/glsdc/pose``, diagnostics).
+3. **Filter** by ``mode``:
+
+   * ``"glsdc"``: the GLSDC pose is the estimate (velocity and rate unknown: zero with
+     variance :data:`UNKNOWN_VARIANCE`).
+   * ``"ekf"``: the zero-acceleration EKF (:class:`visnav_estimator.ekf.ZeroAccelEkf`).
+   * ``"ekf_imu"``: the VisNav/IMU EKF (:class:`visnav_estimator.ekf_imu.ImuEkf`), fed by
+     :meth:`Estimator.on_imu`; it starts once an IMU sample is held.
+
+   A filter is initialized from the first converged GLSDC pose: ``[p, σ]`` and their
+   covariance ``(AᵀWA)⁻¹`` from GLSDC (that epoch's lines of sight are then not used
+   again), every other state zero with variance ``initial_covariance`` (eq. 6.1 / 6.3).
+4. **Health**. An epoch is *bad* when the filter gated out every beacon offered or its NIS
+   exceeds the ``outlier_gate`` chi-square quantile for its degrees of freedom. The
+   filter is declared diverged, and re-initialized from GLSDC, after
+   ``divergence_epochs`` consecutive bad epochs, when its position 1-sigma exceeds
+   ``max_position_std``, or when beacons return after more than ``max_coast_time``
+   without an accepted update. Coasting (no beacons) is not divergence: the filter
+   propagates and its covariance grows.
+
+Everything is deterministic: the same inputs give the same outputs, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
+from visnav_msgs_py.los import LosSet
+
+from visnav_estimator.config import MODES, EstimatorConfig
+from visnav_estimator.ekf import EkfSettings, EpochUpdate, LosEkf, ZeroAccelEkf
+from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
+from visnav_estimator.errors import ConfigError, MeasurementError
+from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, solve
+
+__all__ = [
+    "UNKNOWN_VARIANCE",
+    "Estimator",
+    "EstimatorOutput",
+    "Health",
+    "RejectedMeasurement",
+    "StateEstimate",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Variance reported for states a mode does not estimate (GLSDC velocity and rate).
+UNKNOWN_VARIANCE = 1.0e6
+
+Health = Literal["ok", "initializing", "coasting", "degraded", "reinitialized", "no_pose"]
+
+
+class RejectedMeasurement(MeasurementError):  # noqa: N818 (the name the node API uses)
+    """An input the estimator refuses; the estimator state is unchanged.
+
+    Attributes:
+        reason: a short machine-friendly reason (``unknown_beacon``, ``duplicate_beacon``,
+            ``stale_stamp``, ``non_finite``, ``bad_shape``).
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        """Create the exception with a ``reason`` key and a human ``message``."""
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """One state estimate.
+
+    Attributes:
+        stamp: time of the estimate, s (the filter's time: the epoch's latest sample time).
+        position: (3,) sensor position, target frame, m.
+        sigma: (3,) MRPs of ``A`` (target -> sensor), ``|σ| <= 1``.
+        velocity: (3,) sensor velocity, **sensor** frame, m/s.
+        omega: (3,) angular rate, sensor frame, rad/s.
+        P: (12, 12) covariance of ``[p (m), σ (additive MRP), v (m/s), ω (rad/s)]``.
+        accel_bias: (3,) accelerometer bias, sensor frame, m/s² (``ekf_imu`` only).
+        gyro_bias: (3,) gyro bias, sensor frame, rad/s (``ekf_imu`` only).
+        P_bias: (6, 6) covariance of ``[b_a, b_g]`` (``ekf_imu`` only).
+    """
+
+    stamp: float
+    position: FloatArray
+    sigma: FloatArray
+    velocity: FloatArray
+    omega: FloatArray
+    P: FloatArray
+    accel_bias: FloatArray | None = None
+    gyro_bias: FloatArray | None = None
+    P_bias: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class EstimatorOutput:
+    """Everything one line-of-sight epoch produced.
+
+    Attributes:
+        stamp: the epoch's stamp, s.
+        mode: the estimator mode (``glsdc`` | ``ekf`` | ``ekf_imu``).
+        estimate: the state estimate; ``None`` while there is none yet (no converged
+            GLSDC pose so far, or ``ekf_imu`` waiting for its first IMU sample).
+        glsdc: this epoch's GLSDC result (converged or not, with its reason).
+        glsdc_stamp: time the GLSDC pose refers to (epoch stamp + mean ``t_offset``), s.
+        n_beacons: beacons in the epoch.
+        n_used: beacons the filter used (passed the gate); GLSDC's count in ``glsdc`` mode.
+        nis: the filter's NIS of this epoch (0 when no update).
+        nis_dof: its degrees of freedom (2 per used beacon).
+        time_since_update: time since the last accepted measurement update, s.
+        health: ``ok`` | ``initializing`` | ``coasting`` | ``degraded`` |
+            ``reinitialized`` | ``no_pose``.
+        message: human-readable detail of the health.
+    """
+
+    stamp: float
+    mode: str
+    estimate: StateEstimate | None
+    glsdc: GlsdcResult
+    glsdc_stamp: float
+    n_beacons: int
+    n_used: int
+    nis: float
+    nis_dof: int
+    time_since_update: float
+    health: Health
+    message: str
+
+
+@lru_cache(maxsize=256)
+def _nis_threshold(dof: int, probability: float) -> float:
+    """Chi-square quantile of ``dof`` degrees of freedom (``inf`` for probability 1)."""
+    if probability >= 1.0:
+        return math.inf
+    return float(chi2.ppf(probability, dof))
+
+
+class Estimator:
+    """The whole estimation pipeline (module docstring).
+
+    Args:
+        config: validated parameters.
+    """
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        """Create an estimator in the configured mode, with no state."""
+        config.validate()
+        self._config = config
+        ids = np.asarray(config.beacon_ids, dtype=np.int64)
+        order = np.argsort(ids)
+        self._sorted_ids = ids[order]
+        self._sorted_beacons = config.beacons[order]
+        self._glsdc_settings = GlsdcSettings(
+            max_iterations=config.max_iterations,
+            tolerance=config.tolerance,
+            max_condition=config.max_condition_number,
+        )
+        self.reset()
+
+    # ------------------------------------------------------------------ control
+    @property
+    def config(self) -> EstimatorConfig:
+        """The current parameters (mode and gate reflect :meth:`set_mode`/:meth:`set_gate`)."""
+        return self._config
+
+    @property
+    def mode(self) -> str:
+        """The current filter mode."""
+        return self._config.mode
+
+    @property
+    def filter(self) -> LosEkf | None:
+        """The running filter (``None`` in ``glsdc`` mode or before initialization)."""
+        return self._filter
+
+    def reset(self) -> None:
+        """Forget every state: filter, GLSDC warm start, stamps, health counters."""
+        self._filter: LosEkf | None = None
+        self._last_glsdc: GlsdcResult | None = None
+        self._last_los_stamp = -math.inf
+        self._last_imu_stamp = -math.inf
+        self._imu_held: tuple[float, FloatArray, FloatArray] | None = None
+        self._last_good_update = -math.inf
+        self._bad_epochs = 0
+        self._just_reinitialized = False
+
+    def set_mode(self, mode: str) -> None:
+        """Switch mode at run time; a new filter starts from the next converged GLSDC pose.
+
+        Raises:
+            ConfigError: unknown mode.
+        """
+        if mode not in MODES:
+            raise ConfigError(f"mode {mode!r} is not one of {MODES}")
+        if mode == self._config.mode:
+            return
+        self._config = self._config.with_updates(mode=mode)
+        self._filter = None
+        self._bad_epochs = 0
+
+    def set_gate(self, probability: float) -> None:
+        """Change the outlier-gate chi-square probability at run time.
+
+        Raises:
+            ConfigError: probability outside (0, 1].
+        """
+        self._config = self._config.with_updates(outlier_gate=float(probability))
+        if self._filter is not None:
+            self._filter.set_gate(float(probability))
+
+    # ------------------------------------------------------------------ inputs
+    def on_imu(self, stamp: float, accel: ArrayLike, gyro: ArrayLike) -> None:
+        """Take one IMU sample (specific force and rate, sensor frame).
+
+        In ``ekf_imu`` mode the filter propagates to ``stamp`` with the previous sample
+        and holds this one; in the other modes the sample is only remembered.
+
+        Args:
+            stamp: sample time, s.
+            accel: (3,) specific force, m/s².
+            gyro: (3,) angular rate, rad/s.
+
+        Raises:
+            RejectedMeasurement: wrong shape, non-finite values, or a stamp not later than
+                the previous IMU sample's.
+        """
+        a = np.array(accel, dtype=np.float64)
+        g = np.array(gyro, dtype=np.float64)
+        if a.shape != (3,) or g.shape != (3,):
+            raise RejectedMeasurement(
+                "bad_shape", f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected"
+            )
+        if not (math.isfinite(stamp) and np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
+            raise RejectedMeasurement(
+                "non_finite", f"IMU sample at {stamp!r} is not finite: {a!r}, {g!r}"
+            )
+        if stamp <= self._last_imu_stamp:
+            raise RejectedMeasurement(
+                "stale_stamp",
+                f"IMU stamp {stamp!r} is not later than the last one {self._last_imu_stamp!r}",
+            )
+        self._last_imu_stamp = float(stamp)
+        self._imu_held = (float(stamp), a, g)
+        if isinstance(self._filter, ImuEkf):
+            self._filter.on_imu(stamp, a, g)
+
+    def _lookup(self, los: LosSet) -> FloatArray:
+        """Beacon positions (N, 3) of the epoch's ids; rejects unknown or repeated ids."""
+        ids = np.asarray(los.beacon_ids, dtype=np.int64)
+        if np.unique(ids).size != ids.size:
+            raise RejectedMeasurement(
+                "duplicate_beacon", f"epoch at {los.stamp!r} repeats a beacon id: {ids!r}"
+            )
+        pos = np.searchsorted(self._sorted_ids, ids)
+        pos = np.minimum(pos, self._sorted_ids.size - 1)
+        unknown = self._sorted_ids[pos] != ids
+        if np.any(unknown):
+            raise RejectedMeasurement(
+                "unknown_beacon",
+                f"epoch at {los.stamp!r} has beacon id(s) {ids[unknown].tolist()!r} not in "
+                f"beacon_ids",
+            )
+        result: FloatArray = self._sorted_beacons[pos]
+        return result
+
+    def _validate(self, los: LosSet) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        stamp = los.stamp
+        if not math.isfinite(stamp):
+            raise RejectedMeasurement("non_finite", f"LOS stamp {stamp!r} is not finite")
+        if stamp <= self._last_los_stamp:
+            raise RejectedMeasurement(
+                "stale_stamp",
+                f"LOS stamp {stamp!r} is not later than the last one {self._last_los_stamp!r}",
+            )
+        b = np.asarray(los.vectors, dtype=np.float64)
+        n = b.shape[0] if b.ndim == 2 else -1
+        sig = np.asarray(los.sigma, dtype=np.float64)
+        off = np.asarray(los.t_offset, dtype=np.float64)
+        if b.shape != (n, 3) or sig.shape != (n,) or off.shape != (n,):
+            raise RejectedMeasurement(
+                "bad_shape",
+                f"LOS arrays disagree: vectors {b.shape!r}, sigma {sig.shape!r}, "
+                f"t_offset {off.shape!r}",
+            )
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(off))):
+            raise RejectedMeasurement("non_finite", f"LOS epoch at {stamp!r} has NaN/inf values")
+        if np.any(~np.isfinite(sig) | (sig <= 0.0)):
+            raise RejectedMeasurement(
+                "non_finite", f"LOS epoch at {stamp!r} has sigma {sig!r}; finite > 0 required"
+            )
+        norms = np.sqrt(np.einsum("ij,ij->i", b, b))
+        if np.any(np.abs(norms - 1.0) > 1e-6):
+            raise RejectedMeasurement(
+                "bad_shape", f"LOS epoch at {stamp!r} has non-unit vectors (norms {norms!r})"
+            )
+        beacons = self._lookup(los)
+        return b, sig, off, beacons
+
+    def on_los(self, los: LosSet) -> EstimatorOutput:
+        """Process one line-of-sight epoch.
+
+        Args:
+            los: the epoch's lines of sight (sensor frame), with ``sigma`` (rad) and
+                ``t_offset`` (s) per beacon.
+
+        Returns:
+            The epoch's :class:`EstimatorOutput`.
+
+        Raises:
+            RejectedMeasurement: invalid input (the estimator is left unchanged).
+        """
+        b, sig, off, beacons = self._validate(los)
+        stamp = float(los.stamp)
+        self._last_los_stamp = stamp
+        n = b.shape[0]
+        glsdc = self._solve_glsdc(b, sig, beacons)
+        glsdc_stamp = stamp + (float(np.mean(off)) if n else 0.0)
+        mode = self._config.mode
+        if mode == "glsdc":
+            return self._glsdc_output(stamp, glsdc, glsdc_stamp, n)
+        health: Health = "ok"
+        message = ""
+        reinitialized = self._just_reinitialized
+        self._just_reinitialized = False
+        if self._filter is None:
+            started = self._start_filter(glsdc, glsdc_stamp)
+            if not started:
+                reason = glsdc.reason if not glsdc.converged else "waiting for the first IMU sample"
+                return self._empty_output(stamp, glsdc, glsdc_stamp, n, reason)
+            return self._filter_output(
+                stamp, glsdc, glsdc_stamp, n, None, "initializing",
+                "filter initialized from GLSDC",
+            )
+        filt = self._filter
+        if (
+            n > 0
+            and stamp - self._last_good_update > self._config.max_coast_time
+            and glsdc.converged
+        ):
+            # Too long without an update: restart from this epoch's GLSDC pose.
+            self._filter = None
+            self._start_filter(glsdc, glsdc_stamp)
+            return self._filter_output(
+                stamp, glsdc, glsdc_stamp, n, None, "reinitialized",
+                f"no accepted update for more than max_coast_time "
+                f"{self._config.max_coast_time!r} s",
+            )
+        update = filt.update_epoch(stamp, b, sig, beacons, off)
+        if update.n_accepted > 0:
+            self._last_good_update = filt.t
+        bad = update.n_offered > 0 and (
+            update.n_accepted == 0
+            or update.nis > _nis_threshold(update.dof, self._config.outlier_gate)
+        )
+        self._bad_epochs = self._bad_epochs + 1 if bad else 0
+        pos_std = math.sqrt(float(np.max(np.diag(filt.P)[:3])))
+        if self._bad_epochs >= self._config.divergence_epochs or (
+            pos_std > self._config.max_position_std
+        ):
+            why = (
+                f"position sigma {pos_std:.3g} m > max_position_std"
+                if pos_std > self._config.max_position_std
+                else f"{self._bad_epochs} consecutive epochs beyond the NIS gate"
+            )
+            self._filter = None
+            self._bad_epochs = 0
+            if self._start_filter(glsdc, glsdc_stamp):
+                return self._filter_output(
+                    stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"diverged: {why}"
+                )
+            self._just_reinitialized = True
+            return self._empty_output(stamp, glsdc, glsdc_stamp, n, f"diverged: {why}")
+        if n == 0:
+            health, message = "coasting", "no beacons: propagating"
+        elif bad:
+            health = "degraded"
+            message = (
+                f"{update.n_offered - update.n_accepted} of {update.n_offered} beacons gated; "
+                f"NIS {update.nis:.1f} for {update.dof} dof"
+            )
+        elif reinitialized:
+            health = "reinitialized"
+        return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message)
+
+    # ------------------------------------------------------------------ internals
+    def _solve_glsdc(self, b: FloatArray, sig: FloatArray, beacons: FloatArray) -> GlsdcResult:
+        x0: tuple[FloatArray, FloatArray] | None = None
+        if self._last_glsdc is not None and self._last_glsdc.converged:
+            x0 = (self._last_glsdc.p, self._last_glsdc.sigma)
+        elif self._filter is not None:
+            x = self._filter.x
+            x0 = (x[0:3], x[3:6])
+        result = solve(b, sig, beacons, x0, self._glsdc_settings)
+        if result.converged:
+            self._last_glsdc = result
+        elif b.shape[0] >= self._glsdc_settings.min_beacons:
+            self._last_glsdc = None  # a failed warm start: next epoch starts afresh
+        return result
+
+    def _start_filter(self, glsdc: GlsdcResult, t: float) -> bool:
+        """Initialize the mode's filter from a converged GLSDC pose; False if impossible."""
+        if not glsdc.converged:
+            return False
+        cfg = self._config
+        c = cfg.initial_covariance
+        filt: LosEkf
+        if cfg.mode == "ekf":
+            ekf = ZeroAccelEkf(
+                EkfSettings(
+                    initial_covariance=c,
+                    q_velocity=cfg.q_velocity,
+                    q_rate=cfg.q_rate,
+                    outlier_gate=cfg.outlier_gate,
+                )
+            )
+            P0 = c * np.eye(12)
+            P0[:6, :6] = glsdc.P
+            ekf.initialize(t, glsdc.p, glsdc.sigma, P0=P0)
+            filt = ekf
+        else:
+            if self._imu_held is None:
+                return False
+            imu = ImuEkf(
+                ImuEkfSettings(
+                    initial_covariance=c,
+                    accel_noise=cfg.accel_noise,
+                    gyro_noise=cfg.gyro_noise,
+                    q_accel_bias=cfg.q_accel_bias,
+                    q_gyro_bias=cfg.q_gyro_bias,
+                    gravity=cfg.gravity,
+                    outlier_gate=cfg.outlier_gate,
+                )
+            )
+            stamp, a, g = self._imu_held
+            imu.on_imu(stamp, a, g)
+            P0 = c * np.eye(15)
+            P0[:6, :6] = glsdc.P
+            imu.initialize(max(t, stamp), glsdc.p, glsdc.sigma, P0=P0)
+            filt = imu
+        self._filter = filt
+        self._last_good_update = filt.t
+        self._bad_epochs = 0
+        return True
+
+    def _glsdc_output(
+        self, stamp: float, glsdc: GlsdcResult, glsdc_stamp: float, n: int
+    ) -> EstimatorOutput:
+        if not glsdc.converged:
+            return self._empty_output(stamp, glsdc, glsdc_stamp, n, glsdc.reason)
+        P = np.zeros((12, 12))
+        P[:6, :6] = glsdc.P
+        P[6:, 6:] = UNKNOWN_VARIANCE * np.eye(6)
+        est = StateEstimate(
+            stamp=glsdc_stamp,
+            position=glsdc.p.copy(),
+            sigma=glsdc.sigma.copy(),
+            velocity=np.zeros(3),
+            omega=np.zeros(3),
+            P=P,
+        )
+        self._last_good_update = glsdc_stamp
+        return EstimatorOutput(
+            stamp=stamp,
+            mode="glsdc",
+            estimate=est,
+            glsdc=glsdc,
+            glsdc_stamp=glsdc_stamp,
+            n_beacons=n,
+            n_used=glsdc.n_beacons,
+            nis=0.0,
+            nis_dof=0,
+            time_since_update=0.0,
+            health="ok",
+            message="",
+        )
+
+    def _empty_output(
+        self, stamp: float, glsdc: GlsdcResult, glsdc_stamp: float, n: int, message: str
+    ) -> EstimatorOutput:
+        since = stamp - self._last_good_update
+        return EstimatorOutput(
+            stamp=stamp,
+            mode=self._config.mode,
+            estimate=None,
+            glsdc=glsdc,
+            glsdc_stamp=glsdc_stamp,
+            n_beacons=n,
+            n_used=0,
+            nis=0.0,
+            nis_dof=0,
+            time_since_update=since if math.isfinite(since) else math.inf,
+            health="no_pose",
+            message=message,
+        )
+
+    def _filter_output(
+        self,
+        stamp: float,
+        glsdc: GlsdcResult,
+        glsdc_stamp: float,
+        n: int,
+        update: EpochUpdate | None,
+        health: Health,
+        message: str,
+    ) -> EstimatorOutput:
+        filt = self._filter
+        assert filt is not None  # every caller has just started or updated it
+        est = self.estimate()
+        assert est is not None
+        return EstimatorOutput(
+            stamp=stamp,
+            mode=self._config.mode,
+            estimate=est,
+            glsdc=glsdc,
+            glsdc_stamp=glsdc_stamp,
+            n_beacons=n,
+            n_used=update.n_accepted if update is not None else 0,
+            nis=update.nis if update is not None else 0.0,
+            nis_dof=update.dof if update is not None else 0,
+            time_since_update=max(0.0, filt.t - self._last_good_update),
+            health=health,
+            message=message,
+        )
+
+    def estimate(self) -> StateEstimate | None:
+        """The running filter's current estimate (``None`` without a filter)."""
+        filt = self._filter
+        if filt is None:
+            return None
+        if isinstance(filt, ImuEkf):
+            out, P = filt.output()
+            bias, Pb = filt.biases()
+            return StateEstimate(
+                stamp=filt.t,
+                position=out[0:3],
+                sigma=out[3:6],
+                velocity=out[6:9],
+                omega=out[9:12],
+                P=P,
+                accel_bias=bias[0:3],
+                gyro_bias=bias[3:6],
+                P_bias=Pb,
+            )
+        assert isinstance(filt, ZeroAccelEkf)
+        out, P = filt.output()
+        return StateEstimate(
+            stamp=filt.t,
+            position=out[0:3],
+            sigma=out[3:6],
+            velocity=out[6:9],
+            omega=out[9:12],
+            P=P,
+        )
