@@ -15,14 +15,24 @@ Iteration (Gauss–Newton)
 With ``A_k`` the stacked Jacobians ``H_i`` (eq. 4.36) and ``ΔY_k`` the residuals::
 
     Δx  = P_k A_kᵀ W ΔY_k,   P_k = (A_kᵀ W A_k)⁻¹                     (4.38, 4.39)
-    x_{k+1} = x_k + Δx                                                 (4.31)
 
-The correction is computed in the equivalent 2N tangent-plane form
-(``T_iᵀ T_i = I − b̃_i b̃_iᵀ``, ``T_i`` fixed for the solve): with
-``G = [T_i H_i / σ_i]`` (2N, 6) and ``e = [T_i (b̃_i − h_i) / σ_i]`` (2N,),
-``AᵀWA = GᵀG`` and ``AᵀWΔY = Gᵀe``; the 6×6 normal equations are solved by a Cholesky
-factorization (never an explicit inverse in the step). After each step the MRPs are
-switched to the shadow set when ``|σ| > 1`` (same attitude, ``|σ| <= 1``).
+The weighted system uses the square root of the weight, ``Q_i = (I − b̃_i b̃_iᵀ)/σ_i``
+(``Q_iᵀ Q_i = W_i``): ``G = [Q_i H_i]`` (3N, 6), ``e = [Q_i (b̃_i − h_i)]`` (3N,), so
+``AᵀWA = GᵀG`` and ``AᵀWΔY = Gᵀe`` exactly. The 6×6 normal equations are solved by a
+hand-unrolled Cholesky factorization (never an explicit inverse in the step); ``P`` is
+inverted once, at the solution, because it is the output.
+
+The correction is applied by a retraction that equals eq. 4.31 (``x_{k+1} = x_k + Δx``)
+to first order, which is all Gauss–Newton uses, but is exact in the rotation: the
+attitude is composed with the small rotation ``δθ = M(σ) Δσ`` (eq. 4.24, 4.28) and the
+position keeps the sensor-frame vector to the beacon centroid consistent with the
+step, so a rotation moves the sensor on a sphere around the beacons. At long range the
+lateral-position/attitude direction is weakly observable and ``J`` has a curved valley
+along it; the straight update ``x + Δx`` leaves the valley, overshoots by a factor of
+about four and needs two or three halvings per step, while the retraction follows it
+(from the Table 5 guess on the approach: 94 % of epochs within 10 iterations instead of
+60 %, no halvings on warm starts). After each step the MRPs are switched to the shadow
+set when ``|σ| > 1`` (same attitude, ``|σ| <= 1``).
 
 Stopping rule (eq. 4.40) and guards
 -----------------------------------
@@ -31,13 +41,17 @@ The solve stops as converged when::
     |J_k − J_{k−1}| / J_k < ε / ‖W‖                                    (4.40)
 
 with ``ε = settings.tolerance`` and ``‖W‖ = max_i 1/σ_i²`` (the spectral norm of the
-block-diagonal weight). ``ε/‖W‖`` can lie below the floating-point resolution of ``J``
-(``ε = 1e-10`` with ``σ = 2e-3`` rad gives 4e-16), so the threshold is floored at
-``8·eps`` relative, plus an absolute floor of ``N·(64·eps)²·‖W‖`` for noise-free data
-(``J`` then falls to the rounding level of a unit vector rather than to a positive
-minimum). A step that increases ``J`` beyond that resolution is halved, at most
-``max_halvings`` times; if ``J`` still increases the solve stops and reports the failure.
-It also stops after ``max_iterations`` corrections.
+block-diagonal weight). The test is applied to the measured change of the last step
+and, before each step, to the change eq. 4.37 predicts for it,
+``½ Δxᵀ(AᵀWA)Δx = ½ (AᵀWΔY)ᵀΔx``: when even the predicted change is below the
+threshold, ``x_k`` is returned without evaluating a step that cannot change ``J``.
+``ε/‖W‖`` can lie below the floating-point resolution of ``J`` (``ε = 1e-10`` with
+``σ = 2e-3`` rad gives 4e-16 relative), so the threshold has a floor at that resolution,
+``16·eps·√(2J·3N·‖W‖) + N·(64·eps)²·‖W‖`` (each weighted residual is a small
+difference of unit-size numbers; the second term is for noise-free data). A step that
+increases ``J`` beyond that resolution is halved, at most ``max_halvings`` times; if
+``J`` still increases the solve stops and reports the failure. It also stops after
+``max_iterations`` corrections.
 
 A converged solve is refused (no pose) when fewer than ``min_beacons`` beacons were
 measured, when the condition number of ``AᵀWA`` at the solution exceeds
@@ -261,7 +275,7 @@ class _Problem:
         n = X.shape[0]
         self.n = n
         self.X = X
-        self.centre = X.mean(axis=0)
+        self.centre = X.sum(axis=0) * (1.0 / n)
         Q = (_EYE3 - b[:, :, None] * b[:, None, :]) / sig[:, None, None]
         self.Q = Q
         L = np.empty((n, 13, 3))
@@ -270,7 +284,7 @@ class _Problem:
         self.L = L
         self.G = np.empty((n, 3, 6))
         self.Gf = self.G.reshape(3 * n, 6)
-        w_norm = float(np.max(1.0 / (sig * sig)))
+        w_norm = 1.0 / float(sig.min()) ** 2  # ‖W‖ = max_i 1/σ_i²
         self.rel_tol = tolerance / w_norm
         self.res_scale = _RES_FLOOR * math.sqrt(6.0 * n * w_norm)
         self.abs_floor = n * _ABS_FLOOR_UNIT * w_norm
@@ -334,7 +348,7 @@ def _retract(
     the weakly observable lateral-position/attitude direction forms at long range, where
     a straight step ``p + α Aᵀδq`` overshoots and must be halved several times.
     """
-    q0, q1, q2, t0, t1, t2 = step
+    q0, q1, q2, t0, t1, t2 = step[0:6]
     q0, q1, q2 = alpha * q0, alpha * q1, alpha * q2
     t0, t1, t2 = alpha * t0, alpha * t1, alpha * t2
     e0, e1, e2 = (centre - p).tolist()
@@ -373,7 +387,8 @@ def _retract(
 def _cholesky_solve(N: FloatArray, g: FloatArray) -> list[float] | None:
     """Solve the 6×6 SPD system ``N x = g`` by a hand-unrolled Cholesky factorization.
 
-    ``N = L Lᵀ``, then ``L y = g`` and ``Lᵀ x = y``. Returns None when ``N`` is not
+    ``N = L Lᵀ``, then ``L y = g`` and ``Lᵀ x = y``. Returns ``[x_0..x_5, gᵀx]`` (the
+    last entry is twice the decrease of J predicted by eq. 4.37). Returns None when ``N`` is not
     numerically positive definite (a pivot <= 0). Straight-line scalar code: for a 6×6
     system it is several times faster than a sequence of numpy calls.
     """
@@ -436,7 +451,7 @@ def _cholesky_solve(N: FloatArray, g: FloatArray) -> list[float] | None:
     x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) * i2
     x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) * i1
     x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) * i0
-    return [x0, x1, x2, x3, x4, x5]
+    return [x0, x1, x2, x3, x4, x5, g0 * x0 + g1 * x1 + g2 * x2 + g3 * x3 + g4 * x4 + g5 * x5]
 
 
 def _shadow(s: _Vec3) -> _Vec3:
@@ -489,7 +504,7 @@ def _run(prob: _Problem, p0: FloatArray, s0: _Vec3, settings: GlsdcSettings) -> 
         # is ½ Δxᵀ(AᵀWA)Δx = ½ (AᵀWΔY)ᵀΔx. Below the threshold the correction cannot
         # change J measurably, so x_k is the solution and the step is not taken.
         threshold = prob.rel_tol * J + prob.resolution(J)
-        predicted = 0.5 * sum(a * c for a, c in zip(step, gp.tolist(), strict=True))
+        predicted = 0.5 * step[6]
         if predicted <= threshold:
             return _Attempt(True, "converged", iterations, p, s, J, Np, halvings, tr)
         limit = J + prob.resolution(J)
@@ -653,7 +668,8 @@ def _finish(
     halvings: int,
 ) -> GlsdcResult:
     Np = attempt.N_primed
-    if Np is None:
+    tr = attempt.trial
+    if Np is None or tr is None:
         return GlsdcResult(False, attempt.reason, total, math.inf, math.inf, n, start, halvings)
     s1, s2, s3 = attempt.sigma
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = _dcm(attempt.sigma)
@@ -684,8 +700,7 @@ def _finish(
             f"max_condition={cfg.max_condition:.3g}",
             total, cond, attempt.J, n, start, halvings,
         )
-    assert attempt.trial is not None
-    if float(attempt.trial.out[:, 12, 0].min()) <= 0.0:  # b̃_i · h_i
+    if float(tr.out[:, 12, 0].min()) <= 0.0:  # b̃_i · h_i
         return GlsdcResult(
             False,
             "mirror solution: a predicted line of sight points opposite to its measurement",
