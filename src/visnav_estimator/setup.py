@@ -31,8 +31,8 @@ setup(
     entry_points={
         "console_scripts": [
         # "estimator_node = visnav_estimator.estimator_node:main",
-        # "visnav-estimate = visnav_estimator.estimate_cli:main",
-        # "visnav-report = visnav_estimator.report_cli:main",
+        "visnav-estimate = visnav_estimator.estimate_cli:main",
+        "visnav-report = visnav_estimator.report_cli:main",
         # "visnav-replay = visnav_estimator.replay_cli:main",
         ],
     },

@@ -1,0 +1,144 @@
+"""Tests of the offline estimator tool (visnav_estimator.estimate_cli, ``visnav-estimate``)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from visnav_msgs_py.bag import BagReader, BagWriter
+from visnav_msgs_py.cdr import deserialize, serialize
+from visnav_msgs_py.los import LosSet, los_to_cdr
+from visnav_msgs_py.types import msg_class
+
+from visnav_estimator import estimate_cli
+from visnav_msgs_py import builders
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
+
+PARAMS = Path(__file__).resolve().parents[1] / "config" / "approach.yaml"
+N_EPOCHS = 60
+
+
+@pytest.fixture(scope="module")
+def bag_in(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 0.6 s bag: /visnav/los and /visnav/imu at 100 Hz, time-multiplexed beacons."""
+    path = tmp_path_factory.mktemp("bags") / "in"
+    run = imu_truth(np.random.default_rng(41), N_EPOCHS, accel_noise=1e-3, gyro_noise=1.4e-4)
+    rng = np.random.default_rng(42)
+    off = np.arange(8) * 1e-3
+    nan = np.full(8, np.nan)
+    with BagWriter(path) as bag:
+        bag.add_topic("/visnav/los", "sensor_msgs/msg/PointCloud2")
+        bag.add_topic("/visnav/imu", "sensor_msgs/msg/Imu")
+        bag.add_topic("/visnav/other", "std_msgs/msg/String")
+        for k in range(N_EPOCHS):
+            t = float(run.truth.t[k]) + 100.0
+            t_ns = builders.stamp_to_ns(t)
+            msg = builders.imu(t, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
+            bag.write("/visnav/imu", t_ns, serialize(msg, "sensor_msgs/msg/Imu"))
+            b = measure(rng, run.truth.p[k], run.truth.R[k])
+            los = LosSet(t, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, off)
+            bag.write("/visnav/los", t_ns, los_to_cdr(los))
+        other = msg_class("std_msgs/msg/String")(data="not an input")
+        bag.write_msg("/visnav/other", builders.stamp_to_ns(100.0), other)
+    return path
+
+
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with BagReader(path) as reader:
+        return [(m.topic, m.t_ns, bytes(m.data)) for m in reader.messages()]
+
+
+def test_writes_every_output_topic(bag_in: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    rc = estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params", str(PARAMS)])
+    assert rc == 0
+    with BagReader(out) as reader:
+        topics = reader.topics
+        msgs = list(reader.messages())
+    assert topics == {
+        "/visnav/pose": "geometry_msgs/msg/PoseStamped",
+        "/visnav/twist": "geometry_msgs/msg/Twist",
+        "/visnav/odom": "nav_msgs/msg/Odometry",
+        "/visnav/pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "/visnav/glsdc/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    }
+    counts = {t: sum(m.topic == t for m in msgs) for t in topics}
+    assert counts == {t: N_EPOCHS for t in topics}
+    odom = [
+        deserialize(m.data, "nav_msgs/msg/Odometry") for m in msgs if m.topic == "/visnav/odom"
+    ]
+    last = odom[-1]
+    assert (last.header.frame_id, last.child_frame_id) == ("visnav_target", "visnav_sensor")
+    # Stamped at the epoch's last sample time (t_offset 7 ms).
+    assert builders.time_to_stamp(last.header.stamp) == pytest.approx(100.0 + 0.59 + 0.007)
+    run = imu_truth(np.random.default_rng(41), N_EPOCHS)
+    p = last.pose.pose.position
+    cov = np.asarray(last.pose.covariance).reshape(6, 6)
+    err = np.array([p.x, p.y, p.z]) - (run.truth.p[-1] + 0.007 * run.truth.v[-1])
+    assert np.all(np.abs(err) < 0.1) and np.all(np.abs(err) < 6 * np.sqrt(np.diag(cov)[:3]))
+    diag = [
+        deserialize(m.data, "diagnostic_msgs/msg/DiagnosticArray")
+        for m in msgs
+        if m.topic == "/diagnostics"
+    ]
+    values = {kv.key: kv.value for kv in diag[-1].status[0].values}
+    assert values["mode"] == "ekf_imu" and values["beacons_used"] == "8"
+    assert values["glsdc_converged"] == "True" and "accel_bias_x_std" in values
+
+
+def test_deterministic(bag_in: Path, tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert estimate_cli.main(
+            ["--bag", str(bag_in), "--out", str(out), "--params", str(PARAMS), "--quiet"]
+        ) == 0
+    assert _messages(a) == _messages(b)
+
+
+def test_mode_override(bag_in: Path, tmp_path: Path) -> None:
+    out = tmp_path / "g"
+    assert estimate_cli.main(
+        ["--bag", str(bag_in), "--out", str(out), "--params", str(PARAMS), "--mode", "glsdc"]
+    ) == 0
+    diag = [m for m in _messages(out) if m[0] == "/diagnostics"]
+    msg = deserialize(diag[-1][2], "diagnostic_msgs/msg/DiagnosticArray")
+    assert {kv.key: kv.value for kv in msg.status[0].values}["mode"] == "glsdc"
+
+
+def test_bad_inputs_exit_nonzero_with_one_line(bag_in: Path, tmp_path: Path, capsys) -> None:
+    bad_params = tmp_path / "bad.yaml"
+    bad_params.write_text("estimator_node:\n  ros__parameters:\n    mode: kalman\n")
+    existing = tmp_path / "exists"
+    existing.mkdir()
+    empty = tmp_path / "empty_bag"
+    with BagWriter(empty) as bag:
+        bag.add_topic("/visnav/imu", "sensor_msgs/msg/Imu")
+    cases = [
+        (["--bag", str(tmp_path / "nope")], "is not a directory"),
+        (["--bag", str(bag_in), "--params", str(bad_params)], "mode 'kalman'"),
+        (["--bag", str(bag_in), "--out", str(existing)], "exists already"),
+        (["--bag", str(empty)], "has no '/visnav/los' topic"),
+    ]
+    for extra, pattern in cases:
+        args = {"--out": str(tmp_path / "o"), "--params": str(PARAMS)}
+        args.update(dict(zip(extra[::2], extra[1::2], strict=True)))
+        argv = [x for kv in args.items() for x in kv] + (
+            ["--bag", str(bag_in)] if "--bag" not in args else []
+        )
+        assert estimate_cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and pattern in err, err
+
+
+def test_console_script_help() -> None:
+    exe = Path(sys.executable).with_name("visnav-estimate")
+    res = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "--params" in res.stdout and "--mode" in res.stdout
+    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "required" in res.stderr
