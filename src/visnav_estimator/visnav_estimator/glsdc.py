@@ -264,9 +264,10 @@ class _Problem:
     ``Gᵀe = AᵀWΔY`` exactly (eq. 4.38, 4.39). ``H_i`` is formed in sensor-frame
     perturbation coordinates ``[δq, δθ]`` with ``δq = A δp`` and ``δθ = M(σ) δσ``:
     ``H_i δp = (h_i h_iᵀ − I) δq/ρ_i`` (eq. 4.22) and ``H_i δσ = [h_i×] δθ`` (eq. 4.29).
-    Then ``G = G' D`` with ``D = blkdiag(A, M)``; the step is solved from ``N' = G'ᵀG'``
-    and mapped back with ``δp = Aᵀ δq``, ``δσ = M⁻¹ δθ = ¼ B(σ) δθ`` (``B Bᵀ =
-    (1+σᵀσ)² I``). This saves a 3×3 product per beacon per iteration.
+    Then ``G = G' D`` with ``D = blkdiag(A, M)``; the step ``[δq, δθ]`` is solved from
+    ``N' = G'ᵀG'`` and applied by :func:`_retract` (to first order ``δp = Aᵀ δq``,
+    ``δσ = M⁻¹ δθ = ¼ B(σ) δθ``, as ``B Bᵀ = (1+σᵀσ)² I``), and ``AᵀWA = Dᵀ N' D`` is
+    formed once, at the solution. This saves a 3×3 product per beacon per iteration.
     """
 
     __slots__ = ("G", "Gf", "L", "Q", "X", "abs_floor", "centre", "n", "rel_tol", "res_scale")
