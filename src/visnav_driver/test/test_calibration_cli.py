@@ -7,9 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from visnav_driver.calibrate_cli import main
-from visnav_driver.calibration import TwoStepCalibration, load_calibration
-from visnav_driver.calibration.dataset import read_dataset
+from visnav_driver.calibrate_cli import main, noise_floor, operational_sigma
+from visnav_driver.calibration import (
+    TwoStepCalibration,
+    fit_chebyshev,
+    fit_linear,
+    load_calibration,
+)
+from visnav_driver.calibration.dataset import LabDataset, read_dataset
 
 
 @pytest.fixture(scope="module")
@@ -102,3 +107,35 @@ def test_refusals_and_exit_codes(
     with pytest.raises(SystemExit) as exc:
         main(["--grid", "ax"])
     assert exc.value.code == 2
+
+
+def _dataset(v: np.ndarray, yz: np.ndarray, sigma: float, n: float) -> LabDataset:
+    m = v.shape[0]
+    return LabDataset(
+        "t", 0.01, yz, v, np.full((m, 2), sigma), np.full(m, n), np.full(m, np.nan),
+        np.full((m, 2), np.nan),
+    )
+
+
+def test_noise_floor_and_operational_sigma_by_hand() -> None:
+    rng = np.random.default_rng(8)
+    v = rng.uniform(-0.7, 0.7, (400, 2))
+    scale, offset = np.array([0.014, 0.012]), np.array([0.0004, 0.0517])
+    yz = (v - offset) * scale
+    lin = fit_linear(v, yz, 0.01)
+    np.testing.assert_allclose(lin.scale, scale, rtol=1e-12)
+    np.testing.assert_allclose(lin.offset, offset, atol=1e-12)
+    ref = fit_chebyshev(v, yz, 1, 0.01)
+    cal = _dataset(v, yz, 1e-3, 200.0)
+    # floor = sqrt(mean(‖J σ‖²)/2) with J = diag(scale), σ = 1e-3 on both axes
+    expected = 1e-3 * np.sqrt(0.5 * np.sum(scale**2))
+    assert np.isclose(noise_floor(ref, cal), expected, rtol=1e-9)
+    assert noise_floor(ref, _dataset(v, yz, np.nan, 1.0)) is None
+    # one-sample validation: sigma(r) is the residual size, here a constant 3e-6 m
+    res = np.full((400, 2), 3e-6)
+    sig = operational_sigma(ref, _dataset(v, yz, np.nan, 1.0), res, order=0)
+    np.testing.assert_allclose(sig.coefficients, [3e-6], rtol=1e-9)
+    # means of 4 samples with known sigma: add (1 − 1/4) ‖J σ‖² per point
+    sig4 = operational_sigma(ref, _dataset(v, yz, 1e-3, 4.0), res, order=0)
+    extra = 0.75 * 1e-6 * np.sum(scale**2)
+    np.testing.assert_allclose(sig4.coefficients, [np.sqrt(0.5 * (2 * 9e-12 + extra))], rtol=1e-9)

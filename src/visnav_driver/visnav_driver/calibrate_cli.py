@@ -44,10 +44,10 @@ from visnav_driver.calibration import (
     Calibration,
     CalibrationError,
     ChebyshevCalibration,
-    LinearCalibration,
     RadialSigma,
     RangeDependentCalibration,
     fit_chebyshev,
+    fit_linear,
     fit_local,
     fit_radial_sigma,
     fit_traditional,
@@ -138,9 +138,7 @@ def fit_model(
         return fit_traditional(data.v, data.yz, f, w)
     if name == "local":
         return fit_local(data.v, data.yz, f, w, grid, local_order)
-    trad = fit_traditional(data.v, data.yz, f, w)
-    fy, fz, vyo, vzo = (float(x) for x in trad.parameters[:4])
-    return LinearCalibration(f, (fy, fz), (vyo, vzo))
+    return fit_linear(data.v, data.yz, f, w)
 
 
 def with_sigma(cal: Calibration, sigma: RadialSigma, provenance: dict[str, str]) -> Calibration:

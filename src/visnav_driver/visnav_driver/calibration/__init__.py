@@ -27,7 +27,11 @@ from visnav_driver.calibration.io import load_calibration, save_calibration
 from visnav_driver.calibration.local import LocalCalibration, fit_local
 from visnav_driver.calibration.range_dependent import RangeDependentCalibration
 from visnav_driver.calibration.sigma_model import fit_radial_sigma, radial_profile
-from visnav_driver.calibration.traditional import TraditionalCalibration, fit_traditional
+from visnav_driver.calibration.traditional import (
+    TraditionalCalibration,
+    fit_linear,
+    fit_traditional,
+)
 from visnav_driver.calibration.two_step import TwoStepCalibration, fit_two_step
 
 __all__ = [
@@ -43,6 +47,7 @@ __all__ = [
     "TwoStepCalibration",
     "VoltageDomain",
     "fit_chebyshev",
+    "fit_linear",
     "fit_local",
     "fit_radial_sigma",
     "fit_traditional",

@@ -31,6 +31,7 @@ from visnav_driver.calibration.base import (
     Calibration,
     CalibrationError,
     FloatArray,
+    LinearCalibration,
     RadialSigma,
     as_voltages,
     get_array,
@@ -148,6 +149,48 @@ class TraditionalCalibration(Calibration):
         return cls(focal_length, get_array(params, "parameters", (10,)), sigma, provenance)
 
 
+def _straight_lines(vv: FloatArray, gg: FloatArray, w: FloatArray | None) -> FloatArray:
+    """Per-axis WLS lines ``ȳ ≈ f_y (V_y − V_yo)``: ``(f_y, f_z, V_yo, V_zo)``."""
+    out = np.zeros(4)
+    for axis in (0, 1):
+        H = np.column_stack((np.ones(vv.shape[0]), vv[:, axis]))
+        a, b = weighted_lstsq(H, gg[:, axis], None if w is None else w[:, axis])
+        if b == 0.0:
+            raise CalibrationError(f"voltage axis {axis} does not vary with the image coordinate")
+        out[axis] = b
+        out[2 + axis] = -a / b
+    return out
+
+
+def fit_linear(
+    v: ArrayLike,
+    yz: ArrayLike,
+    focal_length: float,
+    weights: ArrayLike | None = None,
+    sigma: RadialSigma | None = None,
+    provenance: Mapping[str, str] | None = None,
+) -> LinearCalibration:
+    """Fit the linear map of eq. 3.5–3.6 alone (per-axis WLS straight lines, SVD).
+
+    Args:
+        v: ``(N, 2)`` normalized voltages.
+        yz: ``(N, 2)`` ideal image coordinates, m.
+        focal_length: m.
+        weights: ``(N,)`` or ``(N, 2)`` weights ``1/σ²``.
+        sigma: Noise model stored with the result.
+        provenance: Metadata.
+
+    Raises:
+        CalibrationError: Bad shapes, fewer than 2 points, or a constant voltage axis.
+    """
+    vv = as_voltages(v)
+    gg = as_voltages(yz, "yz")
+    if gg.shape != vv.shape:
+        raise CalibrationError(f"v {vv.shape!r} and yz {gg.shape!r} must have the same shape")
+    fy, fz, vyo, vzo = _straight_lines(vv, gg, axis_weights(weights, vv.shape[0]))
+    return LinearCalibration(focal_length, (fy, fz), (vyo, vzo), sigma, provenance)
+
+
 def fit_traditional(
     v: ArrayLike,
     yz: ArrayLike,
@@ -186,13 +229,7 @@ def fit_traditional(
     w = axis_weights(weights, vv.shape[0])
     ww = None if w is None else np.concatenate((w[:, 0], w[:, 1]))
     theta0 = np.zeros(10)
-    for axis in (0, 1):
-        H = np.column_stack((np.ones(vv.shape[0]), vv[:, axis]))
-        a, b = weighted_lstsq(H, gg[:, axis], None if w is None else w[:, axis])
-        if b == 0.0:
-            raise CalibrationError(f"voltage axis {axis} does not vary with the image coordinate")
-        theta0[axis] = b
-        theta0[2 + axis] = -a / b
+    theta0[:4] = _straight_lines(vv, gg, w)
     radius = float(np.max(np.hypot(gg[:, 0], gg[:, 1])))
     if radius <= 0.0:
         raise CalibrationError(f"image coordinates must not all be zero, got radius {radius!r}")
