@@ -80,6 +80,8 @@ def test_range_dependent_from_two_sets(tmp_path: Path, capsys: pytest.CaptureFix
     cal = load_calibration(out)
     assert cal.model_name == "range_dependent"
     assert list(cal.ranges) == [2.0, 20.0]  # type: ignore[attr-defined]
+    for member in cal.members:  # type: ignore[attr-defined]
+        assert member.sigma.coefficients != (2.0e-5,)  # each set carries its own sigma(r)
     capsys.readouterr()
 
 

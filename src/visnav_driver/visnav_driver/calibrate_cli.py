@@ -312,7 +312,7 @@ def run(args: argparse.Namespace) -> int:
             suffix = f"_{np.nanmedian(cal_set.range_m):g}m" if len(pairs) > 1 else ""
             _plots(Path(args.plots), rows, metrics, val_set, sigma, args.sweep, sweep, floor,
                    suffix)
-        members.append(chosen)
+        members.append(with_sigma(chosen, sigma, {}))
         ranges.append(float(np.nanmedian(cal_set.range_m)))
     prov = {
         "tool": f"visnav-calibrate {__version__}",
