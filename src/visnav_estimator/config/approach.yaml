@@ -21,6 +21,8 @@ estimator_node:
     # 1e-5 / 1e-3 to cover the approach's 0.1 m/s^2 accelerations (NEES 450 -> 5.7; see
     # visnav_estimator.config).
     initial_covariance: 1000.0
+    initial_accel_bias_std: 0.5   # m/s^2, bias prior of the IMU filter
+    initial_gyro_bias_std: 0.05   # rad/s
     q_velocity: 1.0e-2            # m^2/s^3
     q_rate: 1.0e-4                # rad^2/s^3
     # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).

@@ -10,8 +10,14 @@ Units and frames:
 * ``gravity``: m/s², target frame. ``(0, 0, 0)`` in space; ``(0, 0, -9.80665)`` for a ground
   robot whose IMU reports specific force.
 * ``default_sigma``: rad, 1-sigma angular noise of a line of sight without ``sigma`` field.
-* ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3, ``c = 1e3``), in the
-  units of each state (m², MRP², (m/s)², (rad/s)², (m/s²)², (rad/s)²).
+* ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3, ``c = 1e3``) for the
+  states GLSDC does not give (velocity (m/s)², rate (rad/s)²); position and attitude start
+  with GLSDC's own covariance.
+* ``initial_accel_bias_std`` (m/s²) and ``initial_gyro_bias_std`` (rad/s): the bias prior of
+  the IMU filter. The seed's ``1e3`` (31 rad/s for a gyro bias) is far outside the
+  linear range of the attitude kinematics and leaves the filter overconfident for its
+  first 10 s; the defaults 0.5 m/s² and 0.05 rad/s bound the Table 4 / Table 6 biases
+  (0.3 m/s², 2 deg/s) with margin.
 * ``q_velocity`` (m²/s³) and ``q_rate`` (rad²/s³): white acceleration and angular
   acceleration power spectral densities of the zero-acceleration model (seed eq. 6.2).
 * ``accel_noise`` (m/s^1.5 = m/s²/√Hz) and ``gyro_noise`` (rad/s^0.5 = rad/s/√Hz): IMU
@@ -115,7 +121,9 @@ class EstimatorConfig:
         max_iterations: GLSDC iteration limit (seed Figure 28).
         tolerance: GLSDC stopping tolerance ``epsilon`` of eq. 4.40.
         max_condition_number: GLSDC degenerate-geometry threshold on cond(P).
-        initial_covariance: ``c`` of ``P0 = c I`` (eq. 6.1, 6.3).
+        initial_covariance: ``c`` of ``P0 = c I`` (eq. 6.1, 6.3) for velocity and rate.
+        initial_accel_bias_std: 1-sigma of the accelerometer-bias prior, m/s².
+        initial_gyro_bias_std: 1-sigma of the gyro-bias prior, rad/s.
         q_velocity: zero-acceleration model velocity noise density, m²/s³ (eq. 6.2).
         q_rate: zero-acceleration model angular-rate noise density, rad²/s³ (eq. 6.2).
         accel_noise: accelerometer white-noise density per axis, m/s²/√Hz, (3,).
@@ -146,6 +154,8 @@ class EstimatorConfig:
     tolerance: float = 1.0e-10
     max_condition_number: float = 1.0e10
     initial_covariance: float = 1.0e3
+    initial_accel_bias_std: float = 0.5
+    initial_gyro_bias_std: float = 0.05
     q_velocity: float = 1.0e-2
     q_rate: float = 1.0e-4
     accel_noise: tuple[float, float, float] = (1.0e-4, 1.0e-4, 1.0e-4)
@@ -217,6 +227,8 @@ class EstimatorConfig:
             "tolerance",
             "max_condition_number",
             "initial_covariance",
+            "initial_accel_bias_std",
+            "initial_gyro_bias_std",
             "max_position_std",
             "max_coast_time",
         )

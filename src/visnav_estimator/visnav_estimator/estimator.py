@@ -19,7 +19,8 @@ samples into state estimates, in the order they arrive:
 
    A filter is initialized from the first converged GLSDC pose: ``[p, σ]`` and their
    covariance ``(AᵀWA)⁻¹`` from GLSDC (that epoch's lines of sight are then not used
-   again), every other state zero with variance ``initial_covariance`` (eq. 6.1 / 6.3).
+   again), velocity and rate zero with variance ``initial_covariance`` (eq. 6.1 / 6.3),
+   biases zero with the ``initial_*_bias_std`` priors.
 4. **Health**. An epoch is *bad* when the filter gated out every beacon offered or its NIS
    exceeds the ``outlier_gate`` chi-square quantile for its degrees of freedom. The
    filter is declared diverged, and re-initialized from GLSDC, after
@@ -450,6 +451,8 @@ class Estimator:
             imu.on_imu(stamp, a, g)
             P0 = c * np.eye(15)
             P0[:6, :6] = glsdc.P
+            P0[9:12, 9:12] = cfg.initial_accel_bias_std**2 * np.eye(3)
+            P0[12:15, 12:15] = cfg.initial_gyro_bias_std**2 * np.eye(3)
             imu.initialize(max(t, stamp), glsdc.p, glsdc.sigma, P0=P0)
             filt = imu
         self._filter = filt

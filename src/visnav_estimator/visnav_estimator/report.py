@@ -1,0 +1,630 @@
+r"""Accuracy report: estimate bags against a truth bag, in the seed's Table 7 layout.
+
+Inputs are the bags of ``visnav-estimate`` (``<ns>/odom``, ``<ns>/glsdc/pose``,
+``/diagnostics``) and the simulator's truth (``<ns>/truth/odom``), SPEC §1 conventions:
+
+* position error ``δp = p̂ − p`` (target frame, m), 1-sigma from the pose covariance;
+* attitude error ``δθ`` with ``R_true = exp([δθ×]) R̂`` (``R`` the rotation of the published
+  quaternion, sensor → target; rotation vector about the **target** axes, rad), the
+  convention of the published orientation covariance, so ``δθ_i`` is compared with
+  ``sqrt(C_ii)`` directly;
+* velocity and rate errors in the sensor frame, 1-sigma from the twist covariance.
+
+Truth is interpolated to each estimate's stamp (linear in position and rates, spherical
+linear in attitude).
+
+Table 7 layout. Range bands are the distance from the sensor to the beacon centroid
+within ±10 % of 60, 30, 10 and 5 m, plus "dock": the last 2 s of the run. In each band
+the "1σ accuracy" of a source is the per-axis RMS error, ``sqrt(mean |δp|² / 3)`` (m) and
+``sqrt(mean |δθ|² / 3)`` (deg), printed beside the seed's own Table 7 values.
+:func:`evaluate` is the reusable entry point (the live demo calls it with one estimate bag
+and one truth bag); :func:`plot_report` draws the seed's Figures 32–44.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation, Slerp
+from visnav_msgs_py.bag import BagReader
+from visnav_msgs_py.builders import time_to_stamp
+from visnav_msgs_py.cdr import deserialize
+from visnav_msgs_py.errors import VisnavMsgsError
+
+from visnav_estimator.errors import EstimatorError
+
+__all__ = [
+    "BANDS",
+    "SEED_TABLE7",
+    "SOURCES",
+    "AccuracyReport",
+    "BandRow",
+    "Diagnostics",
+    "EstimateBag",
+    "Track",
+    "TrackErrors",
+    "accuracy_rows",
+    "band_masks",
+    "evaluate",
+    "format_table",
+    "plot_report",
+    "read_estimate_bag",
+    "read_truth_bag",
+    "track_errors",
+    "within_3sigma",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Range bands of the report, m (SPEC §7); each is ±10 % around its centre.
+BANDS: tuple[float, ...] = (60.0, 30.0, 10.0, 5.0)
+
+#: Length of the "dock" band at the end of a run, s.
+DOCK_SECONDS = 2.0
+
+#: Estimate sources, in Table 7 column order.
+SOURCES: tuple[str, ...] = ("glsdc", "ekf", "ekf_imu")
+
+#: The seed's Table 7: band -> (position m, attitude deg) for GLSDC, zero accel., VisNav/IMU.
+SEED_TABLE7: Mapping[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "60": ((4.0, 0.3, 0.3), (4.0, 0.3, 0.3)),
+    "30": ((1.0, 0.1, 0.06), (2.0, 0.2, 0.1)),
+    "10": ((0.15, 0.02, 0.01), (0.8, 0.1, 0.06)),
+    "5": ((0.01, 0.003, 0.002), (0.2, 0.05, 0.02)),
+    "dock": ((0.003, 0.001, 0.0005), (0.1, 0.03, 0.01)),
+}
+
+
+class Track(NamedTuple):
+    """A time series of poses (and optionally twists) with covariances (K samples).
+
+    Attributes:
+        t: (K,) stamps, s.
+        p: (K, 3) position, target frame, m.
+        quat: (K, 4) ROS quaternion (x, y, z, w) of the sensor in the target frame.
+        pose_cov: (K, 6, 6) covariance of ``[p, δθ]`` (SPEC §1).
+        v: (K, 3) velocity, sensor frame, m/s (``None`` for pose-only tracks).
+        w: (K, 3) angular rate, sensor frame, rad/s (``None`` for pose-only tracks).
+        twist_cov: (K, 6, 6) covariance of ``[v, ω]`` (``None`` for pose-only tracks).
+    """
+
+    t: FloatArray
+    p: FloatArray
+    quat: FloatArray
+    pose_cov: FloatArray
+    v: FloatArray | None = None
+    w: FloatArray | None = None
+    twist_cov: FloatArray | None = None
+
+
+class Diagnostics(NamedTuple):
+    """Per-epoch estimator diagnostics (K samples).
+
+    Attributes:
+        t: (K,) stamps, s.
+        mode: estimator mode of the bag.
+        glsdc_iterations: (K,) GLSDC corrections.
+        glsdc_condition: (K,) condition number of ``AᵀWA`` (inf when not evaluated).
+        glsdc_converged: (K,) bool.
+        nis: (K,) filter NIS; nis_dof: (K,) its degrees of freedom.
+        bias: (K, 6) ``[b_a (m/s²), b_g (rad/s)]`` estimates, or ``None``.
+        bias_std: (K, 6) their 1-sigma, or ``None``.
+    """
+
+    t: FloatArray
+    mode: str
+    glsdc_iterations: FloatArray
+    glsdc_condition: FloatArray
+    glsdc_converged: NDArray[np.bool_]
+    nis: FloatArray
+    nis_dof: FloatArray
+    bias: FloatArray | None
+    bias_std: FloatArray | None
+
+
+class EstimateBag(NamedTuple):
+    """The content of one ``visnav-estimate`` bag.
+
+    Attributes:
+        path: the bag directory.
+        mode: the estimator mode that wrote it.
+        filter: the ``odom`` track (``None`` for a ``glsdc``-mode bag).
+        glsdc: the ``glsdc/pose`` track.
+        diagnostics: the per-epoch diagnostics.
+    """
+
+    path: Path
+    mode: str
+    filter: Track | None
+    glsdc: Track
+    diagnostics: Diagnostics
+
+
+class TrackErrors(NamedTuple):
+    """Errors of a track against truth (K samples), SPEC §1 conventions.
+
+    Attributes:
+        t: (K,) s; range: (K,) true distance to the beacon centroid, m.
+        dp: (K, 3) position error, m; sp: (K, 3) its 1-sigma.
+        dth: (K, 3) attitude error about the target axes, rad; sth: (K, 3) its 1-sigma.
+        dv, sv: (K, 3) velocity error and 1-sigma, sensor frame (``None`` without twist).
+        dw, sw: (K, 3) rate error and 1-sigma, sensor frame (``None`` without twist).
+    """
+
+    t: FloatArray
+    range: FloatArray
+    dp: FloatArray
+    sp: FloatArray
+    dth: FloatArray
+    sth: FloatArray
+    dv: FloatArray | None
+    sv: FloatArray | None
+    dw: FloatArray | None
+    sw: FloatArray | None
+
+
+class BandRow(NamedTuple):
+    """One row of the accuracy table.
+
+    Attributes:
+        band: ``"60"``, ``"30"``, ``"10"``, ``"5"`` or ``"dock"``.
+        samples: source -> samples in the band.
+        position: source -> per-axis RMS position error, m (NaN when no sample).
+        attitude_deg: source -> per-axis RMS attitude error, deg (NaN when no sample).
+    """
+
+    band: str
+    samples: dict[str, int]
+    position: dict[str, float]
+    attitude_deg: dict[str, float]
+
+
+class AccuracyReport(NamedTuple):
+    """Result of :func:`evaluate`.
+
+    Attributes:
+        rows: the table rows, in :data:`BANDS` order then ``dock``.
+        within_3sigma: source -> fraction of error components within their 3-sigma bound.
+        consistent: every source's fraction is at least the required one.
+        text: the printable table.
+        errors: source -> its :class:`TrackErrors`.
+    """
+
+    rows: list[BandRow]
+    within_3sigma: dict[str, float]
+    consistent: bool
+    text: str
+    errors: dict[str, TrackErrors]
+
+
+# ------------------------------------------------------------------------------ reading
+def _cov6(values: Sequence[float]) -> FloatArray:
+    return np.asarray(values, dtype=np.float64).reshape(6, 6)
+
+
+def _pose_track(rows: list[tuple[float, Any]]) -> Track:
+    """Track from (stamp, PoseWithCovariance) pairs."""
+    if not rows:
+        return Track(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 6, 6)))
+    t = np.array([r[0] for r in rows])
+    p = np.array([[r[1].pose.position.x, r[1].pose.position.y, r[1].pose.position.z] for r in rows])
+    q = np.array(
+        [
+            [
+                r[1].pose.orientation.x,
+                r[1].pose.orientation.y,
+                r[1].pose.orientation.z,
+                r[1].pose.orientation.w,
+            ]
+            for r in rows
+        ]
+    )
+    cov = np.stack([_cov6(r[1].covariance) for r in rows])
+    return Track(t, p, q, cov)
+
+
+def _odom_track(msgs: list[Any]) -> Track:
+    base = _pose_track([(time_to_stamp(m.header.stamp), m.pose) for m in msgs])
+    if not msgs:
+        return base._replace(v=np.zeros((0, 3)), w=np.zeros((0, 3)), twist_cov=np.zeros((0, 6, 6)))
+    lin = np.array(
+        [[m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z] for m in msgs]
+    )
+    ang = np.array(
+        [[m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z] for m in msgs]
+    )
+    tc = np.stack([_cov6(m.twist.covariance) for m in msgs])
+    return base._replace(v=lin, w=ang, twist_cov=tc)
+
+
+def _ns(namespace: str, rel: str) -> str:
+    return f"{namespace.rstrip('/')}/{rel}"
+
+
+def read_estimate_bag(path: str | Path, namespace: str = "/visnav") -> EstimateBag:
+    """Read a ``visnav-estimate`` output bag.
+
+    Raises:
+        EstimatorError: unreadable bag, or a bag without estimator diagnostics.
+    """
+    path = Path(path)
+    odom: list[Any] = []
+    glsdc: list[tuple[float, Any]] = []
+    diag_rows: list[tuple[float, dict[str, str]]] = []
+    t_odom, t_glsdc, t_diag = _ns(namespace, "odom"), _ns(namespace, "glsdc/pose"), "/diagnostics"
+    try:
+        with BagReader(path) as reader:
+            for m in reader.messages([t_odom, t_glsdc, t_diag]):
+                if m.topic == t_odom:
+                    odom.append(deserialize(m.data, "nav_msgs/msg/Odometry"))
+                elif m.topic == t_glsdc:
+                    msg = deserialize(m.data, "geometry_msgs/msg/PoseWithCovarianceStamped")
+                    glsdc.append((time_to_stamp(msg.header.stamp), msg.pose))
+                else:
+                    msg = deserialize(m.data, "diagnostic_msgs/msg/DiagnosticArray")
+                    for st in msg.status:
+                        if st.name == "visnav_estimator":
+                            values = {kv.key: kv.value for kv in st.values}
+                            diag_rows.append((time_to_stamp(msg.header.stamp), values))
+    except (VisnavMsgsError, OSError) as err:
+        raise EstimatorError(f"cannot read estimate bag {str(path)!r}: {err}") from err
+    if not diag_rows:
+        raise EstimatorError(f"estimate bag {str(path)!r} has no visnav_estimator diagnostics")
+    mode = diag_rows[-1][1].get("mode", "")
+    diag = _diagnostics(diag_rows, mode)
+    filt = _odom_track(odom) if mode != "glsdc" else None
+    return EstimateBag(path, mode, filt, _pose_track(glsdc), diag)
+
+
+def _diagnostics(rows: list[tuple[float, dict[str, str]]], mode: str) -> Diagnostics:
+    def col(key: str) -> FloatArray:
+        return np.array([float(r[1].get(key, "nan")) for r in rows])
+
+    keys_b = [f"accel_bias_{a}" for a in "xyz"] + [f"gyro_bias_{a}" for a in "xyz"]
+    has_bias = any(keys_b[0] in r[1] for r in rows)
+    bias = np.column_stack([col(k) for k in keys_b]) if has_bias else None
+    bias_std = np.column_stack([col(k + "_std") for k in keys_b]) if has_bias else None
+    return Diagnostics(
+        t=np.array([r[0] for r in rows]),
+        mode=mode,
+        glsdc_iterations=col("glsdc_iterations"),
+        glsdc_condition=col("glsdc_condition_number"),
+        glsdc_converged=np.array([r[1].get("glsdc_converged") == "True" for r in rows]),
+        nis=col("nis"),
+        nis_dof=col("nis_dof"),
+        bias=bias,
+        bias_std=bias_std,
+    )
+
+
+def read_truth_bag(path: str | Path, namespace: str = "/visnav") -> Track:
+    """Read ``<ns>/truth/odom`` of a simulator bag.
+
+    Raises:
+        EstimatorError: unreadable bag or no truth messages.
+    """
+    topic = _ns(namespace, "truth/odom")
+    try:
+        with BagReader(Path(path)) as reader:
+            msgs = [deserialize(m.data, "nav_msgs/msg/Odometry") for m in reader.messages([topic])]
+    except (VisnavMsgsError, OSError) as err:
+        raise EstimatorError(f"cannot read truth bag {str(path)!r}: {err}") from err
+    if len(msgs) < 2:
+        raise EstimatorError(f"truth bag {str(path)!r} has fewer than 2 {topic!r} messages")
+    return _odom_track(msgs)
+
+
+# ------------------------------------------------------------------------------ errors
+def track_errors(est: Track, truth: Track, centroid: FloatArray) -> TrackErrors:
+    """Errors of ``est`` against ``truth`` interpolated to ``est.t`` (samples outside the
+    truth's time span are dropped).
+
+    Args:
+        est: the estimate track.
+        truth: the truth track (with twist).
+        centroid: (3,) beacon centroid, target frame, m (for the range bands).
+    """
+    keep = (est.t >= truth.t[0]) & (est.t <= truth.t[-1])
+    t = est.t[keep]
+
+    def interp(a: FloatArray) -> FloatArray:
+        return np.column_stack([np.interp(t, truth.t, a[:, i]) for i in range(a.shape[1])])
+
+    p_true = interp(truth.p)
+    R_true = Slerp(truth.t, Rotation.from_quat(truth.quat))(t)
+    R_est = Rotation.from_quat(est.quat[keep])
+    dth = np.asarray((R_true * R_est.inv()).as_rotvec(), dtype=np.float64)
+    cov = est.pose_cov[keep]
+    sd = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))
+    dv = sv = dw = sw = None
+    if est.v is not None and est.w is not None and est.twist_cov is not None:
+        assert truth.v is not None and truth.w is not None
+        dv = est.v[keep] - interp(truth.v)
+        dw = est.w[keep] - interp(truth.w)
+        st = np.sqrt(np.maximum(np.diagonal(est.twist_cov[keep], axis1=1, axis2=2), 0.0))
+        sv, sw = st[:, :3], st[:, 3:]
+    return TrackErrors(
+        t=t,
+        range=np.linalg.norm(p_true - centroid, axis=1),
+        dp=est.p[keep] - p_true,
+        sp=sd[:, :3],
+        dth=dth,
+        sth=sd[:, 3:],
+        dv=dv,
+        sv=sv,
+        dw=dw,
+        sw=sw,
+    )
+
+
+def band_masks(
+    t: FloatArray, rng: FloatArray, t_end: float | None = None
+) -> dict[str, NDArray[np.bool_]]:
+    """Samples in each band: ``|range − c| <= 0.1 c`` for c in :data:`BANDS`, and the last
+    :data:`DOCK_SECONDS` before ``t_end`` (default: the last sample) as ``"dock"``."""
+    out = {f"{c:g}": np.abs(rng - c) <= 0.1 * c for c in BANDS}
+    end = float(t[-1]) if t_end is None and t.size else (t_end if t_end is not None else 0.0)
+    out["dock"] = t >= end - DOCK_SECONDS
+    return out
+
+
+def _rms(x: FloatArray) -> float:
+    return math.sqrt(float(np.mean(np.sum(x * x, axis=1)) / 3.0)) if x.size else math.nan
+
+
+def accuracy_rows(errors: Mapping[str, TrackErrors], t_end: float | None = None) -> list[BandRow]:
+    """The Table 7 rows for each source's errors (per-axis RMS per band)."""
+    names = [f"{c:g}" for c in BANDS] + ["dock"]
+    masks = {s: band_masks(e.t, e.range, t_end) for s, e in errors.items()}
+    rows = []
+    for band in names:
+        rows.append(
+            BandRow(
+                band=band,
+                samples={s: int(np.count_nonzero(masks[s][band])) for s in errors},
+                position={s: _rms(e.dp[masks[s][band]]) for s, e in errors.items()},
+                attitude_deg={
+                    s: math.degrees(_rms(e.dth[masks[s][band]])) for s, e in errors.items()
+                },
+            )
+        )
+    return rows
+
+
+def _fmt(x: float) -> str:
+    return "      -" if not math.isfinite(x) else f"{x:7.4f}" if x >= 1e-3 else f"{x:7.1e}"
+
+
+def format_table(rows: Sequence[BandRow], title: str = "") -> str:
+    """Table 7 layout: measured per-axis RMS beside the seed's values (in brackets)."""
+    cols = SOURCES
+    head1 = f"{'range':>6} | " + " | ".join(f"{'pos ' + s + ' [m]':>22}" for s in cols)
+    head1 += " || " + " | ".join(f"{'att ' + s + ' [deg]':>22}" for s in cols)
+    lines = [title] if title else []
+    lines += [head1, "-" * len(head1)]
+    for r in rows:
+        seed = SEED_TABLE7[r.band]
+        pos = " | ".join(
+            f"{_fmt(r.position.get(s, math.nan))} (seed {seed[0][i]:<7g})"
+            for i, s in enumerate(cols)
+        )
+        att = " | ".join(
+            f"{_fmt(r.attitude_deg.get(s, math.nan))} (seed {seed[1][i]:<7g})"
+            for i, s in enumerate(cols)
+        )
+        lines.append(f"{r.band:>6} | {pos} || {att}")
+    return "\n".join(lines)
+
+
+def within_3sigma(e: TrackErrors, t_min: float = 0.0) -> float:
+    """Fraction of position and attitude error components within 3 of their 1-sigma, over
+    the samples later than ``t_min`` seconds after the first."""
+    after = e.t >= (e.t[0] if e.t.size else 0.0) + t_min
+    ok = np.concatenate([np.abs(e.dp) <= 3 * e.sp, np.abs(e.dth) <= 3 * e.sth], axis=1)[after]
+    return float(np.mean(ok)) if ok.size else math.nan
+
+
+def evaluate(
+    estimate_bags: Sequence[str | Path],
+    truth_bag: str | Path,
+    centroid: Sequence[float] | FloatArray,
+    namespace: str = "/visnav",
+    min_within: float = 0.99,
+    t_min: float = 5.0,
+) -> AccuracyReport:
+    """Compare estimate bags with a truth bag: Table 7 rows and the 3-sigma check.
+
+    The GLSDC column comes from the ``glsdc/pose`` topic of the first bag; each bag's
+    ``odom`` fills the column of its mode (``ekf`` or ``ekf_imu``).
+
+    Args:
+        estimate_bags: one or more ``visnav-estimate`` output bags.
+        truth_bag: a bag with ``<ns>/truth/odom``.
+        centroid: (3,) beacon centroid, target frame, m.
+        namespace: topic namespace.
+        min_within: required fraction of error components within 3 sigma.
+        t_min: the 3-sigma check skips the first ``t_min`` seconds (start-up transient).
+
+    Returns:
+        The :class:`AccuracyReport`.
+
+    Raises:
+        EstimatorError: unreadable bags, or two bags of the same filter mode.
+    """
+    truth = read_truth_bag(truth_bag, namespace)
+    c = np.asarray(centroid, dtype=np.float64)
+    errors: dict[str, TrackErrors] = {}
+    for i, path in enumerate(estimate_bags):
+        bag = read_estimate_bag(path, namespace)
+        if i == 0 and bag.glsdc.t.size:
+            errors["glsdc"] = track_errors(bag.glsdc, truth, c)
+        if bag.filter is not None and bag.filter.t.size:
+            if bag.mode in errors:
+                raise EstimatorError(f"two estimate bags of mode {bag.mode!r}: {str(path)!r}")
+            errors[bag.mode] = track_errors(bag.filter, truth, c)
+    rows = accuracy_rows(errors, t_end=float(truth.t[-1]))
+    frac = {s: within_3sigma(e, t_min) for s, e in errors.items()}
+    lines = [format_table(rows, "Navigation accuracy (1 sigma = per-axis RMS), seed Table 7 in ()")]
+    lines.append(
+        f"within 3 sigma (position and attitude components, after {t_min:g} s): "
+        + ", ".join(f"{s} {100 * f:.2f} %" for s, f in frac.items())
+    )
+    consistent = all(f >= min_within for f in frac.values())
+    return AccuracyReport(rows, frac, consistent, "\n".join(lines), errors)
+
+
+# ------------------------------------------------------------------------------ plots
+def _plot_errors(
+    path: Path,
+    title: str,
+    t: FloatArray,
+    err: FloatArray,
+    sd: FloatArray,
+    labels: Sequence[str],
+    unit: str,
+    scale: float = 1.0,
+) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t, scale * err[:, i], lw=0.6, label="error")
+        ax.plot(t, 3 * scale * sd[:, i], "r--", lw=0.6, label="±3σ")
+        ax.plot(t, -3 * scale * sd[:, i], "r--", lw=0.6)
+        # Zoom on the converged part when the start-up transient dwarfs it.
+        lim = 3 * scale * float(np.nanmedian(sd[:, i])) if sd.size else 1.0
+        peak = float(np.nanmax(np.abs(scale * err[:, i]))) if err.size else 1.0
+        if lim > 0 and peak > 30 * lim:
+            ax.set_ylim(-10 * lim, 10 * lim)
+        ax.set_ylabel(f"{labels[i]} [{unit}]")
+        ax.grid(True, lw=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_report(
+    report: AccuracyReport, bags: Sequence[EstimateBag], out_dir: str | Path
+) -> list[Path]:
+    """PNGs of errors with 3-sigma bounds (seed Figures 32–44) into ``out_dir``.
+
+    Per source: position and attitude errors; per filter: velocity and rate errors; for
+    ``ekf_imu``: bias estimates with 3-sigma; for GLSDC: iterations and condition number.
+
+    Returns:
+        The files written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    for s, e in report.errors.items():
+        t = e.t - (e.t[0] if e.t.size else 0.0)
+        files.append(
+            _plot_errors(
+                out / f"{s}_position.png",
+                f"{s}: position error, target frame",
+                t,
+                e.dp,
+                e.sp,
+                "xyz",
+                "m",
+            )
+        )
+        files.append(
+            _plot_errors(
+                out / f"{s}_attitude.png",
+                f"{s}: attitude error, target axes",
+                t,
+                e.dth,
+                e.sth,
+                ("θx", "θy", "θz"),
+                "deg",
+                math.degrees(1.0),
+            )
+        )
+        if e.dv is not None and e.sv is not None and e.dw is not None and e.sw is not None:
+            files.append(
+                _plot_errors(
+                    out / f"{s}_velocity.png",
+                    f"{s}: velocity error, sensor frame",
+                    t,
+                    e.dv,
+                    e.sv,
+                    ("vx", "vy", "vz"),
+                    "m/s",
+                )
+            )
+            files.append(
+                _plot_errors(
+                    out / f"{s}_rate.png",
+                    f"{s}: angular-rate error, sensor frame",
+                    t,
+                    e.dw,
+                    e.sw,
+                    ("ωx", "ωy", "ωz"),
+                    "deg/s",
+                    math.degrees(1.0),
+                )
+            )
+    for bag in bags:
+        d = bag.diagnostics
+        t = d.t - d.t[0]
+        if d.bias is not None and d.bias_std is not None:
+            fig, axes = plt.subplots(2, 3, figsize=(11, 6), sharex=True)
+            for i in range(6):
+                ax = axes[i // 3, i % 3]
+                scale = 1.0 if i < 3 else math.degrees(1.0)
+                ax.plot(t, scale * d.bias[:, i], lw=0.7)
+                ax.fill_between(
+                    t,
+                    scale * (d.bias[:, i] - 3 * d.bias_std[:, i]),
+                    scale * (d.bias[:, i] + 3 * d.bias_std[:, i]),
+                    alpha=0.25,
+                )
+                ax.set_ylabel(
+                    ("b_a" if i < 3 else "b_g")
+                    + "xyz"[i % 3]
+                    + (" [m/s²]" if i < 3 else " [deg/s]")
+                )
+                ax.set_ylim(-1.0 if i < 3 else -5.0, 1.0 if i < 3 else 5.0)
+                ax.grid(True, lw=0.3)
+            fig.suptitle(f"{bag.mode}: accelerometer and gyro bias estimates ±3σ")
+            fig.tight_layout()
+            files.append(out / f"{bag.mode}_biases.png")
+            fig.savefig(files[-1], dpi=90)
+            plt.close(fig)
+    if bags:
+        d = bags[0].diagnostics
+        t = d.t - d.t[0]
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        axes[0].plot(t, d.glsdc_iterations, ".", ms=1.5)
+        axes[0].set_ylabel("GLSDC iterations")
+        cond = np.where(np.isfinite(d.glsdc_condition), d.glsdc_condition, np.nan)
+        axes[1].semilogy(t, cond, ".", ms=1.5)
+        axes[1].set_ylabel("condition number of AᵀWA")
+        axes[1].set_xlabel("time [s]")
+        for ax in axes:
+            ax.grid(True, lw=0.3)
+        axes[0].set_title("GLSDC iterations and condition number (warm-started per epoch)")
+        fig.tight_layout()
+        files.append(out / "glsdc_iterations_condition.png")
+        fig.savefig(files[-1], dpi=90)
+        plt.close(fig)
+    return files
