@@ -47,7 +47,7 @@ from visnav_estimator.errors import EstimatorError
 from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
 from visnav_msgs_py import builders
 
-__all__ = ["OUTPUT_TOPICS", "RunSummary", "diagnostic_status", "main", "run"]
+__all__ = ["OUTPUT_TOPICS", "RunSummary", "diagnostic_status", "main", "output_messages", "run"]
 
 #: Output topics relative to the namespace (``/diagnostics`` is absolute), with types.
 OUTPUT_TOPICS: dict[str, str] = {
@@ -126,6 +126,76 @@ def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagS
     )
 
 
+def output_messages(
+    out: EstimatorOutput, target_frame: str, sensor_frame: str, rejected: int = 0
+) -> list[tuple[str, str, Any]]:
+    """The messages one epoch's output publishes: ``(relative topic, msgtype, message)``.
+
+    ``pose``, ``twist``, ``odom`` and ``pose_cov`` when there is an estimate,
+    ``glsdc/pose`` when GLSDC converged, and ``/diagnostics`` always (the live node
+    publishes the same list, so offline and live outputs agree).
+
+    Args:
+        out: the estimator's output for the epoch.
+        target_frame: parent frame id.
+        sensor_frame: child frame id.
+        rejected: inputs rejected so far (reported in the diagnostics).
+    """
+    msgs: list[tuple[str, str, Any]] = []
+    e = out.estimate
+    if e is not None:
+        msgs.append(
+            (
+                "pose",
+                OUTPUT_TOPICS["pose"],
+                builders.pose_stamped(e.stamp, target_frame, e.position, e.sigma),
+            )
+        )
+        msgs.append(("twist", OUTPUT_TOPICS["twist"], builders.twist(e.velocity, e.omega)))
+        msgs.append(
+            (
+                "odom",
+                OUTPUT_TOPICS["odom"],
+                builders.odometry(
+                    e.stamp,
+                    target_frame,
+                    sensor_frame,
+                    e.position,
+                    e.sigma,
+                    e.velocity,
+                    e.omega,
+                    e.P,
+                ),
+            )
+        )
+        msgs.append(
+            (
+                "pose_cov",
+                OUTPUT_TOPICS["pose_cov"],
+                builders.pose_with_covariance(
+                    e.stamp, target_frame, e.position, e.sigma, e.P[:6, :6]
+                ),
+            )
+        )
+    g = out.glsdc
+    if g.converged:
+        msgs.append(
+            (
+                "glsdc/pose",
+                OUTPUT_TOPICS["glsdc/pose"],
+                builders.pose_with_covariance(out.glsdc_stamp, target_frame, g.p, g.sigma, g.P),
+            )
+        )
+    msgs.append(
+        (
+            "/diagnostics",
+            OUTPUT_TOPICS["/diagnostics"],
+            builders.diagnostic_array(out.stamp, [diagnostic_status(out, rejected)]),
+        )
+    )
+    return msgs
+
+
 def _topic(namespace: str, rel: str) -> str:
     return rel if rel.startswith("/") else f"{namespace.rstrip('/')}/{rel}"
 
@@ -197,66 +267,12 @@ def run(
                 except VisnavMsgsError:
                     rejected["malformed"] = rejected.get("malformed", 0) + 1
                     continue
-                t_ns = msg.t_ns
-                e = out.estimate
-                if e is not None:
-                    n_pose += 1
-                    writer.write(
-                        names["pose"],
-                        t_ns,
-                        serialize(
-                            builders.pose_stamped(e.stamp, target, e.position, e.sigma),
-                            OUTPUT_TOPICS["pose"],
-                        ),
-                    )
-                    writer.write(
-                        names["twist"],
-                        t_ns,
-                        serialize(builders.twist(e.velocity, e.omega), OUTPUT_TOPICS["twist"]),
-                    )
-                    writer.write(
-                        names["odom"],
-                        t_ns,
-                        serialize(
-                            builders.odometry(
-                                e.stamp, target, sensor, e.position, e.sigma,
-                                e.velocity, e.omega, e.P,
-                            ),
-                            OUTPUT_TOPICS["odom"],
-                        ),
-                    )
-                    writer.write(
-                        names["pose_cov"],
-                        t_ns,
-                        serialize(
-                            builders.pose_with_covariance(
-                                e.stamp, target, e.position, e.sigma, e.P[:6, :6]
-                            ),
-                            OUTPUT_TOPICS["pose_cov"],
-                        ),
-                    )
-                g = out.glsdc
-                if g.converged:
-                    n_glsdc += 1
-                    writer.write(
-                        names["glsdc/pose"],
-                        t_ns,
-                        serialize(
-                            builders.pose_with_covariance(
-                                out.glsdc_stamp, target, g.p, g.sigma, g.P
-                            ),
-                            OUTPUT_TOPICS["glsdc/pose"],
-                        ),
-                    )
-                status = diagnostic_status(out, sum(rejected.values()))
-                writer.write(
-                    names["/diagnostics"],
-                    t_ns,
-                    serialize(
-                        builders.diagnostic_array(out.stamp, [status]),
-                        OUTPUT_TOPICS["/diagnostics"],
-                    ),
-                )
+                for rel, msgtype, message in output_messages(
+                    out, target, sensor, sum(rejected.values())
+                ):
+                    writer.write(names[rel], msg.t_ns, serialize(message, msgtype))
+                n_pose += out.estimate is not None
+                n_glsdc += out.glsdc.converged
     wall = time.perf_counter() - start
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0
     summary = RunSummary(
