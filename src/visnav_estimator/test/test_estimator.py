@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from visnav_estimator.errors import ConfigError
+from visnav_estimator.errors import ConfigError, EstimatorError
 from visnav_estimator.estimator import UNKNOWN_VARIANCE, Estimator, RejectedMeasurement
 from visnav_msgs_py.los import LosSet
 
@@ -235,3 +235,32 @@ def test_run_time_control() -> None:
         est.set_mode("kalman")
     with pytest.raises(ConfigError, match=r"outlier_gate 0\.0"):
         est.set_gate(0.0)
+
+
+def test_outage_reinit_keeps_the_imu_biases(run) -> None:
+    est = Estimator(EstimatorConfig(mode="ekf_imu", max_coast_time=0.5, **IMU_CFG))
+    rng = np.random.default_rng(10)
+    _feed(est, run, 0, 300, rng)
+    bias_before, P_before = est.filter.biases()
+    _feed(est, run, 300, 370, rng, mask_fn=lambda k: np.zeros(8, bool))
+    back = _feed(est, run, 370, 371, rng)[0]
+    assert back.health == "reinitialized"
+    bias_after, P_after = est.filter.biases()
+    np.testing.assert_allclose(bias_after, bias_before, atol=1e-3)
+    assert np.trace(P_after) < 2 * np.trace(P_before) + 1e-9
+
+
+def test_a_failing_filter_is_restarted(run, monkeypatch) -> None:
+    est = Estimator(EstimatorConfig(mode="ekf", **IMU_CFG))
+    rng = np.random.default_rng(11)
+    _feed(est, run, 0, 20, rng)
+    broken = est.filter
+
+    def fail(*args, **kwargs):
+        raise EstimatorError("innovation covariance at t = 0.2 is singular")
+
+    monkeypatch.setattr(broken, "update_epoch", fail)
+    out = _feed(est, run, 20, 21, rng)[0]
+    assert out.health == "reinitialized" and "singular" in out.message
+    assert est.filter is not broken and out.estimate is not None
+    assert _feed(est, run, 21, 22, rng)[0].health == "ok"

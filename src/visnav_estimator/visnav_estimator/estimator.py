@@ -47,7 +47,7 @@ from visnav_msgs_py.los import LosSet
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.ekf import EkfSettings, EpochUpdate, LosEkf, ZeroAccelEkf
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
-from visnav_estimator.errors import ConfigError, MeasurementError
+from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
 from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, solve
 
 __all__ = [
@@ -344,7 +344,12 @@ class Estimator:
                 reason = glsdc.reason if not glsdc.converged else "waiting for the first IMU sample"
                 return self._empty_output(stamp, glsdc, glsdc_stamp, n, reason)
             return self._filter_output(
-                stamp, glsdc, glsdc_stamp, n, None, "initializing",
+                stamp,
+                glsdc,
+                glsdc_stamp,
+                n,
+                None,
+                "initializing",
                 "filter initialized from GLSDC",
             )
         filt = self._filter
@@ -353,15 +358,32 @@ class Estimator:
             and stamp - self._last_good_update > self._config.max_coast_time
             and glsdc.converged
         ):
-            # Too long without an update: restart from this epoch's GLSDC pose.
+            # Too long without an update: restart from this epoch's GLSDC pose, keeping
+            # what the IMU filter knows about the biases.
             self._filter = None
-            self._start_filter(glsdc, glsdc_stamp)
+            self._start_filter(glsdc, glsdc_stamp, carry=filt)
             return self._filter_output(
-                stamp, glsdc, glsdc_stamp, n, None, "reinitialized",
+                stamp,
+                glsdc,
+                glsdc_stamp,
+                n,
+                None,
+                "reinitialized",
                 f"no accepted update for more than max_coast_time "
                 f"{self._config.max_coast_time!r} s",
             )
-        update = filt.update_epoch(stamp, b, sig, beacons, off)
+        try:
+            update = filt.update_epoch(stamp, b, sig, beacons, off)
+        except EstimatorError as err:
+            # A numerically broken filter (e.g. a singular innovation covariance).
+            self._filter = None
+            self._bad_epochs = 0
+            if self._start_filter(glsdc, glsdc_stamp):
+                return self._filter_output(
+                    stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"filter failed: {err}"
+                )
+            self._just_reinitialized = True
+            return self._empty_output(stamp, glsdc, glsdc_stamp, n, f"filter failed: {err}")
         if update.n_accepted > 0:
             self._last_good_update = filt.t
         bad = update.n_offered > 0 and (
@@ -413,8 +435,11 @@ class Estimator:
             self._last_glsdc = None  # a failed warm start: next epoch starts afresh
         return result
 
-    def _start_filter(self, glsdc: GlsdcResult, t: float) -> bool:
-        """Initialize the mode's filter from a converged GLSDC pose; False if impossible."""
+    def _start_filter(self, glsdc: GlsdcResult, t: float, carry: LosEkf | None = None) -> bool:
+        """Initialize the mode's filter from a converged GLSDC pose; False if impossible.
+
+        ``carry``: a previous IMU filter whose bias estimates and covariance to keep.
+        """
         if not glsdc.converged:
             return False
         cfg = self._config
@@ -453,7 +478,17 @@ class Estimator:
             P0[:6, :6] = glsdc.P
             P0[9:12, 9:12] = cfg.initial_accel_bias_std**2 * np.eye(3)
             P0[12:15, 12:15] = cfg.initial_gyro_bias_std**2 * np.eye(3)
-            imu.initialize(max(t, stamp), glsdc.p, glsdc.sigma, P0=P0)
+            bias = np.zeros(6)
+            if isinstance(carry, ImuEkf):
+                bias, P0[9:15, 9:15] = carry.biases()
+            imu.initialize(
+                max(t, stamp),
+                glsdc.p,
+                glsdc.sigma,
+                accel_bias=bias[:3],
+                gyro_bias=bias[3:],
+                P0=P0,
+            )
             filt = imu
         self._filter = filt
         self._last_good_update = filt.t
