@@ -57,11 +57,12 @@ Time-multiplexed beacons (``t_offset``): each beacon is predicted at its own sam
   beacons together, each predicted from the state carried back deterministically to its
   own time, ``x_i = f(x(t_ref), τ_i)``, ``τ_i = t_i − t_ref <= 0``, with Jacobian
   ``H_i Φ(τ_i)``, ``Φ(τ) = I + Fτ + F²τ²/2`` (``|F τ| <= 1e-2`` here, so the truncation is
-  below 1e-7). The two agree to first order in the process noise over the epoch's spread
-  (a few ms): for the reference scenario the neglected term is below 1e-5 of the
-  measurement variance, while the batch form costs one propagation and one update per
-  epoch instead of one per beacon. A sample time earlier than the filter's time (negative
-  ``t_offset``) is handled the same way in both methods.
+  below 1e-7). The two agree up to the process noise entering within the epoch's spread
+  (a few ms), which the batch form neglects: for the reference scenario (7 ms,
+  ``q_v = 1e-2``, 2.5 m range) that is below 1e-4 of the measurement variance, while the
+  batch form costs one propagation and one update per epoch instead of one per beacon.
+  A sample time earlier than the filter's time (negative ``t_offset``) is handled the
+  same way in both methods.
 
 Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
 -------------------------------------------------------
@@ -71,10 +72,11 @@ Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
   attitude never drifts off the rotation group, whatever the step.
 * The **covariance** uses Van Loan's method: one matrix exponential of
   ``[[−F, Q_c], [0, Fᵀ]] Δt`` gives both ``Φ = e^{FΔt}`` and
-  ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step.
-  ``F`` is evaluated at the mid-step attitude, so ``Φ`` agrees with the Jacobian of the
-  exact discrete flow to ``O(Δt³)`` (``I + FΔt``: ``O(Δt²)``); the position–velocity
-  blocks of ``Φ`` and ``Q_d`` are exact.
+  ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step
+  (the exponential by scaling and squaring of its Taylor series, :func:`expm_small`,
+  accurate to round-off). ``F`` is evaluated at the mid-step attitude, so ``Φ`` agrees
+  with the Jacobian of the exact discrete flow to ``O(Δt³)`` (``I + FΔt``: ``O(Δt²)``);
+  the position–velocity blocks of ``Φ`` and ``Q_d`` are exact.
   ``I + FΔt`` drops the ``F²Δt²/2`` terms; worse, pairing it with ``Q_c Δt`` puts no process
   noise on position and attitude at all within a step, whereas the exact ``Q_d`` has the
   ``q_v Δt³/3`` position and ``q_v Δt²/2`` position–velocity terms (and their attitude–rate
