@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import threading
@@ -86,8 +87,11 @@ class Pty:
 class Listener:
     """Collects los sets and diagnostics; waits on conditions, not fixed sleeps."""
 
-    def __init__(self, ctx: Context) -> None:
-        self.node = Node("driver_test_listener", context=ctx)
+    def __init__(self, ctx: Context, driver: DriverNode) -> None:
+        # the driver's namespace, and only diagnostics naming its port: another test
+        # session on the same ROS domain cannot interfere
+        self.port = driver.get_parameter("port").value
+        self.node = Node("driver_test_listener", namespace=driver.get_namespace(), context=ctx)
         self.cond = threading.Condition()
         self.los: list[LosSet] = []
         self.diag: list[dict[str, dict[str, str]]] = []
@@ -101,6 +105,8 @@ class Listener:
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         statuses = {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
+        if statuses.get("driver_node: link", {}).get("port") != self.port:
+            return
         with self.cond:
             self.diag.append(statuses)
             self.cond.notify_all()
@@ -140,6 +146,9 @@ def _spin(ctx: Context, *nodes: Node) -> tuple[MultiThreadedExecutor, threading.
     return ex, th
 
 
+_IDS = itertools.count()
+
+
 def _driver(ctx: Context, port: Path, **params: Any) -> DriverNode:
     values: dict[str, Any] = {
         "port": str(port),
@@ -149,7 +158,9 @@ def _driver(ctx: Context, port: Path, **params: Any) -> DriverNode:
     }
     values.update(params)
     return DriverNode(
-        context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]
+        context=ctx,
+        namespace=f"/driver_test_{os.getpid()}_{next(_IDS)}",
+        parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
     )
 
 
@@ -176,7 +187,7 @@ def _expected_vectors() -> np.ndarray:
 
 def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
     driver = _driver(ros, pty.link)
-    listener = Listener(ros)
+    listener = Listener(ros, driver)
     ex, th = _spin(ros, driver, listener.node)
     try:
         assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -200,15 +211,22 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
         cmds: list[BeaconCommand] = []
         parser = FrameParser()
 
-        def got_steps() -> bool:
-            cmds.extend(f.payload for f in parser.feed(pty.read()))  # type: ignore[misc]
-            return sum(c.op == BeaconOp.STEP_DOWN for c in cmds) >= 60
-
         deadline = time.monotonic() + 5.0
-        while not got_steps() and time.monotonic() < deadline:
+        quiet = 0
+        while time.monotonic() < deadline and quiet < 10:  # until 0.2 s without commands
+            new = [f.payload for f in parser.feed(pty.read())]
+            cmds.extend(new)  # type: ignore[arg-type]
+            steps = sum(c.op == BeaconOp.STEP_DOWN for c in cmds)
+            quiet = quiet + 1 if not new and steps >= 51 else 0
             listener.wait(lambda: False, 0.02)
         assert cmds[:3] == [BeaconCommand(b, BeaconOp.ON, 0.0) for b in (1, 2, 3)]
-        assert sum(c.op == BeaconOp.STEP_DOWN for c in cmds) == 60
+        # The replayed level never responds; the pending-step prediction stops stepping
+        # once 0.9 · 0.99ⁿ < 0.75 · 1.01, i.e. after 17 steps, when the 20 cycles arrive
+        # faster than the steps could act; at most one step per cycle.
+        for b in (1, 2, 3):
+            n = sum(c.op == BeaconOp.STEP_DOWN and c.beacon_id == b for c in cmds)
+            assert 17 <= n <= 20
+        assert not any(c.op == BeaconOp.STEP_UP for c in cmds)
         assert parser.stats.crc_errors == 0 and parser.stats.sequence_gaps == 0
 
         def diag_done() -> bool:
@@ -225,6 +243,7 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
         assert driver.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
         assert driver.link is None
     finally:
+        driver.close()
         ex.shutdown()
         th.join(5)
         driver.destroy_node()
@@ -233,7 +252,7 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
 
 def test_saturated_samples_never_published(ros: Context, pty: Pty) -> None:
     driver = _driver(ros, pty.link, power_control=False)
-    listener = Listener(ros)
+    listener = Listener(ros, driver)
     ex, th = _spin(ros, driver, listener.node)
     try:
         assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -253,6 +272,7 @@ def test_saturated_samples_never_published(ros: Context, pty: Pty) -> None:
         assert listener.wait(counted)
         assert pty.read() == b""  # no power control: no commands
     finally:
+        driver.close()
         ex.shutdown()
         th.join(5)
         driver.destroy_node()
@@ -261,7 +281,7 @@ def test_saturated_samples_never_published(ros: Context, pty: Pty) -> None:
 
 def test_unplug_replug_reconnects(ros: Context, pty: Pty) -> None:
     driver = _driver(ros, pty.link, power_control=False, reconnect_max_delay=0.2)
-    listener = Listener(ros)
+    listener = Listener(ros, driver)
     ex, th = _spin(ros, driver, listener.node)
     try:
         assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -284,6 +304,7 @@ def test_unplug_replug_reconnects(ros: Context, pty: Pty) -> None:
         link = listener.last_link()
         assert link["state"] == "connected" and float(link["last_outage_s"]) > 0.0
     finally:
+        driver.close()
         ex.shutdown()
         th.join(5)
         driver.destroy_node()

@@ -61,9 +61,11 @@ class DriverCounters:
     unknown_beacon: int = 0
     invalid: int = 0
     out_of_domain: int = 0
+    processing_errors: int = 0
     solution_frames: int = 0
     status_frames: int = 0
     commands_sent: int = 0
+    command_write_timeouts: int = 0
     connects: int = 0
     outages: int = 0
     outage_seconds: float = 0.0
@@ -189,7 +191,7 @@ class DriverCore:
                 self.counters.samples += 1
                 for cycle in push(payload):
                     self.clock.observe(int(cycle.t_us[-1]), host_time)
-                    sets, cmds = self._process(cycle)
+                    sets, cmds = self._process(cycle, host_time)
                     los += sets
                     commands += cmds
             elif isinstance(payload, Status):
@@ -200,13 +202,21 @@ class DriverCore:
                 self.counters.last_solution = payload
         return CoreOutput(los, self.encode_commands(commands) if commands else b"")
 
-    def _process(self, cycle: Cycle) -> tuple[list[LosSet], list[BeaconCommand]]:
+    def _process(
+        self, cycle: Cycle, host_time: float | None = None
+    ) -> tuple[list[LosSet], list[BeaconCommand]]:
         c = self.counters
         c.cycles += 1
         c.cycles_incomplete += 0 if cycle.complete else 1
         cmds: list[BeaconCommand] = []
         if self.orchestrator is not None:
-            cmds = self.orchestrator.update(cycle.beacon_ids, cycle.energy, cycle.saturated)
+            if self.clock.offset is not None and host_time is not None:
+                taken = cycle.t_us.astype(np.float64) * 1e-6 + self.clock.offset
+                cmds = self.orchestrator.update(
+                    cycle.beacon_ids, cycle.energy, cycle.saturated, taken, host_time
+                )
+            else:
+                cmds = self.orchestrator.update(cycle.beacon_ids, cycle.energy, cycle.saturated)
         t0 = int(cycle.t_us[0])
         if self.stamp_source == "host" and self.clock.offset is not None:
             stamp = self.clock.to_host(t0)
@@ -277,6 +287,7 @@ class DriverCore:
                 "status_frames": c.status_frames,
                 "solution_frames": c.solution_frames,
                 "commands_sent": c.commands_sent,
+                "command_write_timeouts": c.command_write_timeouts,
                 "sensor_cmd_errors": c.last_status.cmd_errors if c.last_status else 0,
             },
         )
@@ -295,6 +306,7 @@ class DriverCore:
                 "unknown_beacon": c.unknown_beacon,
                 "invalid": c.invalid,
                 "out_of_domain": c.out_of_domain,
+                "processing_errors": c.processing_errors,
             },
         )
         out = [link, meas]

@@ -42,6 +42,7 @@ from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from visnav_msgs_py.builders import diagnostic_array
+from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet, los_to_pointcloud
 from visnav_msgs_py.node_cli import usage_text, wants_help
 from visnav_msgs_py.ros import measurement_qos, output_qos, to_rclpy
@@ -53,7 +54,12 @@ from visnav_driver.calibration import (
     load_calibration,
 )
 from visnav_driver.core import DriverCore
-from visnav_driver.errors import DriverParameterError, SerialLinkError
+from visnav_driver.errors import (
+    DriverError,
+    DriverParameterError,
+    SerialLinkError,
+    SerialWriteTimeoutError,
+)
 from visnav_driver.orchestrator import OrchestratorSettings
 from visnav_driver.serial_link import Backoff, SerialLink
 from visnav_driver.settings import PARAMETERS, DriverSettings, check_parameter, settings_from_values
@@ -225,6 +231,10 @@ class DriverNode(LifecycleNode):
         self._teardown()
         return super().on_shutdown(state)
 
+    def close(self) -> None:
+        """Stop the reader thread, close the port and destroy the publishers (any state)."""
+        self._teardown()
+
     def _stop_reader(self) -> None:
         self._stop.set()
         if self._reader is not None:
@@ -255,7 +265,18 @@ class DriverNode(LifecycleNode):
         if pub is None:
             return
         for los in sets:
-            pub.publish(los_to_pointcloud(los, to_rclpy))
+            try:
+                msg = los_to_pointcloud(los, to_rclpy)
+            except VisnavMsgsError as err:
+                self._processing_error(err)
+                continue
+            pub.publish(msg)
+
+    def _processing_error(self, err: Exception) -> None:
+        with self._lock:
+            if self._core is not None:
+                self._core.counters.processing_errors += 1
+        self.get_logger().error(f"cycle dropped: {err}", throttle_duration_sec=1.0)
 
     def _read_loop(self) -> None:
         core, link, settings = self._core, self._link, self._settings
@@ -290,8 +311,12 @@ class DriverNode(LifecycleNode):
                 continue
             if not data:
                 continue
-            with self._lock:
-                out = core.feed(data, self._now())
+            try:
+                with self._lock:
+                    out = core.feed(data, self._now())
+            except (CalibrationError, DriverError) as err:
+                self._processing_error(err)
+                continue
             self._publish(out.los)
             if out.commands:
                 self._write(link, out.commands)
@@ -301,10 +326,15 @@ class DriverNode(LifecycleNode):
             return
         try:
             link.write(data)
+        except SerialWriteTimeoutError as err:
+            with self._lock:  # commands are relative steps: losing some is corrected later
+                if self._core is not None:
+                    self._core.counters.command_write_timeouts += 1
+            self.get_logger().warning(f"{err}; commands dropped", throttle_duration_sec=1.0)
         except SerialLinkError as err:
             with self._lock:
-                if self._core is not None:
-                    self._publish(self._core.link_down(self._now(), str(err)))
+                sets = self._core.link_down(self._now(), str(err)) if self._core else []
+            self._publish(sets)
             self.get_logger().warning(f"link lost on write: {err}; reconnecting")
 
     # ----------------------------------------------------------------- diagnostics
@@ -361,7 +391,7 @@ def main(args: list[str] | None = None) -> int:
         pass
     finally:
         if node is not None:
-            node._teardown()
+            node.close()
             node.destroy_node()
         rclpy.try_shutdown()
     return status

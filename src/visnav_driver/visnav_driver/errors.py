@@ -20,6 +20,10 @@ class SerialLinkError(DriverError, OSError):
     """The serial port cannot be opened, read or written (absent, unplugged, busy)."""
 
 
+class SerialWriteTimeoutError(SerialLinkError):
+    """A write did not complete in time (the device does not drain); the port stays open."""
+
+
 class OrchestratorError(DriverError, ValueError):
     """The beacon orchestrator got inconsistent beacon ids, levels or settings."""
 

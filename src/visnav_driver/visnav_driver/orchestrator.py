@@ -16,7 +16,10 @@ received level ``e`` (fraction of saturation), set point ``s`` and dead band ``d
 * ``e < s (1 − d)`` and ``P < 1``: step up (``P ← P (1 + step)``);
 * otherwise: no command.
 
-One step per beacon per cycle, so the command rate equals the measurement rate. The
+One step per beacon per cycle, so the command rate equals the measurement rate. Steps
+sent after a sample was taken are not yet visible in it; given the sample times, the
+decision uses the level predicted from those pending steps (see :meth:`update`), which
+keeps the loop stable when the host reads the line late. The
 orchestrator keeps its own model of each beacon's commanded power (clamped to
 ``[min_power, 1]`` like the sensor, once an absolute level was commanded), so it never
 asks for a step the beacon cannot take.
@@ -36,6 +39,9 @@ from visnav_msgs_py.serial_protocol import BeaconCommand, BeaconOp
 from visnav_driver.errors import OrchestratorError
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Steps remembered per beacon for the pending-step prediction.
+PENDING_SLOTS = 32
 
 
 @dataclass(frozen=True)
@@ -103,6 +109,12 @@ class BeaconOrchestrator:
         self._level = np.full(ids.size, np.nan)
         self._saturated = np.zeros(ids.size, dtype=np.int64)
         self._samples = np.zeros(ids.size, dtype=np.int64)
+        # Ring buffers of the last PENDING_SLOTS steps per beacon: send time, log factor.
+        self._sent_t = np.full((ids.size, PENDING_SLOTS), -np.inf)
+        self._sent_lf = np.zeros((ids.size, PENDING_SLOTS))
+        self._sent_pos = np.zeros(ids.size, dtype=np.intp)
+        self._log_up = float(np.log1p(self.settings.step))
+        self._log_down = float(np.log1p(-self.settings.step))
 
     @property
     def beacon_ids(self) -> npt.NDArray[np.int64]:
@@ -160,13 +172,23 @@ class BeaconOrchestrator:
         beacon_ids: npt.ArrayLike,
         energy: npt.ArrayLike,
         saturated: npt.ArrayLike,
+        sample_time: npt.ArrayLike | None = None,
+        now: float | None = None,
     ) -> list[BeaconCommand]:
         """Control step for the beacons sampled in one cycle.
+
+        With ``sample_time`` and ``now`` the steps already sent but not yet visible in a
+        sample (sent after it was taken) are accounted for: the decision uses the
+        predicted level ``e · Π(1 ± step)`` of those pending steps, so a host that reads
+        the line late (a backlog of cycles) does not pile up steps and overshoot.
 
         Args:
             beacon_ids: ``(M,)`` sampled beacon ids (unknown ids are ignored).
             energy: ``(M,)`` received peak level, fraction of saturation.
             saturated: ``(M,)`` bool, sample flagged SATURATED.
+            sample_time: ``(M,)`` host time each sample was taken, s (the sensor clock
+                mapped to the host, :class:`visnav_driver.assembler.SensorClock`).
+            now: Host time the returned commands are sent, s.
 
         Returns:
             The step commands to send (at most one per beacon).
@@ -188,10 +210,27 @@ class BeaconOrchestrator:
         self._samples[idx] += 1
         self._saturated[idx] += sat
         self._level[idx] = np.where(sat, np.maximum(e, 1.0), e)
+        predicted = e
+        timed = sample_time is not None and now is not None
+        if timed:
+            te = np.asarray(sample_time, dtype=np.float64).reshape(-1)
+            if te.shape != valid.shape:
+                raise OrchestratorError(
+                    f"sample_time must have shape {valid.shape!r}, got {te.shape!r}"
+                )
+            pending = self._sent_t[idx] > te[valid][:, None]
+            predicted = e * np.exp(np.sum(np.where(pending, self._sent_lf[idx], 0.0), axis=1))
         power = self._power[idx]
         # An unknown (NaN) power never blocks a step: the sensor clamps it.
-        down = (sat | (e > s.set_point * (1.0 + s.deadband))) & ~(power <= s.min_power)
-        up = ~sat & (e < s.set_point * (1.0 - s.deadband)) & ~(power >= 1.0)
+        down = (sat | (predicted > s.set_point * (1.0 + s.deadband))) & ~(power <= s.min_power)
+        up = ~sat & (predicted < s.set_point * (1.0 - s.deadband)) & ~(power >= 1.0)
+        if timed and now is not None:
+            stepped = down | up
+            rows = idx[stepped]
+            cols = self._sent_pos[rows]
+            self._sent_t[rows, cols] = now
+            self._sent_lf[rows, cols] = np.where(down[stepped], self._log_down, self._log_up)
+            self._sent_pos[rows] = (cols + 1) % self._sent_t.shape[1]
         self._power[idx] = np.clip(
             np.where(down, power * (1.0 - s.step), np.where(up, power * (1.0 + s.step), power)),
             s.min_power,

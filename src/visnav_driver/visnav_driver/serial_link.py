@@ -19,7 +19,7 @@ from types import TracebackType
 
 import serial
 
-from visnav_driver.errors import DriverParameterError, SerialLinkError
+from visnav_driver.errors import DriverParameterError, SerialLinkError, SerialWriteTimeoutError
 
 #: Baud rates the driver accepts (termios-standard rates from 9600 up).
 STANDARD_BAUDS: tuple[int, ...] = (
@@ -73,7 +73,7 @@ class SerialLink:
             return
         try:
             self._serial = serial.Serial(
-                port=self.device, baudrate=self.baud, timeout=self.timeout, write_timeout=1.0,
+                port=self.device, baudrate=self.baud, timeout=self.timeout, write_timeout=0.5,
                 exclusive=True,
             )  # fmt: skip
         except (serial.SerialException, OSError, ValueError) as err:
@@ -118,12 +118,17 @@ class SerialLink:
         """Write all of ``data``.
 
         Raises:
-            SerialLinkError: The port is closed, the device disappeared, or the write
-                timed out; the port is closed before raising.
+            SerialWriteTimeoutError: The write timed out (the port stays open).
+            SerialLinkError: The port is closed or the device disappeared; the port is
+                closed before raising.
         """
         ser = self._require()
         try:
             ser.write(data)
+        except serial.SerialTimeoutException as err:
+            raise SerialWriteTimeoutError(
+                f"serial port {self.port!r}: write of {len(data)} bytes timed out"
+            ) from err
         except (serial.SerialException, OSError, TypeError) as err:
             self.close()
             raise SerialLinkError(f"serial port {self.port!r} write failed: {err}") from err
