@@ -32,6 +32,7 @@ setup(
         "console_scripts": [
             "sim_node = visnav_sim.sim_node:main",
             "visnav-sim = visnav_sim.cli:main",
+            "sensor_emulator = visnav_sim.emulator:main",
             "visnav-sim-lab = visnav_sim.lab:main",
         ],
     },
