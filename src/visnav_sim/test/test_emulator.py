@@ -371,7 +371,12 @@ class Relay:
         buf[flips] ^= self.rng.integers(1, 256, size=int(flips.sum())).astype(np.uint8)
         out = buf.tobytes()
         if self.rng.random() < 0.02:
-            out = out[: int(self.rng.integers(1, len(out)))]
+            cut = int(self.rng.integers(1, len(out)))
+            if cut == len(out) - 1 and out[-1] == 0xA5:
+                # the next frame's first sync byte would complete this frame on the wire
+                # (docs/serial_protocol.md §5): the damage would move to the next frame
+                cut -= 1
+            out = out[:cut]
         return out
 
     def _run(self) -> None:
