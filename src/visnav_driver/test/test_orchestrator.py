@@ -88,3 +88,22 @@ def test_unknown_power_uses_relative_steps_only() -> None:
         BeaconCommand(4, BeaconOp.ON, 0.0),
         BeaconCommand(4, BeaconOp.SET_LEVEL, pytest.approx(0.303)),
     ]
+
+
+def test_pending_steps_are_predicted_not_repeated() -> None:
+    # Ten stale samples (taken before any step could act) arrive at once: without the
+    # sample times every one triggers a step; with them, steps stop once the predicted
+    # level 0.9 · 0.99ⁿ is back in the band.
+    blind = BeaconOrchestrator([1])
+    timed = BeaconOrchestrator([1])
+    n_blind = n_timed = 0
+    for k in range(30):
+        n_blind += len(blind.update([1], [0.9], [False]))
+        n_timed += len(timed.update([1], [0.9], [False], sample_time=[1.0 + 0.01 * k], now=2.0))
+    assert n_blind == 30
+    # 0.9 · 0.99¹⁷ = 0.7577 > 0.7575 = 0.75 · 1.01 ≥ 0.9 · 0.99¹⁸
+    assert n_timed == 18
+    # a sample taken after those steps were sent shows their effect: no pending left
+    assert timed.update([1], [0.75], [False], sample_time=[2.5], now=2.6) == []
+    with pytest.raises(OrchestratorError, match="sample_time"):
+        timed.update([1, 2], [0.5, 0.5], [False, False], sample_time=[1.0], now=2.0)

@@ -1,0 +1,98 @@
+"""Tests of the driver's processing core: bytes → los sets, commands, counters, diagnostics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from visnav_driver.calibration import LinearCalibration
+from visnav_driver.core import DriverCore
+from visnav_driver.errors import AssemblyError
+from visnav_driver.orchestrator import OrchestratorSettings
+from visnav_msgs_py.serial_protocol import (
+    BeaconCommand,
+    BeaconOp,
+    FrameParser,
+    Measurement,
+    MeasurementFlags,
+    Solution,
+    Status,
+    encode,
+)
+
+EOC = int(MeasurementFlags.END_OF_CYCLE)
+
+
+def _cycle(k: int, seq: int, ids: tuple[int, ...] = (1, 2), energy: float = 0.75) -> bytes:
+    out = b""
+    for j, b in enumerate(ids):
+        flags = EOC if j == len(ids) - 1 else 0
+        m = Measurement(5_000_000 + 10_000 * k + 1000 * j, b, k, j, flags, 1.0, 1.0, 1.0, 1.0,
+                        energy)  # fmt: skip
+        out += encode(m, (seq + j) % 65536)
+    return out
+
+
+def _core(**kw: object) -> DriverCore:
+    return DriverCore(LinearCalibration(0.01, 0.01 / 0.7), [1, 2], **kw)  # type: ignore[arg-type]
+
+
+def test_host_and_sensor_stamps() -> None:
+    host = _core()
+    host.link_up(100.0)
+    out = host.feed(_cycle(0, 0), host_time=100.004)
+    (los,) = out.los
+    # the clock offset is host − sensor of the cycle's last sample: 100.004 − 5.001
+    assert los.stamp == pytest.approx(100.004 - 5.001 + 5.0)
+    np.testing.assert_allclose(los.vectors, [[1.0, 0.0, 0.0]] * 2)
+    sensor = _core(stamp_source="sensor")
+    (los,) = sensor.feed(_cycle(0, 0), host_time=100.004).los
+    assert los.stamp == pytest.approx(5.0)
+    with pytest.raises(AssemblyError, match="gps"):
+        _core(stamp_source="gps")
+
+
+def test_commands_framed_with_own_sequence() -> None:
+    core = _core(orchestrator=OrchestratorSettings(initial_power=0.5))
+    start = FrameParser().feed(core.start_commands())
+    assert [f.seq for f in start] == [0, 1, 2, 3]
+    assert [f.payload for f in start] == [
+        BeaconCommand(1, BeaconOp.ON, 0.0), BeaconCommand(2, BeaconOp.ON, 0.0),
+        BeaconCommand(1, BeaconOp.SET_LEVEL, 0.5), BeaconCommand(2, BeaconOp.SET_LEVEL, 0.5),
+    ]  # fmt: skip
+    out = core.feed(_cycle(0, 0, energy=0.5), host_time=10.0)
+    steps = FrameParser().feed(out.commands)
+    assert [f.seq for f in steps] == [4, 5]
+    assert sorted((f.payload.beacon_id, f.payload.op) for f in steps) == [  # type: ignore[union-attr]
+        (1, BeaconOp.STEP_UP),
+        (2, BeaconOp.STEP_UP),
+    ]
+    assert core.counters.commands_sent == 6
+    assert _core().start_commands() == b""  # no power control: no commands
+
+
+def test_outage_counters_and_diagnostics() -> None:
+    core = _core(orchestrator=OrchestratorSettings())
+    core.link_up(1.0)
+    core.feed(_cycle(0, 0) + encode(Status(1, 100, 2, 0, 0.0, 3), 2)
+              + encode(Solution(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), 3), 1.01)  # fmt: skip
+    core.feed(_cycle(1, 4)[:50], 1.02)  # a cycle cut by the outage
+    sets = core.link_down(1.5, "unplugged")
+    assert len(sets) == 1 and list(sets[0].beacon_ids) == [1]
+    diag = {s.name: s for s in core.diagnostics("drv", "/dev/x", (10.0, 420.0))}
+    link = diag["drv: link"]
+    assert link.level == 2 and link.values["state"] == "disconnected"
+    assert link.values["outages"] == 1 and link.values["last_link_error"] == "unplugged"
+    assert link.values["status_frames"] == 1 and link.values["solution_frames"] == 1
+    assert link.values["sensor_cmd_errors"] == 3
+    core.link_up(2.25)
+    core.feed(_cycle(9, 200), 2.3)
+    diag = {s.name: s for s in core.diagnostics("drv", "/dev/x", (10.0, 420.0))}
+    link = diag["drv: link"]
+    assert link.values["state"] == "connected" and link.values["connects"] == 2
+    assert link.values["last_outage_s"] == pytest.approx(0.75)
+    assert link.values["frames_missed"] == 195  # seq 5 (cut) .. 199 never arrived whole
+    assert link.level == 1  # connected, but losses were seen
+    meas = diag["drv: measurements"].values
+    assert meas["cycles"] == 3 and meas["cycles_incomplete"] == 1 and meas["los_published"] == 3
+    beacons = diag["drv: beacons"].values
+    assert beacons["beacon_1_level"] == pytest.approx(0.75) and beacons["beacon_1_in_band"]
