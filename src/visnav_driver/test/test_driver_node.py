@@ -5,6 +5,9 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 import tty
@@ -87,11 +90,14 @@ class Pty:
 class Listener:
     """Collects los sets and diagnostics; waits on conditions, not fixed sleeps."""
 
-    def __init__(self, ctx: Context, driver: DriverNode) -> None:
+    def __init__(
+        self, ctx: Context, driver: DriverNode | None = None, ns: str = "", port: str = ""
+    ) -> None:
         # the driver's namespace, and only diagnostics naming its port: another test
         # session on the same ROS domain cannot interfere
-        self.port = driver.get_parameter("port").value
-        self.node = Node("driver_test_listener", namespace=driver.get_namespace(), context=ctx)
+        self.port = driver.get_parameter("port").value if driver is not None else port
+        namespace = driver.get_namespace() if driver is not None else ns
+        self.node = Node("driver_test_listener", namespace=namespace, context=ctx)
         self.cond = threading.Condition()
         self.los: list[LosSet] = []
         self.diag: list[dict[str, dict[str, str]]] = []
@@ -346,3 +352,62 @@ def test_bad_parameters_and_files_are_refused(ros: Context, tmp_path: Path) -> N
             pty.unplug()
     finally:
         driver.destroy_node()
+
+
+DRIVER_YAML = Path(__file__).resolve().parents[1] / "config" / "driver.yaml"
+
+
+def test_executable_autostarts_when_the_device_appears(ros: Context, tmp_path: Path) -> None:
+    link = tmp_path / "late_sensor"
+    ns = f"/driver_exe_{os.getpid()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "visnav_driver.driver_node", "--ros-args",
+         "--params-file", str(DRIVER_YAML), "-r", f"__ns:={ns}",
+         "-p", f"port:={link}", "-p", "beacon_ids:=[1, 2, 3]", "-p", "stamp_source:=sensor",
+         "-p", "reconnect_max_delay:=0.1", "-p", "diagnostics_period:=0.1"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    listener = Listener(ros, ns=ns, port=str(link))
+    ex, th = _spin(ros, listener.node)
+    pty: Pty | None = None
+    try:
+        # the device is absent at start: the node keeps retrying configure
+        assert listener.wait(lambda: False, 0.3) is False and proc.poll() is None
+        pty = Pty(link)
+        k = 0
+        deadline = time.monotonic() + 20.0
+        while len(listener.los) < 5 and time.monotonic() < deadline:
+            pty.write(_cycle(k, 3 * k))
+            k += 1
+            listener.wait(lambda: len(listener.los) >= 5, 0.05)
+        assert len(listener.los) >= 5
+        assert listener.wait(lambda: listener.last_link().get("state") == "connected")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        ex.shutdown()
+        th.join(5)
+        listener.node.destroy_node()
+        if pty is not None:
+            pty.unplug()
+
+
+def test_executable_refuses_bad_parameters_and_prints_help() -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "visnav_driver.driver_node", "--ros-args", "-p",
+         "set_point:=1.5"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "driver_node: error: set_point must be in (0.0, 1.0), got 1.5"
+    ]
+    res = subprocess.run(
+        [sys.executable, "-m", "visnav_driver.driver_node", "--help"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert res.returncode == 0 and "calibration_file" in res.stdout and "autostart" in res.stdout

@@ -37,6 +37,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -270,7 +271,12 @@ class DriverNode(LifecycleNode):
             except VisnavMsgsError as err:
                 self._processing_error(err)
                 continue
-            pub.publish(msg)
+            try:
+                pub.publish(msg)
+            except _rclpy.RCLError:
+                if self.context.ok():
+                    raise
+                return  # shutting down: the context went away under the reader thread
 
     def _processing_error(self, err: Exception) -> None:
         with self._lock:

@@ -278,33 +278,60 @@ def _start(runner: EmulatorRunner) -> threading.Thread:
     return th
 
 
-def test_end_to_end_estimates_agree_with_direct_los(
-    tmp_path: Path, rig_factory: Callable[..., Rig]
-) -> None:
-    scenario = load_scenario(_ideal_psd_scenario(tmp_path))
+def test_end_to_end_estimates_agree_with_direct_los(tmp_path: Path) -> None:
+    # Emulator and driver each run as their own process, as on the robot: the emulator
+    # 45 s into the approach at twice real time, beacons 20 % below the ideal power.
+    path = _ideal_psd_scenario(tmp_path)
+    scenario = load_scenario(path)
     world = World(scenario, seed=11)
-    k0 = 4500  # 45 s into the approach
-    sensor = EmulatedSensor(world, k0, initial_power=world.batch.power[k0] * 0.8)
-    endpoint = PtyEndpoint(tmp_path / "sensor")
-    endpoint.open()
-    runner = EmulatorRunner(sensor, endpoint, rate_factor=2.0)
-    rig = rig_factory(endpoint.link)
-    rig.start()
-    th = _start(runner)
+    k0 = 4500
+    p0 = float(world.batch.power[k0].mean()) * 0.8
+    link = tmp_path / "sensor"
+    ns = f"/emulator_e2e_{os.getpid()}"
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "visnav_sim.emulator", "--scenario", str(path), "--seed", "11",
+         "--rate-factor", "2", "--link", str(link), "--start-time", "45",
+         "--initial-power", repr(p0)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    drv: subprocess.Popen[str] | None = None
+    ctx = Context()
+    rclpy.init(context=ctx)
+    listener = Listener(ctx, ns, str(link))
+    executor = MultiThreadedExecutor(num_threads=2, context=ctx)
+    executor.add_node(listener.node)
+    spin = threading.Thread(target=executor.spin, daemon=True)
+    spin.start()
     try:
-        assert rig.listener.wait(lambda: len(rig.listener.los) >= 250, 20.0)
+        assert emu.stdout is not None and emu.stdout.readline().startswith(str(link))
+        drv = subprocess.Popen(
+            [sys.executable, "-m", "visnav_driver.driver_node", "--ros-args",
+             "-r", f"__ns:={ns}", "-p", f"port:={link}", "-p", "stamp_source:=sensor",
+             "-p", "diagnostics_period:=0.2"],
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert listener.wait(lambda: len(listener.los) >= 300, 30.0)
+        link_diag = dict(listener.link)
     finally:
-        runner.stop.set()
-        th.join(5)
-        endpoint.close()
+        for proc in (drv, emu):
+            if proc is not None:
+                proc.terminate()
+                proc.communicate(timeout=10)
+        executor.shutdown()
+        spin.join(5)
+        listener.node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert drv is not None and drv.returncode == 0
+    assert link_diag["frames_missed"] == "0" or link_diag["sequence_gaps"] == "1"
     positions = {int(i): p for i, p in zip(scenario.beacon_ids, scenario.beacon_positions,
                                             strict=True)}  # fmt: skip
     z_p: list[np.ndarray] = []
     z_s: list[np.ndarray] = []
     levels: list[np.ndarray] = []
-    for los in rig.listener.los:
+    k_first = int(np.floor(listener.los[0].stamp * 100.0 + 1e-6))
+    for los in listener.los:
         k = int(np.floor(los.stamp * 100.0 + 1e-6))
-        if k < k0 + 50:  # let the power loop settle (from 20 % below the ideal power)
+        if k < k_first + 100:  # 1 s for the power loop to settle from its start
             continue
         levels.append(los.intensity)
         direct = world.epoch(k).los
@@ -314,10 +341,7 @@ def test_end_to_end_estimates_agree_with_direct_los(
                    x0=x0)  # fmt: skip
         ref = solve(direct.vectors, direct.sigma,
                     np.array([positions[int(i)] for i in direct.beacon_ids]), x0=x0)  # fmt: skip
-        c = rig.driver.core.counters if rig.driver.core else None
-        assert hw.converged and ref.converged, repr(
-            (k, los.beacon_ids, los.intensity, c, rig.listener.link)
-        )
+        assert hw.converged and ref.converged, repr((k, los.beacon_ids, los.intensity))
         s = np.sqrt(np.diag(hw.P) + np.diag(ref.P))
         d = np.concatenate((hw.p - ref.p, hw.sigma - ref.sigma)) / s
         z_p.append(d[:3])
