@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -573,6 +574,12 @@ def test_executable_prints_device_and_streams(tmp_path: Path) -> None:
             frames += parser.feed(os.read(fd, 4096))
         os.close(fd)
         assert len(_measurements(frames)) >= 40
+        proc.send_signal(signal.SIGUSR1)  # unplug: the device and its link disappear
+        assert proc.stdout.readline().strip() == "sensor_emulator: unplugged"
+        assert not link.exists()
+        proc.send_signal(signal.SIGUSR1)  # replug at the same path
+        line = proc.stdout.readline().strip()
+        assert line == f"sensor_emulator: replugged {os.readlink(link)}"
     finally:
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
