@@ -8,7 +8,8 @@ Printed, from one run:
    ratio of ``ekf_imu`` is the criterion (target >= 100x).
 2. ``visnav-report`` on those bags: the seed's Table 7 layout beside the seed's values.
 3. Monte Carlo over ``--seeds`` seeds (default 20) on ``approach``, ``flyaround`` and
-   ``hold`` (in-process, both EKFs): run-averaged NEES of position+attitude after 5 s with
+   ``hold`` (in-process, both EKFs; parameters ``config/<scenario>.yaml`` when shipped,
+   else ``approach.yaml``): run-averaged NEES of position+attitude after 5 s with
    its two-sided 95 % chi-square interval, pooled per-axis RMS by band beside the
    predicted 1-sigma, 3-sigma containment (overall and through the dropouts), bias errors
    at t = 40 s against the Table 6 amplitudes.
@@ -49,6 +50,12 @@ from visnav_estimator.config import EstimatorConfig
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "src" / "visnav_estimator" / "config" / "approach.yaml"
 BIN = Path(sys.executable).parent
+
+
+def _params(scenario: str) -> Path:
+    """The shipped parameter file of a scenario (``config/<scenario>.yaml``) or approach's."""
+    own = PARAMS.with_name(f"{scenario}.yaml")
+    return own if own.is_file() else PARAMS
 
 
 def _exe(name: str) -> list[str]:
@@ -198,11 +205,13 @@ def main() -> int:
             f"{ratio:.1f}x (loop only {60.0 / speed['ekf_imu'][1]:.1f}x)",
         )
     )
-    cfg = EstimatorConfig.from_ros_yaml(PARAMS)
     for name in args.scenarios.split(","):
         start = time.perf_counter()
+        params = _params(name)
+        cfg = EstimatorConfig.from_ros_yaml(params)
+        print(f"\n3. Monte Carlo, {name}, parameters {params.name}")
         mc = run_monte_carlo(name, list(range(args.seeds)), cfg)
-        print(f"\n3. Monte Carlo, {name} ({time.perf_counter() - start:.0f} s)")
+        print(f"   ({time.perf_counter() - start:.0f} s)")
         print("   " + format_monte_carlo(mc).replace("\n", "\n   "))
         verdicts += criteria(name, mc)
     conv, within, n = glsdc_table5()

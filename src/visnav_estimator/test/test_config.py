@@ -33,6 +33,13 @@ def test_shipped_approach_file() -> None:
     assert c.gravity == (0.0, 0.0, 0.0)
 
 
+def test_shipped_hold_file_differs_only_in_process_noise() -> None:
+    hold = EstimatorConfig.from_ros_yaml(SHIPPED.with_name("hold.yaml"))
+    approach = EstimatorConfig.from_ros_yaml(SHIPPED)
+    assert (hold.q_velocity, hold.q_rate) == (5e-6, 3e-8)
+    assert hold.with_updates(q_velocity=approach.q_velocity, q_rate=approach.q_rate) == approach
+
+
 def test_parameter_dict_round_trip() -> None:
     c = EstimatorConfig(mode="glsdc", gravity=(0.0, 0.0, -9.80665), accel_noise=2e-4)
     d = c.to_parameter_dict()

@@ -1,0 +1,43 @@
+# VisNav estimator parameters for station keeping (the `hold` scenario: 5 m from the
+# beacon centroid, centimetre drift, a few degrees of slow attitude motion). Same sensor,
+# beacons and IMU as `approach.yaml`; only the zero-acceleration process noise differs.
+estimator_node:
+  ros__parameters:
+    mode: ekf_imu
+    target_frame: visnav_target
+    sensor_frame: visnav_sensor
+    # Eight beacons in a 1 x 2 x 2 m volume, target frame, m (SPEC §7).
+    beacon_ids: [1, 2, 3, 4, 5, 6, 7, 8]
+    beacon_positions: [2.0, 1.0, 1.0,   2.0, -1.0, 1.0,   2.0, -1.0, -1.0,   2.0, 1.0, -1.0,
+                       3.0, 0.5, 0.0,   3.0, -0.5, 0.0,   3.0, 0.0, 0.6,     3.0, 0.0, -0.6]
+    focal_length: 0.01            # m
+    default_sigma: 0.002          # rad, 2.0e-5 m image-plane noise / f
+    gravity: [0.0, 0.0, 0.0]      # m/s^2, target frame (space)
+    # GLSDC (seed Figure 28, eq. 4.40).
+    max_iterations: 20
+    tolerance: 1.0e-10
+    max_condition_number: 1.0e10
+    # EKF start (eq. 6.1 / 6.3). Zero-acceleration process noise for a nearly still sensor:
+    # the approach values (1e-2 / 1e-4) are far above the hold's real accelerations
+    # (~5e-4 m/s^2), which leaves the filter conservative (NEES 4.5 for 6 dof) whatever
+    # their size; 5e-6 / 3e-8 let the real motion fill the covariance (NEES 6.0 over 2
+    # seeds) and keep the errors 7x below GLSDC.
+    initial_covariance: 1000.0
+    initial_accel_bias_std: 0.5   # m/s^2, bias prior of the IMU filter
+    initial_gyro_bias_std: 0.05   # rad/s
+    q_velocity: 5.0e-6            # m^2/s^3
+    q_rate: 3.0e-8                # rad^2/s^3
+    # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
+    accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
+    gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
+    # Bias random walks wide enough for Table 6's sinusoidal bias drift (eq. 6.4: 1e-4).
+    q_accel_bias: 1.0e-4          # m^2/s^5
+    q_gyro_bias: 1.0e-6           # rad^2/s^3
+    outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
+    divergence_epochs: 50
+    max_position_std: 1000.0      # m
+    max_coast_time: 5.0           # s
+    imu_topic: imu
+    los_topic: los
+    measurement_qos: reliable
+    record_path: ""
