@@ -17,6 +17,7 @@ from visnav_estimator.report import (
     Track,
     accuracy_rows,
     band_masks,
+    demo_report,
     evaluate,
     format_table,
     plot_report,
@@ -214,6 +215,20 @@ def test_report_cli(bags: dict[str, Path], tmp_path: Path, capsys) -> None:
     assert "required" in capsys.readouterr().err
     assert report_cli.main(["--monte-carlo", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
+
+
+def test_demo_report(bags: dict[str, Path], tmp_path: Path) -> None:
+    res = demo_report(bags["ekf_imu"], tmp_path / "demo", truth_bag=bags["sim"], t_min=1.0)
+    assert res.ok and res.reason == "" and "3-sigma check: PASS" in res.text
+    assert res.report is not None and set(res.report.errors) == {"glsdc", "ekf_imu"}
+    assert (tmp_path / "demo" / "report.txt").read_text().startswith("Navigation accuracy")
+    assert any(f.name == "ekf_imu_biases.png" for f in res.files)
+    strict = demo_report(
+        bags["ekf_imu"], tmp_path / "d2", truth_bag=bags["sim"], t_min=1.0, min_within=1.0 + 1e-9
+    )
+    assert not strict.ok and "outside 3 sigma too often" in strict.reason
+    missing = demo_report(bags["ekf_imu"], tmp_path / "d3")  # no truth in that bag
+    assert not missing.ok and "fewer than 2" in missing.reason and missing.report is None
 
 
 def test_nees_interval_matches_chi_square() -> None:

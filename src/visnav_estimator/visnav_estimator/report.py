@@ -36,6 +36,7 @@ from visnav_msgs_py.builders import time_to_stamp
 from visnav_msgs_py.cdr import deserialize
 from visnav_msgs_py.errors import VisnavMsgsError
 
+from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.errors import EstimatorError
 
 __all__ = [
@@ -44,12 +45,14 @@ __all__ = [
     "SOURCES",
     "AccuracyReport",
     "BandRow",
+    "DemoResult",
     "Diagnostics",
     "EstimateBag",
     "Track",
     "TrackErrors",
     "accuracy_rows",
     "band_masks",
+    "demo_report",
     "evaluate",
     "format_table",
     "plot_report",
@@ -476,6 +479,70 @@ def evaluate(
     )
     consistent = all(f >= min_within for f in frac.values())
     return AccuracyReport(rows, frac, consistent, "\n".join(lines), errors)
+
+
+class DemoResult(NamedTuple):
+    """Outcome of :func:`demo_report`.
+
+    Attributes:
+        ok: the run passed (errors within their 3-sigma bounds often enough).
+        reason: why it did not pass (empty when it did).
+        text: the printable table and verdict.
+        report: the :class:`AccuracyReport` (``None`` when the bags could not be read).
+        files: the PNGs written.
+    """
+
+    ok: bool
+    reason: str
+    text: str
+    report: AccuracyReport | None
+    files: list[Path]
+
+
+def demo_report(
+    estimate_bag: str | Path,
+    out_dir: str | Path,
+    truth_bag: str | Path | None = None,
+    centroid: Sequence[float] | FloatArray | None = None,
+    namespace: str = "/visnav",
+    min_within: float = 0.99,
+    t_min: float = 5.0,
+) -> DemoResult:
+    """Report on one estimate bag against truth, for the live demo: table, plots, verdict.
+
+    Args:
+        estimate_bag: bag with the estimator's outputs (a live recording may also hold the
+            truth).
+        out_dir: directory for ``report.txt`` and the PNGs.
+        truth_bag: bag with ``<ns>/truth/odom``; default ``estimate_bag``.
+        centroid: (3,) beacon centroid, target frame, m; default the SPEC §7 beacons'.
+        namespace: topic namespace.
+        min_within: required fraction of error components within 3 sigma.
+        t_min: start-up time the 3-sigma check skips, s.
+
+    Returns:
+        The :class:`DemoResult`; unreadable or empty bags give ``ok=False`` with the reason.
+    """
+    c = EstimatorConfig().beacons.mean(axis=0) if centroid is None else centroid
+    truth = estimate_bag if truth_bag is None else truth_bag
+    try:
+        rep = evaluate([estimate_bag], truth, c, namespace, min_within, t_min)
+        files = plot_report(rep, [read_estimate_bag(estimate_bag, namespace)], out_dir)
+    except EstimatorError as err:
+        return DemoResult(False, str(err), f"no report: {err}", None, [])
+    bad = {s: f for s, f in rep.within_3sigma.items() if not f >= min_within}
+    reason = (
+        ""
+        if not bad
+        else "errors outside 3 sigma too often: "
+        + ", ".join(
+            f"{s} {100 * f:.2f} % within (< {100 * min_within:g} %)" for s, f in bad.items()
+        )
+    )
+    text = rep.text + ("\n3-sigma check: PASS" if not bad else f"\n3-sigma check: FAIL ({reason})")
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    (Path(out_dir) / "report.txt").write_text(text + "\n", encoding="utf-8")
+    return DemoResult(not bad, reason, text, rep, files)
 
 
 # ------------------------------------------------------------------------------ plots
