@@ -113,8 +113,7 @@ def test_class_lookup_and_type_names() -> None:
 def test_measurement_and_output_qos() -> None:
     reliable = measurement_qos("reliable")
     assert reliable.reliability == ReliabilityPolicy.RELIABLE
-    assert reliable.history == HistoryPolicy.KEEP_LAST
-    assert reliable.depth >= 10
+    assert reliable.history == HistoryPolicy.KEEP_ALL  # no epoch lost to a burst
     assert measurement_qos() == reliable
     sensor = measurement_qos("sensor_data")
     assert sensor.reliability == ReliabilityPolicy.BEST_EFFORT

@@ -7,9 +7,11 @@ bytes stored in the bag, so the subscriber receives bit-identical messages.
 Pacing:
 
 - ``--rate R`` (R > 0): message ``k`` is published at wall time ``t0 + (t_k - t_first) / R``.
-- ``--rate 0``: as fast as the subscribers keep up. Every message is published reliably
-  and the next one waits until every matched subscription has acknowledged it
-  (``Publisher.wait_for_all_acked``), so no message is lost to a slow reader.
+- ``--rate 0``: as fast as the subscribers keep up. Messages are published reliably with
+  KEEP_ALL history, so DDS flow control holds the publisher back when a reader's
+  history is full instead of dropping samples. A subscriber with reliable KEEP_ALL QoS
+  (the VisNav nodes' default ``reliable`` measurement QoS) loses no message; a KEEP_LAST
+  subscriber may drop the oldest unread ones if it falls behind.
 
 ``/clock`` carries the bag time of the message about to be published and is published
 first, so a subscriber's clock never lags the message it receives.
@@ -54,8 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="wait up to this long for a subscriber on every replayed topic (0: don't wait)",
     )
     parser.add_argument(
-        "--ack-timeout", type=float, default=10.0, metavar="SECONDS",
-        help="with --rate 0: how long one message may wait for acknowledgement",
+        "--linger", type=float, default=1.0, metavar="SECONDS",
+        help="keep the publishers up this long after the last message, for retransmissions",
     )
     parser.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     return parser
@@ -103,7 +105,7 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
             node.get_logger().error(f"none of {args.topics!r} is in {str(args.bag)!r}")
             return 2
         qos = QoSProfile(
-            depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL
         )
         pubs = {t: node.create_publisher(_message_class(reader.topics[t]), t, qos) for t in wanted}
         clock_pub = None if args.no_clock else node.create_publisher(Clock, "/clock", qos)
@@ -131,19 +133,11 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
                 clock = Clock()
                 clock.clock.sec, clock.clock.nanosec = divmod(message.t_ns, 1_000_000_000)
                 clock_pub.publish(clock)
-            publisher = pubs[message.topic]
-            publisher.publish(message.data)
+            pubs[message.topic].publish(message.data)
             counts[message.topic] += 1
-            if args.rate == 0 and not publisher.wait_for_all_acked(
-                rclpy.duration.Duration(seconds=args.ack_timeout)
-            ):
-                node.get_logger().error(
-                    f"{message.topic}: not acknowledged within {args.ack_timeout} s; stopping"
-                )
-                status = 1
-                break
-        for publisher in pubs.values():
-            publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=args.ack_timeout))
+        end = time.monotonic() + args.linger
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
         summary = ", ".join(f"{t}: {n}" for t, n in counts.items())
         node.get_logger().info(f"replayed {summary}")
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -37,7 +37,11 @@ __all__ = [
 #: Accepted values of a node's ``measurement_qos`` parameter.
 MEASUREMENT_QOS_NAMES: tuple[str, ...] = ("reliable", "sensor_data")
 
-#: History depth of reliable measurement subscriptions: one second of 100 Hz epochs.
+#: Depth hint of reliable measurement topics. The history is KEEP_ALL: a KEEP_LAST
+#: reader silently overwrites the oldest unread sample when a burst outruns its callback
+#: (a 5000-message burst into a depth-100 reader kept 137 of them), which would lose
+#: epochs on a healthy link; KEEP_ALL keeps every sample and, at its resource limits,
+#: pushes back on the writer instead.
 MEASUREMENT_DEPTH = 100
 
 #: History depth of output publishers (SPEC §2: depth >= 10).
@@ -106,7 +110,7 @@ def measurement_qos(name: str = "reliable") -> QoSProfile:
     """Return the QoS of a measurement (``los``, ``imu``) subscription or publisher.
 
     Args:
-        name: ``"reliable"`` (the default: reliable, keep last 100, volatile) or
+        name: ``"reliable"`` (the default: reliable, keep all, volatile) or
             ``"sensor_data"`` (rclpy's best-effort sensor-data profile, REP-2003).
 
     Raises:
@@ -114,7 +118,7 @@ def measurement_qos(name: str = "reliable") -> QoSProfile:
     """
     if name == "reliable":
         return QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
+            history=HistoryPolicy.KEEP_ALL,
             depth=MEASUREMENT_DEPTH,
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE,

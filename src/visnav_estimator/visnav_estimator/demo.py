@@ -1,0 +1,249 @@
+"""``make demo``: the whole chain over localhost DDS, then the accuracy report.
+
+Simulation path (default)::
+
+    sim_node ──los, imu, truth/odom, /clock──▶ estimator_node ──pose, odom, …──▶ recorder_node
+
+Hardware path (``--hardware 1``)::
+
+    sensor_emulator ═serial (pty)═▶ driver_node ──los──▶ estimator_node ──▶ recorder_node
+
+Each node runs as its own process, exactly as ``ros2 run`` would start it. The runner
+waits on the ROS graph (subscriptions matched) rather than on fixed delays, lets the
+scenario play at ``--rate`` × real time, stops every node with SIGINT, then reads the
+recorded bag with :mod:`visnav_estimator.report` and prints the accuracy table beside the
+seed's Table 7. It exits 0 only when poses were recorded and their errors stay within the
+filter's 3σ bounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
+
+NAMESPACE = "/visnav"
+OUTPUT_TOPICS = (
+    "/visnav/pose", "/visnav/twist", "/visnav/odom", "/visnav/pose_cov", "/visnav/glsdc/pose",
+    "/visnav/beacons",
+)
+INPUT_TOPICS = ("/visnav/los", "/visnav/imu", "/visnav/truth/odom")
+RECORDED_TOPICS = (*INPUT_TOPICS, *OUTPUT_TOPICS, "/diagnostics")
+SCENARIO_SECONDS = 60.0
+
+
+def _share_config(name: str) -> Path:
+    """Path of a parameter file shipped in ``visnav_estimator/config``."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "config" / name, here / "config" / name):
+        if candidate.exists():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("visnav_estimator")) / "config" / name
+    except ImportError:
+        return here.parent / "config" / name
+
+
+class Proc:
+    """One node process, its output teed to a log file."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_dir: Path) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log: IO[str] = self.log_path.open("w", encoding="utf-8")
+        self.popen = subprocess.Popen(
+            argv, env=env, stdout=self._log, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True,
+        )
+
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGINT, wait; SIGTERM, wait; SIGKILL. Returns the exit status."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if self.popen.poll() is not None:
+                break
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        if self.popen.poll() is None:
+            self.popen.kill()
+            self.popen.wait()
+        self._log.close()
+        return int(self.popen.returncode)
+
+    def tail(self, lines: int = 15) -> str:
+        self._log.flush()
+        text = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+        return "\n".join(f"    [{self.name}] {line}" for line in text[-lines:])
+
+
+def _ros_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 101)))
+    env.setdefault("MPLBACKEND", "Agg")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _node(module: str, *ros_args: str) -> list[str]:
+    return [sys.executable, "-m", module, "--ros-args", *ros_args]
+
+
+def _wait_graph(timeout: float, checks: dict[str, int], procs: Sequence[Proc]) -> None:
+    """Wait until each topic has at least the given number of subscriptions."""
+    import rclpy
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("visnav_demo_watch", context=context)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = {t: n for t, n in checks.items() if node.count_subscribers(t) < n}
+            if not missing:
+                return
+            dead = [p.name for p in procs if not p.running()]
+            if dead:
+                raise RuntimeError(f"{dead!r} exited during start-up")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"subscriptions not matched within {timeout} s: {missing!r}")
+            time.sleep(0.1)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="visnav-demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--rate", type=float, default=4.0, help="× real time (default 4)")
+    parser.add_argument("--hardware", type=int, choices=(0, 1), default=0,
+                        help="1: serial emulator → driver_node instead of sim_node")
+    parser.add_argument("--out", type=Path, default=Path("bags/demo"),
+                        help="output directory (replaced): bag, logs, PNGs")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--params", type=Path, default=None,
+                        help="estimator parameter file (default: shipped approach.yaml)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.rate <= 0:
+        print(f"visnav-demo: --rate must be > 0, got {args.rate!r}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    if out.exists():
+        shutil.rmtree(out)
+    logs = out / "logs"
+    logs.mkdir(parents=True)
+    bag = out / "record"
+    params = args.params or _share_config("approach.yaml")
+    env = _ros_env()
+    sim_time = "use_sim_time:=true"
+    print(f"visnav demo: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (localhost only), "
+          f"rate {args.rate:g}x, {'hardware (serial) path' if args.hardware else 'simulator'}")
+
+    topics = "[" + ",".join(RECORDED_TOPICS) + "]"
+    procs: list[Proc] = []
+    status = 1
+    try:
+        procs.append(Proc("recorder_node", _node(
+            "visnav_msgs_py.recorder_node", "-p", f"topics:={topics}", "-p", f"output:={bag}",
+            "-p", sim_time), env, logs))
+        estimator_args = ["-r", f"__ns:={NAMESPACE}", "--params-file", str(params), "-p", sim_time]
+        if args.hardware:
+            estimator_args += ["-p", "mode:=ekf"]
+        procs.append(Proc("estimator_node", _node(
+            "visnav_estimator.estimator_node", *estimator_args), env, logs))
+        _wait_graph(60.0, {"/visnav/los": 2}, procs)
+
+        if args.hardware:
+            source = _start_hardware_path(args, env, logs, procs)
+        else:
+            source = Proc("sim_node", _node(
+                "visnav_sim.sim_node", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
+                "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}",
+                "-p", "wait_for_subscribers:=2"), env, logs)
+            procs.append(source)
+        started = time.monotonic()
+        budget = SCENARIO_SECONDS / args.rate + 60.0
+        print(f"running the {SCENARIO_SECONDS:.0f} s approach "
+              f"(about {SCENARIO_SECONDS / args.rate:.0f} s of wall time) ...", flush=True)
+        while source.running() and time.monotonic() - started < budget:
+            if not all(p.running() for p in procs if p is not source):
+                raise RuntimeError("a node exited while the scenario was running")
+            time.sleep(0.2)
+        if source.running():
+            raise RuntimeError(f"{source.name} did not finish within {budget:.0f} s")
+        time.sleep(1.0)  # let the last epochs drain through estimator and recorder
+        status = 0
+    except RuntimeError as err:
+        print(f"visnav demo: FAILED: {err}", file=sys.stderr)
+        for p in procs:
+            print(p.tail(), file=sys.stderr)
+    finally:
+        for p in reversed(procs):
+            code = p.stop()
+            if code not in (0, -signal.SIGINT, 130) and status == 0:
+                print(f"visnav demo: {p.name} exited with status {code}", file=sys.stderr)
+                print(p.tail(), file=sys.stderr)
+                status = 1
+    if status != 0:
+        return status
+    return _report(out, bag)
+
+
+def _start_hardware_path(
+    args: argparse.Namespace, env: dict[str, str], logs: Path, procs: list[Proc]
+) -> Proc:
+    """Start the serial sensor emulator and the driver; return the emulator's process."""
+    link = logs.parent / "visnav_sensor"
+    emulator = Proc("sensor_emulator", _node(
+        "visnav_sim.emulator", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
+        "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}", "-p", f"link:={link}",
+        "-p", "wait_for_subscribers:=2"), env, logs)
+    procs.append(emulator)
+    deadline = time.monotonic() + 30.0
+    while not link.exists():
+        if not emulator.running() or time.monotonic() > deadline:
+            raise RuntimeError(f"the emulator did not create {link}")
+        time.sleep(0.05)
+    procs.append(Proc("driver_node", _node(
+        "visnav_driver.driver_node", "-r", f"__ns:={NAMESPACE}", "-p", f"port:={link}",
+        "-p", "use_sim_time:=true"), env, logs))
+    return emulator
+
+
+def _report(out: Path, bag: Path) -> int:
+    """Run the accuracy report on the recorded bag; print the table; judge the run."""
+    from visnav_estimator.report import demo_report
+
+    result = demo_report(bag, out)
+    print(result.text)
+    print(f"\nrecorded bag:   {bag}")
+    print(f"plots (PNG):    {out}")
+    print(f"node logs:      {out / 'logs'}")
+    if not result.ok:
+        print(f"visnav demo: FAILED: {result.reason}", file=sys.stderr)
+        return 1
+    print("visnav demo: OK")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,401 @@
+"""``estimator_node``: the live VisNav estimator, a thin rclpy adapter over the Estimator object.
+
+Subscribes ``los`` (sensor_msgs/PointCloud2, SPEC §3) and ``imu`` (sensor_msgs/Imu) as
+serialized bytes, decodes them with the same codecs ``visnav-estimate`` uses, feeds one
+:class:`visnav_estimator.estimator.Estimator` in time order
+(:class:`visnav_estimator.sequencer.MeasurementSequencer`) and publishes the bytes that
+:func:`visnav_estimator.outputs.render_epoch` makes: ``pose``, ``twist``, ``odom``,
+``pose_cov``, ``glsdc/pose``. ``beacons`` (MarkerArray) is latched and repeated every 5 s;
+``/diagnostics`` summarizes the last second.
+
+Parameters are those of :class:`visnav_estimator.config.EstimatorConfig` (SPEC §4). An
+invalid value is refused with its reason; at start-up the node exits with status 2 and
+one line. ``mode`` and ``outlier_gate`` change at run time without losing the state; a
+change of a filter or GLSDC setting rebuilds the estimator (it re-initializes from the
+next GLSDC pose); topics, QoS, frames and ``record_path`` are fixed at start.
+
+Bad input (malformed cloud, NaN, unknown beacon, a stamp older than the last processed)
+is dropped with a throttled warning and counted by reason in ``/diagnostics``. The
+service ``~/reset`` (std_srvs/Trigger) re-initializes the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu, PointCloud2
+from std_srvs.srv import Trigger
+from visnav_msgs_py.bag import BagWriter
+from visnav_msgs_py.cdr import deserialize, serialize
+from visnav_msgs_py.errors import VisnavMsgsError
+from visnav_msgs_py.los import los_from_cdr
+from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
+from visnav_msgs_py.ros import measurement_qos, output_qos
+from visualization_msgs.msg import MarkerArray
+
+from visnav_estimator.config import EstimatorConfig
+from visnav_estimator.errors import ConfigError
+from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.outputs import render_epoch
+from visnav_estimator.sequencer import Kind, MeasurementSequencer
+from visnav_msgs_py import builders
+
+NODE_NAME = "estimator_node"
+
+
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """Parameter descriptions from the ``Attributes:`` section of a class docstring."""
+    docs: dict[str, str] = {}
+    lines = (cls.__doc__ or "").splitlines()
+    inside, name = False, ""
+    for line in lines:
+        stripped = line.strip()
+        if stripped == "Attributes:":
+            inside = True
+            continue
+        if not inside or not stripped:
+            continue
+        head, sep, rest = stripped.partition(": ")
+        indent = len(line) - len(line.lstrip())
+        if sep and head.isidentifier() and indent == 8:
+            name = head
+            docs[name] = rest
+        elif name:
+            docs[name] += " " + stripped
+    return {k: v.replace("``", "").rstrip(".") for k, v in docs.items()}
+
+
+#: Parameter documentation (descriptors and the ``--help`` text).
+PARAM_DOCS: dict[str, str] = _attribute_docs(EstimatorConfig)
+
+#: Parameters fixed for the node's lifetime.
+FIXED_AT_START = (
+    "target_frame", "sensor_frame", "imu_topic", "los_topic", "measurement_qos", "record_path",
+)
+
+#: How long an epoch waits for the IMU to catch up in ekf_imu mode (wall clock), s.
+IMU_SYNC_WAIT = 0.05
+
+_MSG_CLASSES: dict[str, Any] = {
+    "geometry_msgs/msg/PoseStamped": PoseStamped,
+    "geometry_msgs/msg/Twist": Twist,
+    "nav_msgs/msg/Odometry": Odometry,
+    "geometry_msgs/msg/PoseWithCovarianceStamped": PoseWithCovarianceStamped,
+    "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
+}
+
+
+def _descriptor(name: str, read_only: bool = False) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=PARAM_DOCS.get(name, name.replace("_", " ")), read_only=read_only
+    )
+
+
+class EstimatorNode(Node):
+    """The live estimator node (module docstring).
+
+    Raises:
+        ConfigError: the parameters given at start-up are invalid.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        defaults = EstimatorConfig().to_parameter_dict()
+        for name, value in defaults.items():
+            self.declare_parameter(name, value, _descriptor(name))
+        params = {name: self.get_parameter(name).value for name in defaults}
+        self._config = EstimatorConfig.from_parameter_dict(params)
+        self._estimator = Estimator(self._config)
+        self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
+            order_imu=self._config.mode == "ekf_imu", max_wait=IMU_SYNC_WAIT
+        )
+        self._rejected: dict[str, int] = {}
+        self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
+        self._last: EstimatorOutput | None = None
+        self._last_good_wall = -math.inf
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        qos_in = measurement_qos(self._config.measurement_qos)
+        self._pubs = {
+            rel: self.create_publisher(_MSG_CLASSES[msgtype], rel, output_qos())
+            for rel, msgtype in (
+                ("pose", "geometry_msgs/msg/PoseStamped"),
+                ("twist", "geometry_msgs/msg/Twist"),
+                ("odom", "nav_msgs/msg/Odometry"),
+                ("pose_cov", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+                ("glsdc/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+            )
+        }
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", output_qos())
+        latched = QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self._beacon_pub = self.create_publisher(MarkerArray, "beacons", latched)
+        self._writer: BagWriter | None = None
+        if self._config.record_path:
+            self._open_recording(self._config.record_path)
+        self.create_subscription(
+            PointCloud2, self._config.los_topic, self._on_los_raw, qos_in, raw=True
+        )
+        self.create_subscription(Imu, self._config.imu_topic, self._on_imu_raw, qos_in, raw=True)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(5.0, self._publish_beacons)
+        self.create_timer(IMU_SYNC_WAIT / 2, self._flush_sequencer)
+        self._publish_beacons()
+        self.get_logger().info(
+            f"estimating in mode {self._config.mode!r} with {len(self._config.beacon_ids)} "
+            f"beacons; los {self.resolve_topic_name(self._config.los_topic)!r}, imu "
+            f"{self.resolve_topic_name(self._config.imu_topic)!r}"
+        )
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        known = set(self._config.to_parameter_dict())
+        changes = {p.name: p.value for p in params if p.name in known}
+        fixed = sorted(set(changes) & set(FIXED_AT_START))
+        fixed = [n for n in fixed if changes[n] != getattr(self._config, n)]
+        if fixed:
+            return SetParametersResult(
+                successful=False, reason=f"{fixed!r} are fixed at start; restart the node"
+            )
+        try:
+            current = self._config.to_parameter_dict()
+            current.update(changes)
+            config = EstimatorConfig.from_parameter_dict(current)
+        except ConfigError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        live = {"mode", "outlier_gate"}
+        rebuild = any(
+            getattr(config, n) != getattr(self._config, n) for n in changes if n not in live
+        )
+        if rebuild:
+            self._estimator = Estimator(config)
+            self.get_logger().info(f"parameters {sorted(changes)!r} changed: estimator rebuilt")
+        else:
+            if config.mode != self._config.mode:
+                self._estimator.set_mode(config.mode)
+                self.get_logger().info(f"mode changed to {config.mode!r}")
+            if config.outlier_gate != self._config.outlier_gate:
+                self._estimator.set_gate(config.outlier_gate)
+        self._sequencer.order_imu = config.mode == "ekf_imu"
+        self._config = config
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ inputs
+    def _reject(self, reason: str, text: str) -> None:
+        self._rejected[reason] = self._rejected.get(reason, 0) + 1
+        self.get_logger().warning(f"rejected input ({reason}): {text}", throttle_duration_sec=1.0)
+
+    def _on_los_raw(self, data: bytes) -> None:
+        self._counts["los"] += 1
+        try:
+            los = los_from_cdr(data, default_sigma=self._config.default_sigma)
+        except VisnavMsgsError as err:
+            self._reject("malformed", str(err))
+            return
+        for item in self._sequencer.push_los(los.stamp, los, time.monotonic()):
+            self._process(item.kind, item.payload)
+
+    def _on_imu_raw(self, data: bytes) -> None:
+        self._counts["imu"] += 1
+        try:
+            imu = deserialize(data, "sensor_msgs/msg/Imu")
+            a, w = imu.linear_acceleration, imu.angular_velocity
+            sample = (builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
+        except Exception as err:  # any decoding failure is a bad message, never a crash
+            self._reject("malformed", f"imu message does not decode: {err}")
+            return
+        for item in self._sequencer.push_imu(sample[0], sample):
+            self._process(item.kind, item.payload)
+
+    def _flush_sequencer(self) -> None:
+        for item in self._sequencer.flush(time.monotonic()):
+            self._process(item.kind, item.payload)
+
+    def _process(self, kind: Kind, payload: Any) -> None:
+        """Feed one released measurement to the estimator and publish its outputs."""
+        try:
+            if kind is Kind.IMU:
+                self._estimator.on_imu(*payload)
+                return
+            out = self._estimator.on_los(payload)
+        except RejectedMeasurement as err:
+            self._reject(err.reason, str(err))
+            return
+        self._publish(out, payload.stamp)
+
+    # ------------------------------------------------------------------ outputs
+    def _publish(self, out: EstimatorOutput, stamp: float) -> None:
+        e = out.estimate
+        if e is not None and not all(
+            np.all(np.isfinite(a)) for a in (e.position, e.sigma, e.velocity, e.omega, e.P)
+        ):
+            self._rejected["non_finite_estimate"] = self._rejected.get("non_finite_estimate", 0) + 1
+            self.get_logger().error("the estimate became non-finite; re-initializing")
+            self._estimator.reset()
+            return
+        try:
+            messages = render_epoch(out, self._config, diagnostics=False)
+        except VisnavMsgsError as err:
+            self._rejected["unpublishable"] = self._rejected.get("unpublishable", 0) + 1
+            self.get_logger().error(f"output not published: {err}", throttle_duration_sec=1.0)
+            return
+        for msg in messages:
+            self._pubs[msg.topic].publish(msg.data)
+            if self._writer is not None:
+                self._writer.write(
+                    self.resolve_topic_name(msg.topic), builders.stamp_to_ns(stamp), msg.data
+                )
+        self._last = out
+        if e is not None:
+            self._counts["poses"] += 1
+        if out.glsdc.converged:
+            self._counts["glsdc_poses"] += 1
+        if out.health == "ok":
+            self._last_good_wall = time.monotonic()
+
+    def _publish_beacons(self) -> None:
+        markers = builders.beacon_markers(
+            builders.time_to_stamp(self.get_clock().now().to_msg()), self._config.target_frame,
+            self._config.beacon_ids, self._config.beacons,
+        )
+        self._beacon_pub.publish(serialize(markers, "visualization_msgs/msg/MarkerArray"))
+
+    def _publish_diagnostics(self) -> None:
+        out = self._last
+        values: dict[str, str | int | float | bool] = {
+            "mode": self._config.mode,
+            "los_received": self._counts["los"],
+            "imu_received": self._counts["imu"],
+            "poses_published": self._counts["poses"],
+            "glsdc_poses_published": self._counts["glsdc_poses"],
+            "rejected_total": sum(self._rejected.values()),
+            "epochs_waiting_for_imu": self._sequencer.held,
+        }
+        for reason, count in sorted(self._rejected.items()):
+            values[f"rejected_{reason}"] = count
+        level, message = builders.DiagLevel.WARN, "no line-of-sight epoch yet"
+        if out is not None:
+            g = out.glsdc
+            values.update({
+                "health": out.health,
+                "beacons_seen": out.n_beacons,
+                "beacons_used": out.n_used,
+                "glsdc_converged": g.converged,
+                "glsdc_iterations": g.iterations,
+                "glsdc_condition_number": _text_if_inf(g.condition_number),
+                "nis": _text_if_inf(out.nis),
+                "nis_dof": out.nis_dof,
+                "time_since_update": _text_if_inf(out.time_since_update),
+                "wall_time_since_good_update": _text_if_inf(
+                    time.monotonic() - self._last_good_wall
+                ),
+            })
+            level = builders.DiagLevel.OK if out.health in ("ok", "initializing") else (
+                builders.DiagLevel.ERROR if out.health == "no_pose" else builders.DiagLevel.WARN
+            )
+            message = out.health if not out.message else f"{out.health}: {out.message}"
+        status = builders.DiagStatus(
+            name=f"{self.get_fully_qualified_name()}", level=int(level), message=message,
+            hardware_id="visnav", values=values,
+        )
+        array = builders.diagnostic_array(
+            builders.time_to_stamp(self.get_clock().now().to_msg()), [status]
+        )
+        self._diag_pub.publish(serialize(array, "diagnostic_msgs/msg/DiagnosticArray"))
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._estimator.reset()
+        self._last = None
+        response.success = True
+        response.message = "estimator reset; it re-initializes from the next GLSDC solution"
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ recording
+    def _open_recording(self, path: str) -> None:
+        writer = BagWriter(path)
+        writer.open()
+        for rel, msgtype in (
+            ("pose", "geometry_msgs/msg/PoseStamped"),
+            ("twist", "geometry_msgs/msg/Twist"),
+            ("odom", "nav_msgs/msg/Odometry"),
+            ("pose_cov", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+            ("glsdc/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+        ):
+            writer.add_topic(self.resolve_topic_name(rel), msgtype)
+        self._writer = writer
+
+    def close(self) -> None:
+        """Close the recording, if any (idempotent)."""
+        if self._writer is not None and self._writer.is_open:
+            self._writer.close()
+        summary = ", ".join(f"{k}: {v}" for k, v in self._counts.items())
+        rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self._rejected.items())) or "none"
+        self.get_logger().info(f"processed {summary}; rejected {rejected}")
+
+
+def _text_if_inf(value: float) -> float | str:
+    return float(value) if math.isfinite(value) else repr(float(value))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the node; exit 2 with one line on invalid parameters."""
+    args = list(sys.argv if argv is None else argv)
+    if wants_help(args):
+        defaults = EstimatorConfig().to_parameter_dict()
+        print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], {
+            name: ParamDoc(defaults[name], PARAM_DOCS.get(name, "")) for name in defaults
+        }))
+        return 0
+    rclpy.init(args=args)
+    node: EstimatorNode | None = None
+    status = 0
+    try:
+        node = EstimatorNode()
+        rclpy.spin(node)
+    except ConfigError as err:
+        print(f"{NODE_NAME}: invalid parameter: {err}", file=sys.stderr)
+        status = 2
+    except VisnavMsgsError as err:
+        print(f"{NODE_NAME}: {err}", file=sys.stderr)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        # A callback that was running when SIGINT shut the context down cannot publish
+        # any more; that is the end of the run, not a failure.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
