@@ -92,20 +92,28 @@ def test_fine_structure_escapes_a_25th_order_global_polynomial() -> None:
     smooth = TrueDistortion(dataclasses.replace(sc.psd, ripples=()), F, sc.sensor.fov_half_angle)
     residual_smooth = _global_fit_residual(smooth, 25)
     residual_true = _global_fit_residual(dist, 25)
-    # The smooth part is captured almost exactly; the fine structure leaves more than the
-    # 2e-5 m calibration target (seed §3.5) behind, so a local second step is needed.
-    assert residual_smooth < 1e-6
-    assert residual_true > 2.0e-5
+    # The smooth part is captured almost exactly; the ripples leave a residual a global
+    # map of order 25 cannot remove (the fine ones most of it), so the error budget has
+    # a part only a local model or the noise floor decides.
+    fine_only = TrueDistortion(
+        dataclasses.replace(sc.psd, ripples=sc.psd.ripples[4:]), F, sc.sensor.fov_half_angle
+    )
+    assert residual_smooth < 1e-9
+    assert residual_true > 3.0e-6
+    assert residual_true > 4.0 * _global_fit_residual(fine_only, 25)
 
 
 def test_voltage_sigma_grows_three_times_centre_to_edge() -> None:
     sc = load_scenario("approach")
     dist = TrueDistortion.from_scenario(sc)
     s = dist.voltage_sigma(np.array([[0.0, 0.0], [F, 0.0], [0.0, -F], [0.5 * F, 0.0]]))
-    np.testing.assert_allclose(s[:3], [6.7e-4, 3 * 6.7e-4, 3 * 6.7e-4], rtol=1e-14)
+    np.testing.assert_allclose(s[:3], [5.3e-4, 3 * 5.3e-4, 3 * 5.3e-4], rtol=1e-14)
     assert s[0] < s[3] < s[1]
+    # 5.3e-4 at the centre puts the one-sample floor at 1 part in 1000 of the field, the
+    # seed's calibrated accuracy; the field RMS is then 1.09e-3 (seed §3.1 measured
+    # 1.39e-3 for V_y and 1.48e-3 for V_z on its prototype).
     rms = float(np.sqrt(np.mean(dist.voltage_sigma(_field_grid()) ** 2)))
-    assert rms == pytest.approx(1.44e-3, rel=0.05)  # seed §3.1: RMS 1.39e-3 (V_y), 1.48e-3 (V_z)
+    assert rms == pytest.approx(1.09e-3, rel=0.05)
 
 
 def test_terminal_voltages_invert_by_eq_2_11() -> None:

@@ -64,13 +64,17 @@ psd:                                  # the true distortion the calibration has 
   fisheye: 0.6
   radial: [-0.06, -0.03]
   gain: [1.0, 0.97]
-  cross_coupling: [0.018, -0.012]
+  cross_coupling: [0.05, -0.035]      # axis coupling the traditional model cannot express
   ripples:
-    - {axis: y, amplitude: 0.0025, wavenumber: [71.0, 23.0], phase: 0.4}
-    - {axis: y, amplitude: 0.0015, wavenumber: [-37.0, 88.0], phase: 1.9}
-    - {axis: z, amplitude: 0.0022, wavenumber: [29.0, 79.0], phase: 2.6}
-    - {axis: z, amplitude: 0.0012, wavenumber: [93.0, -41.0], phase: 0.7}
-  sigma_center: 6.7e-4                # gives an RMS near the seed's 1.4e-3 over the field
+    # fine structure, beyond a 25th-order global map (5 grid points per wavelength)
+    - {axis: y, amplitude: 0.000375, wavenumber: [71.0, 23.0], phase: 0.4}
+    - {axis: y, amplitude: 0.000225, wavenumber: [-37.0, 88.0], phase: 1.9}
+    - {axis: z, amplitude: 0.00033, wavenumber: [29.0, 79.0], phase: 2.6}
+    - {axis: z, amplitude: 0.00018, wavenumber: [93.0, -41.0], phase: 0.7}
+    # intermediate scale: only orders above about 20 resolve it (seed Figures 18-19)
+    - {axis: y, amplitude: 0.003, wavenumber: [30.0, 10.0], phase: 0.2}
+    - {axis: z, amplitude: 0.003, wavenumber: [-9.0, 31.0], phase: 1.3}
+  sigma_center: 5.3e-4                # one-sample noise floor near 1 part in 1000 of the field
   sigma_edge_ratio: 3.0
 energy:
   saturation_range: 80.0              # m: full power saturates on-axis at 80 m
