@@ -1,7 +1,7 @@
 # VisNav estimator parameters for the reference `approach` scenario (SPEC §7, the seed's
 # Chapter VI). Used by `ros2 run visnav_estimator estimator_node --ros-args --params-file`
 # and by `visnav-estimate --params`.
-estimator_node:
+/**/estimator_node:   # any namespace (the demo and launch file use /visnav)
   ros__parameters:
     mode: ekf_imu
     target_frame: visnav_target

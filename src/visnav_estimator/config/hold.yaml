@@ -1,7 +1,7 @@
 # VisNav estimator parameters for station keeping (the `hold` scenario: 5 m from the
 # beacon centroid, centimetre drift, a few degrees of slow attitude motion). Same sensor,
 # beacons and IMU as `approach.yaml`; only the zero-acceleration process noise differs.
-estimator_node:
+/**/estimator_node:   # any namespace (the demo and launch file use /visnav)
   ros__parameters:
     mode: ekf_imu
     target_frame: visnav_target
