@@ -1,6 +1,6 @@
 # VisNav estimator parameters for station keeping (the `hold` scenario: 5 m from the
 # beacon centroid, centimetre drift, a few degrees of slow attitude motion). Same sensor,
-# beacons and IMU as `approach.yaml`; only the zero-acceleration process noise differs.
+# beacons and IMU as `approach.yaml`; only the process noise differs.
 /**/estimator_node:   # any namespace (the demo and launch file use /visnav)
   ros__parameters:
     mode: ekf_imu
@@ -30,9 +30,11 @@
     # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
     accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
     gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
-    # Bias random walks wide enough for Table 6's sinusoidal bias drift (eq. 6.4: 1e-4).
-    q_accel_bias: 1.0e-4          # m^2/s^5
-    q_gyro_bias: 1.0e-6           # rad^2/s^3
+    # Bias random walks: with the position pinned down at 5 m, 1e-5 / 1e-7 follow Table 6's
+    # bias drift (NEES 6.4 over 4 seeds; approach's 1e-4 / 1e-6 leave the IMU filter
+    # conservative, NEES 4.8, and less accurate than the zero-acceleration filter).
+    q_accel_bias: 1.0e-5          # m^2/s^5
+    q_gyro_bias: 1.0e-7           # rad^2/s^3
     outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
     divergence_epochs: 50
     max_position_std: 1000.0      # m

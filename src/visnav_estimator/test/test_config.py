@@ -37,7 +37,9 @@ def test_shipped_hold_file_differs_only_in_process_noise() -> None:
     hold = EstimatorConfig.from_ros_yaml(SHIPPED.with_name("hold.yaml"))
     approach = EstimatorConfig.from_ros_yaml(SHIPPED)
     assert (hold.q_velocity, hold.q_rate) == (5e-6, 3e-8)
-    assert hold.with_updates(q_velocity=approach.q_velocity, q_rate=approach.q_rate) == approach
+    assert (hold.q_accel_bias, hold.q_gyro_bias) == (1e-5, 1e-7)
+    names = ("q_velocity", "q_rate", "q_accel_bias", "q_gyro_bias")
+    assert hold.with_updates(**{n: getattr(approach, n) for n in names}) == approach
 
 
 def test_parameter_dict_round_trip() -> None:

@@ -103,7 +103,8 @@ class MonteCarloResult(NamedTuple):
     Attributes:
         scenario: scenario name; seeds: the seeds run.
         nees: mode -> :class:`NeesResult`.
-        band_rms: source -> band -> (position m, attitude deg) per-axis RMS, pooled.
+        band_rms: source -> band -> (position m, attitude deg) per-axis RMS, pooled over
+            the seeds, epochs after ``t_min``.
         band_sigma: source -> band -> (position m, attitude deg) RMS of the predicted 1-sigma.
         within_3sigma: source -> fraction of error components within 3 sigma (after t_min).
         dropout_within_3sigma: mode -> the same fraction inside the dropout windows.
@@ -113,6 +114,7 @@ class MonteCarloResult(NamedTuple):
         glsdc_iterations_le10: fraction of GLSDC solves (as run, warm) with <= 10 iterations.
         wall_s: mode -> seconds spent in the estimator.
         epochs: epochs per run.
+        t_min: start of the statistics window, s.
     """
 
     scenario: str
@@ -127,6 +129,7 @@ class MonteCarloResult(NamedTuple):
     glsdc_iterations_le10: float
     wall_s: dict[str, float]
     epochs: int
+    t_min: float = 5.0
 
 
 def nees_interval(dof: int, runs: int, probability: float = 0.95) -> tuple[float, float]:
@@ -338,9 +341,11 @@ def run_monte_carlo(
             f: np.concatenate([getattr(r[s], f) for r in per_seed])
             for f in ("t", "range", "dp", "sp", "dth", "sth")
         }
+        # Band statistics after the start-up transient, like the NEES.
+        settled = cat["t"] > t_min
         t_end = max(float(r[s].t[-1]) for r in per_seed if r[s].t.size)
-        masks = {f"{c:g}": np.abs(cat["range"] - c) <= 0.1 * c for c in BANDS}
-        masks["dock"] = cat["t"] >= t_end - DOCK_SECONDS
+        masks = {f"{c:g}": settled & (np.abs(cat["range"] - c) <= 0.1 * c) for c in BANDS}
+        masks["dock"] = settled & (cat["t"] >= t_end - DOCK_SECONDS)
         band_rms[s] = {
             b: (_rms(cat["dp"][mk]), math.degrees(_rms(cat["dth"][mk]))) for b, mk in masks.items()
         }
@@ -383,6 +388,7 @@ def run_monte_carlo(
         glsdc_iterations_le10=float(np.mean(iters <= 10)) if iters.size else math.nan,
         wall_s=walls,
         epochs=n_epochs,
+        t_min=t_min,
     )
 
 
@@ -394,11 +400,15 @@ def format_monte_carlo(result: MonteCarloResult) -> str:
     ]
     for m, r in result.nees.items():
         lines.append(
-            f"  NEES {m:8s} (pos+att, 6 dof, t > 5 s): {r.value:7.3f}   95 % interval "
+            f"  NEES {m:8s} (pos+att, 6 dof, t > {result.t_min:g} s): {r.value:7.3f}"
+            "   95 % interval "
             f"[{r.interval[0]:.3f}, {r.interval[1]:.3f}]  {'inside' if r.inside else 'OUTSIDE'}"
             f"  ({100 * r.fraction_inside:.1f} % of epochs inside)"
         )
-    lines.append("  per-axis RMS error (predicted 1-sigma) by range band, pooled over seeds:")
+    lines.append(
+        f"  per-axis RMS error (predicted 1-sigma) by range band, t > {result.t_min:g} s, "
+        "pooled over seeds:"
+    )
     head = f"  {'band':>5} | " + " | ".join(f"{s + ' pos [m]':>24}" for s in result.band_rms)
     head += " || " + " | ".join(f"{s + ' att [deg]':>24}" for s in result.band_rms)
     lines.append(head)
@@ -414,7 +424,7 @@ def format_monte_carlo(result: MonteCarloResult) -> str:
         )
         lines.append(f"  {b:>5} | {pos} || {att}")
     lines.append(
-        "  within 3 sigma (t > 5 s): "
+        f"  within 3 sigma (t > {result.t_min:g} s): "
         + ", ".join(f"{s} {100 * f:.2f} %" for s, f in result.within_3sigma.items())
     )
     if result.dropout_within_3sigma:
