@@ -1,0 +1,404 @@
+"""Live latency of the estimator: ``los`` published → ``pose`` received, over DDS.
+
+The estimator node runs as its own process (``python -m visnav_estimator.estimator_node
+--ros-args -r __ns:=/visnav --params-file src/visnav_estimator/config/approach.yaml -p
+mode:=M``) and so does the pass-through node ``bench/latency_passthrough.py`` (namespace
+``/visnav_floor``), whose latency is the floor of rclpy + DDS on this machine. This
+process publishes line-of-sight sets (and in ``ekf_imu`` mode IMU samples) that
+``visnav_sim``'s World makes for the ``approach`` scenario (8 beacons) and receives the
+poses; a pose is matched to its epoch by header stamp (the estimate is stamped within
+the epoch, at its last beacon's sample time), and its latency is receive time minus
+publish time, both on this process's monotonic clock.
+
+Blocks alternate: for each estimator mode, at 100 Hz and at 1 kHz, a pass-through
+block then an estimator block, repeated ``--rounds`` times. 1 kHz epochs reuse the
+100 Hz geometry with stamps 1 ms apart (``t_offset`` scaled by the same factor so
+every beacon sample stays inside its epoch); each node sees strictly increasing stamps
+over the whole run. An epoch is dropped when no pose for it arrives within
+``DRAIN`` seconds after its block.
+
+Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
+at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
+measured in this process on the same epochs. Exits 0 whenever the run completes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_STATIC_PEERS", None)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = REPO / "src" / "visnav_estimator" / "config" / "approach.yaml"
+PASSTHROUGH = Path(__file__).resolve().parent / "latency_passthrough.py"
+
+#: Seconds to wait for late poses after a block.
+DRAIN = 0.5
+#: Seconds to wait for a child's topics to be matched.
+DISCOVERY_TIMEOUT = 30.0
+#: Epoch period of the scenario's geometry, s.
+BASE_PERIOD = 0.01
+
+
+@dataclass
+class Block:
+    """One measured block: who, at what rate, and the latency of every epoch."""
+
+    node: str          # "floor" or "estimator"
+    mode: str          # estimator mode the block belongs to
+    rate: int          # Hz
+    latencies: list[float]  # s, matched epochs
+    published: int
+    dropped: int
+
+
+class Scenario:
+    """Pre-encoded epochs of the approach scenario, restamped per block."""
+
+    def __init__(self, n_epochs: int, seed: int = 0) -> None:
+        from visnav_sim.scenario import load_scenario
+        from visnav_sim.world import World
+
+        self.scenario = load_scenario("approach")
+        world = World(self.scenario, seed=seed)
+        n = min(n_epochs, world.n_epochs - 1)
+        self.los = [world.epoch(k).los for k in range(1, n + 1)]
+        self.imu = [world.imu_samples(k)[-1] for k in range(1, n + 1)]
+        self.next = 0
+
+    def take(self, count: int, start: float, period: float, with_imu: bool
+             ) -> tuple[list[bytes], list[bytes], list[int]]:
+        """Encode the next ``count`` epochs stamped ``start + i * period``.
+
+        Returns:
+            (los CDR bytes, IMU CDR bytes (empty unless ``with_imu``), stamps in ns).
+        """
+        from visnav_msgs_py.cdr import serialize
+        from visnav_msgs_py.los import los_to_cdr
+
+        from visnav_msgs_py import builders
+
+        if self.next + count > len(self.los):
+            self.next = 0  # wrap: the filter sees a jump, still every epoch is measured
+        scale = period / BASE_PERIOD
+        los_bytes: list[bytes] = []
+        imu_bytes: list[bytes] = []
+        stamps: list[int] = []
+        a_var = self.scenario.imu.accel.white_sigma**2
+        g_var = self.scenario.imu.gyro.white_sigma**2
+        for i in range(count):
+            k = self.next + i
+            stamp = round(start + i * period, 6)
+            los = self.los[k]._replace(stamp=stamp, t_offset=self.los[k].t_offset * scale)
+            los_bytes.append(los_to_cdr(los))
+            stamps.append(builders.stamp_to_ns(stamp))
+            if with_imu:
+                s = self.imu[k]
+                msg = builders.imu(stamp, self.scenario.sensor_frame, s.accel, s.gyro, a_var, g_var)
+                imu_bytes.append(serialize(msg, "sensor_msgs/msg/Imu"))
+        self.next += count
+        return los_bytes, imu_bytes, stamps
+
+
+class Child:
+    """A node process with its log in a temporary file; stopped with SIGINT."""
+
+    def __init__(self, name: str, argv: list[str]) -> None:
+        self.name = name
+        # The log lives as long as the child; stop() closes it.
+        self.log = tempfile.NamedTemporaryFile(  # noqa: SIM115
+            prefix=f"bench_latency_{name}_", suffix=".log"
+        )
+        self.proc = subprocess.Popen(
+            argv, cwd=REPO, env=dict(os.environ), stdout=self.log, stderr=subprocess.STDOUT
+        )
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        self.log.flush()
+        text = Path(self.log.name).read_text(errors="replace").splitlines()
+        return "\n".join(text[-lines:])
+
+    def stop(self) -> int:
+        """SIGINT, then SIGTERM/SIGKILL if it does not exit; returns the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
+        rc = int(self.proc.returncode)
+        self.log.close()
+        return rc
+
+
+class Harness:
+    """Publishers and receivers of this process, spun by an executor thread."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import Imu, PointCloud2
+        from visnav_msgs_py.ros import measurement_qos, output_qos
+
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("bench_latency")
+        qos = measurement_qos("reliable")
+        self.los_pub = {
+            "floor": self.node.create_publisher(PointCloud2, "/visnav_floor/los", qos),
+            "estimator": self.node.create_publisher(PointCloud2, "/visnav/los", qos),
+        }
+        self.imu_pub = self.node.create_publisher(Imu, "/visnav/imu", qos)
+        self.received: dict[str, list[tuple[int, bytes]]] = {"floor": [], "estimator": []}
+        self.pose_sub = {
+            who: self.node.create_subscription(
+                PoseStamped, topic, self._receiver(who), output_qos(), raw=True
+            )
+            for who, topic in (("floor", "/visnav_floor/pose"), ("estimator", "/visnav/pose"))
+        }
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _receiver(self, who: str):  # type: ignore[no-untyped-def]
+        sink = self.received[who]
+        clock = time.perf_counter_ns
+
+        def on_pose(data: bytes) -> None:
+            sink.append((clock(), data[4:12]))
+
+        return on_pose
+
+    def wait_matched(self, who: str, child: Child, with_imu: bool) -> None:
+        """Block until ``who``'s los (and imu) subscription and pose publisher are seen."""
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
+        while time.monotonic() < deadline:
+            if not child.alive():
+                raise RuntimeError(f"{child.name} exited:\n{child.tail()}")
+            ok = (
+                self.los_pub[who].get_subscription_count() > 0
+                and self.pose_sub[who].get_publisher_count() > 0
+                and (not with_imu or self.imu_pub.get_subscription_count() > 0)
+            )
+            if ok:
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f"{child.name} not discovered in {DISCOVERY_TIMEOUT} s")
+
+    def run_block(self, who: str, los: list[bytes], imu: list[bytes], stamps: list[int],
+                  period: float) -> tuple[list[float], int]:
+        """Publish one block at ``1/period`` Hz; return (latencies s, dropped epochs)."""
+        sink = self.received[who]
+        sink.clear()
+        pub = self.los_pub[who]
+        sent = [0] * len(los)
+        clock = time.perf_counter_ns
+        t0 = time.perf_counter() + 0.01
+        for i, data in enumerate(los):
+            delay = t0 + i * period - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            if imu:
+                self.imu_pub.publish(imu[i])
+            sent[i] = clock()
+            pub.publish(data)
+        deadline = time.perf_counter() + DRAIN
+        while time.perf_counter() < deadline and len(sink) < len(los):
+            time.sleep(0.01)
+        first: dict[int, int] = {}
+        for t_recv, raw in list(sink):
+            sec = int.from_bytes(raw[:4], "little", signed=True)
+            ns = sec * 1_000_000_000 + int.from_bytes(raw[4:], "little")
+            k = bisect.bisect_right(stamps, ns) - 1
+            if 0 <= k < len(stamps) and (k + 1 == len(stamps) or ns < stamps[k + 1]):
+                first.setdefault(k, t_recv)
+        latencies = [(t - sent[k]) * 1e-9 for k, t in sorted(first.items())]
+        return latencies, len(los) - len(first)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def _estimator_argv(mode: str) -> list[str]:
+    return [
+        sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
+        "-r", "__ns:=/visnav", "--params-file", str(PARAMS), "-p", f"mode:={mode}",
+        "--log-level", "warn",
+    ]
+
+
+def measure(rounds: int, seconds_100: float, seconds_1k: float, warmup: float
+            ) -> list[Block]:
+    """Run every block; return them in run order."""
+    rates = (100, 1000)
+    per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
+    scen = Scenario(per_mode)
+    harness = Harness()
+    floor = Child("floor", [sys.executable, str(PASSTHROUGH), "--ros-args",
+                            "-r", "__ns:=/visnav_floor", "--log-level", "warn"])
+    blocks: list[Block] = []
+    clock = {"floor": 1.0, "estimator": 1.0}  # next stamp per node process, s
+    try:
+        harness.wait_matched("floor", floor, with_imu=False)
+        for mode in ("ekf", "ekf_imu"):
+            with_imu = mode == "ekf_imu"
+            est = Child(f"estimator_{mode}", _estimator_argv(mode))
+            try:
+                harness.wait_matched("estimator", est, with_imu)
+                scen.next = 0
+                clock["estimator"] = 1.0
+                for who in ("floor", "estimator"):  # warm-up: filter initialization
+                    n = int(warmup * 100)
+                    los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu and who != "floor")
+                    harness.run_block(who, los, imu, stamps, 0.01)
+                    clock[who] += n * 0.01
+                    if who == "floor":
+                        scen.next = 0
+                for _ in range(rounds):
+                    for rate in rates:
+                        period = 1.0 / rate
+                        n = int((seconds_100 if rate == 100 else seconds_1k) * rate)
+                        start_geo = scen.next
+                        for who in ("floor", "estimator"):
+                            scen.next = start_geo
+                            los, imu, stamps = scen.take(
+                                n, clock[who], period, with_imu and who == "estimator"
+                            )
+                            lat, dropped = harness.run_block(who, los, imu, stamps, period)
+                            clock[who] = round(clock[who] + n * period + 0.01, 6)
+                            blocks.append(Block(who, mode, rate, lat, n, dropped))
+            finally:
+                rc = est.stop()
+                if rc not in (0, -signal.SIGINT):
+                    print(f"estimator_node ({mode}) exited {rc}", flush=True)
+    finally:
+        floor.stop()
+        harness.close()
+    return blocks
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) * 1e3 if values else float("nan")
+
+
+def print_table(blocks: list[Block]) -> None:
+    """Estimator figures beside the floor measured in the alternate blocks."""
+    print("\nLOS published -> pose received (ms), floor = pass-through node, same run, "
+          "alternating blocks")
+    head = (f"{'rate':>6} {'mode':>8} | {'epochs':>6} {'drop':>5} {'p50':>7} {'p99':>7} | "
+            f"{'floor p50':>9} {'p99':>7} {'drop':>5} | {'p50-floor':>9} {'target':>7}")
+    print(head)
+    print("-" * len(head))
+    for mode in ("ekf", "ekf_imu"):
+        for rate in (100, 1000):
+            est = [b for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == rate]
+            flo = [b for b in blocks if b.node == "floor" and b.mode == mode and b.rate == rate]
+            if not est or not flo:
+                continue
+            e_lat = [x for b in est for x in b.latencies]
+            f_lat = [x for b in flo for x in b.latencies]
+            e_drop = sum(b.dropped for b in est)
+            f_drop = sum(b.dropped for b in flo)
+            n = sum(b.published for b in est)
+            delta = _pct(e_lat, 50) - _pct(f_lat, 50)
+            ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
+            print(f"{rate:>4}Hz {mode:>8} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
+                  f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
+                  f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
+    print("target: 0 dropped and p50 within 0.5 ms of the floor; p99 for information")
+
+
+def stage_costs(n_epochs: int = 600) -> None:
+    """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs)."""
+    from visnav_estimator.estimator import Estimator
+    from visnav_estimator.outputs import render_epoch
+    from visnav_msgs_py.cdr import deserialize
+    from visnav_msgs_py.los import los_from_cdr
+
+    from visnav_estimator.config import EstimatorConfig
+
+    scen = Scenario(n_epochs)
+    print(f"\nper-epoch stage cost in-process (median of {n_epochs - 100} epochs after 100 "
+          "warm-up, µs)")
+    print(f"{'mode':>8} | {'decode los':>10} {'decode imu':>10} {'estimator':>10} "
+          f"{'render':>8} {'total':>8}")
+    for mode in ("ekf", "ekf_imu"):
+        config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
+        estimator = Estimator(config)
+        los_b, imu_b, _ = scen.take(n_epochs, 1.0, 0.01, with_imu=True)
+        scen.next = 0
+        cost = np.zeros((n_epochs, 4))
+        clock = time.perf_counter
+        for k in range(n_epochs):
+            t0 = clock()
+            los = los_from_cdr(los_b[k], default_sigma=config.default_sigma)
+            t1 = clock()
+            if mode == "ekf_imu":
+                imu = deserialize(imu_b[k], "sensor_msgs/msg/Imu")
+                a, w = imu.linear_acceleration, imu.angular_velocity
+            t2 = clock()
+            if mode == "ekf_imu":
+                estimator.on_imu(los.stamp, (a.x, a.y, a.z), (w.x, w.y, w.z))
+            out = estimator.on_los(los)
+            t3 = clock()
+            render_epoch(out, config, diagnostics=False)
+            t4 = clock()
+            cost[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        med = np.median(cost[100:], axis=0) * 1e6
+        print(f"{mode:>8} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>10.1f} {med[3]:>8.1f} "
+              f"{med.sum():>8.1f}")
+
+
+def main() -> int:
+    """Parse options, run the blocks, print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=2, help="alternations per rate and mode")
+    parser.add_argument("--seconds-100", type=float, default=3.0, help="100 Hz block, s")
+    parser.add_argument("--seconds-1k", type=float, default=2.0, help="1 kHz block, s")
+    parser.add_argument("--warmup", type=float, default=1.0, help="100 Hz warm-up, s")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS_DOMAIN_ID of this run (default: inherited, else from the pid)")
+    args = parser.parse_args()
+    if args.domain_id is not None:
+        os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
+    os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
+    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery LOCALHOST; "
+          f"{args.rounds} rounds of {args.seconds_100} s at 100 Hz and {args.seconds_1k} s "
+          "at 1 kHz per mode", flush=True)
+    start = time.perf_counter()
+    blocks = measure(args.rounds, args.seconds_100, args.seconds_1k, args.warmup)
+    print_table(blocks)
+    stage_costs()
+    print(f"\nbench_latency: {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
