@@ -104,17 +104,52 @@ def _node(module: str, *ros_args: str) -> list[str]:
     return [sys.executable, "-m", module, "--ros-args", *ros_args]
 
 
-def _wait_graph(timeout: float, checks: dict[str, int], procs: Sequence[Proc]) -> None:
-    """Wait until each topic has at least the given number of subscriptions."""
-    import rclpy
+class Watcher:
+    """The demo's own view of the graph: subscription counts and poses received.
 
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("visnav_demo_watch", context=context)
-    try:
+    Runs a node in a private context on a background thread, so the demo can wait on
+    events (subscriptions matched, poses still arriving) instead of fixed delays.
+    """
+
+    def __init__(self) -> None:
+        import threading
+
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from visnav_msgs_py.ros import measurement_qos
+
+        self._rclpy = rclpy
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("visnav_demo_watch", context=self.context)
+        self.poses = 0
+        self.last_pose = time.monotonic()
+        self.node.create_subscription(
+            PoseStamped, f"{NAMESPACE}/pose", self._on_pose, measurement_qos("reliable"),
+            raw=True,
+        )
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.1)
+            except Exception:  # the context went down under the executor: we are closing
+                return
+
+    def _on_pose(self, _data: bytes) -> None:
+        self.poses += 1
+        self.last_pose = time.monotonic()
+
+    def wait_graph(self, timeout: float, checks: dict[str, int], procs: Sequence[Proc]) -> None:
+        """Wait until each topic has at least the given number of subscriptions."""
         deadline = time.monotonic() + timeout
         while True:
-            missing = {t: n for t, n in checks.items() if node.count_subscribers(t) < n}
+            missing = {t: n for t, n in checks.items() if self.node.count_subscribers(t) < n}
             if not missing:
                 return
             dead = [p.name for p in procs if not p.running()]
@@ -123,9 +158,17 @@ def _wait_graph(timeout: float, checks: dict[str, int], procs: Sequence[Proc]) -
             if time.monotonic() > deadline:
                 raise RuntimeError(f"subscriptions not matched within {timeout} s: {missing!r}")
             time.sleep(0.1)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+
+    def wait_drained(self, quiet: float, timeout: float) -> None:
+        """Wait until no pose has arrived for ``quiet`` seconds (at most ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() - self.last_pose < quiet and time.monotonic() < deadline:
+            time.sleep(0.1)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     topics = "[" + ",".join(RECORDED_TOPICS) + "]"
     procs: list[Proc] = []
     status = 1
+    watcher = Watcher()
     try:
         procs.append(Proc("recorder_node", _node(
             "visnav_msgs_py.recorder_node", "-p", f"topics:={topics}", "-p", f"output:={bag}",
@@ -170,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimator_args += ["-p", "mode:=ekf"]
         procs.append(Proc("estimator_node", _node(
             "visnav_estimator.estimator_node", *estimator_args), env, logs))
-        _wait_graph(60.0, {"/visnav/los": 2}, procs)
+        watcher.wait_graph(60.0, {"/visnav/los": 2, "/visnav/pose": 2}, procs)
 
         if args.hardware:
             source = _start_hardware_path(args, env, logs, procs)
@@ -178,7 +222,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             source = Proc("sim_node", _node(
                 "visnav_sim.sim_node", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
                 "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}",
-                "-p", "wait_for_subscribers:=2"), env, logs)
+                # Every topic then has its recorder (and the estimator) matched before the
+                # first epoch; the recorder subscribes once it has seen the publisher.
+                "-p", "wait_for_subscribers:=1"), env, logs)
             procs.append(source)
         started = time.monotonic()
         budget = SCENARIO_SECONDS / args.rate + 60.0
@@ -190,13 +236,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             time.sleep(0.2)
         if source.running():
             raise RuntimeError(f"{source.name} did not finish within {budget:.0f} s")
-        time.sleep(1.0)  # let the last epochs drain through estimator and recorder
+        # The estimator may still be working through queued epochs: wait for it.
+        watcher.wait_drained(quiet=2.0, timeout=120.0)
+        print(f"poses received: {watcher.poses}", flush=True)
+        if watcher.poses == 0:
+            raise RuntimeError("no pose was published")
         status = 0
     except RuntimeError as err:
         print(f"visnav demo: FAILED: {err}", file=sys.stderr)
         for p in procs:
             print(p.tail(), file=sys.stderr)
     finally:
+        watcher.close()
         for p in reversed(procs):
             code = p.stop()
             if code not in (0, -signal.SIGINT, 130) and status == 0:

@@ -25,6 +25,7 @@ import math
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -93,7 +94,12 @@ FIXED_AT_START = (
     "target_frame", "sensor_frame", "imu_topic", "los_topic", "measurement_qos", "record_path",
 )
 
-#: How long an epoch waits for the IMU to catch up in ekf_imu mode (wall clock), s.
+#: Period of the per-epoch estimator status on /diagnostics (the status visnav-estimate
+#: writes every epoch; live it is thinned to 10 Hz), in measurement time, s.
+EPOCH_STATUS_PERIOD = 0.1
+
+#: How long an epoch waits for the IMU to catch up in ekf_imu mode (wall clock), s; an
+#: IMU sample waits as long for the epoch it precedes.
 IMU_SYNC_WAIT = 0.05
 
 _MSG_CLASSES: dict[str, Any] = {
@@ -129,10 +135,20 @@ class EstimatorNode(Node):
         self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
             order_imu=self._config.mode == "ekf_imu", max_wait=IMU_SYNC_WAIT
         )
+        # Both streams are ordered by their header stamps in integer nanoseconds, as a bag
+        # orders them by log time: the float stamps of the two codecs may differ by one
+        # rounding (1.61 s of an IMU is 1.6099999999999999 s of an epoch).
+        # IMU samples newer than every epoch received so far: (stamp ns, wall s, sample).
+        # The sequencer holds an epoch until the IMU catches up; this holds an IMU sample
+        # until the epochs catch up, so a sample never overtakes an earlier epoch that DDS
+        # delivers late on the other topic.
+        self._imu_ahead: deque[tuple[int, float, Any]] = deque()
+        self._los_seen: float = -math.inf
         self._rejected: dict[str, int] = {}
         self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
         self._last: EstimatorOutput | None = None
         self._last_good_wall = -math.inf
+        self._last_status_stamp = -math.inf
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos_in = measurement_qos(self._config.measurement_qos)
@@ -201,6 +217,8 @@ class EstimatorNode(Node):
                 self._estimator.set_gate(config.outlier_gate)
         self._sequencer.order_imu = config.mode == "ekf_imu"
         self._config = config
+        if not self._sequencer.order_imu:
+            self._release_imu_ahead(math.inf)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
@@ -215,8 +233,16 @@ class EstimatorNode(Node):
         except VisnavMsgsError as err:
             self._reject("malformed", str(err))
             return
-        for item in self._sequencer.push_los(los.stamp, los, time.monotonic()):
+        now = time.monotonic()
+        key = builders.stamp_to_ns(los.stamp)
+        self._release_imu_ahead(key)
+        self._los_seen = max(self._los_seen, key)
+        for item in self._sequencer.push_los(key, los, now):
             self._process(item.kind, item.payload)
+        if self._imu_ahead:
+            # The IMU stream is past this epoch already: nothing it waits for is missing.
+            for item in self._sequencer.flush(now, force=True):
+                self._process(item.kind, item.payload)
 
     def _on_imu_raw(self, data: bytes) -> None:
         self._counts["imu"] += 1
@@ -224,14 +250,33 @@ class EstimatorNode(Node):
             imu = deserialize(data, "sensor_msgs/msg/Imu")
             a, w = imu.linear_acceleration, imu.angular_velocity
             sample = (builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
+            key = builders.time_to_ns(imu.header.stamp)
         except Exception as err:  # any decoding failure is a bad message, never a crash
             self._reject("malformed", f"imu message does not decode: {err}")
             return
-        for item in self._sequencer.push_imu(sample[0], sample):
+        if self._sequencer.order_imu and key > self._los_seen:
+            self._imu_ahead.append((key, time.monotonic(), sample))
+            return
+        self._release_imu_ahead(math.inf)
+        self._push_imu(key, sample)
+
+    def _push_imu(self, key: int, sample: tuple[float, Any, Any]) -> None:
+        for item in self._sequencer.push_imu(key, sample):
             self._process(item.kind, item.payload)
 
+    def _release_imu_ahead(self, stamp: float, wall_before: float = -math.inf) -> None:
+        """Feed held IMU samples stamped at or before ``stamp`` (ns) or held since before
+        ``wall_before`` (monotonic s), in order."""
+        while self._imu_ahead and (
+            self._imu_ahead[0][0] <= stamp or self._imu_ahead[0][1] <= wall_before
+        ):
+            key, _, sample = self._imu_ahead.popleft()
+            self._push_imu(key, sample)
+
     def _flush_sequencer(self) -> None:
-        for item in self._sequencer.flush(time.monotonic()):
+        now = time.monotonic()
+        self._release_imu_ahead(-math.inf, wall_before=now - IMU_SYNC_WAIT)
+        for item in self._sequencer.flush(now):
             self._process(item.kind, item.payload)
 
     def _process(self, kind: Kind, payload: Any) -> None:
@@ -257,13 +302,19 @@ class EstimatorNode(Node):
             self._estimator.reset()
             return
         try:
-            messages = render_epoch(out, self._config, diagnostics=False)
+            epoch_status = out.stamp - self._last_status_stamp >= EPOCH_STATUS_PERIOD
+            messages = render_epoch(
+                out, self._config, sum(self._rejected.values()), diagnostics=epoch_status
+            )
         except VisnavMsgsError as err:
             self._rejected["unpublishable"] = self._rejected.get("unpublishable", 0) + 1
             self.get_logger().error(f"output not published: {err}", throttle_duration_sec=1.0)
             return
+        if epoch_status:
+            self._last_status_stamp = out.stamp
         for msg in messages:
-            self._pubs[msg.topic].publish(msg.data)
+            pub = self._diag_pub if msg.topic == "/diagnostics" else self._pubs[msg.topic]
+            pub.publish(msg.data)
             if self._writer is not None:
                 self._writer.write(
                     self.resolve_topic_name(msg.topic), builders.stamp_to_ns(stamp), msg.data
@@ -344,6 +395,7 @@ class EstimatorNode(Node):
             ("odom", "nav_msgs/msg/Odometry"),
             ("pose_cov", "geometry_msgs/msg/PoseWithCovarianceStamped"),
             ("glsdc/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+            ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
         ):
             writer.add_topic(self.resolve_topic_name(rel), msgtype)
         self._writer = writer
