@@ -94,6 +94,10 @@ FIXED_AT_START = (
     "target_frame", "sensor_frame", "imu_topic", "los_topic", "measurement_qos", "record_path",
 )
 
+#: Period of the per-epoch estimator status on /diagnostics (the status visnav-estimate
+#: writes every epoch; live it is thinned to 10 Hz), in measurement time, s.
+EPOCH_STATUS_PERIOD = 0.1
+
 #: How long an epoch waits for the IMU to catch up in ekf_imu mode (wall clock), s; an
 #: IMU sample waits as long for the epoch it precedes.
 IMU_SYNC_WAIT = 0.05
@@ -144,6 +148,7 @@ class EstimatorNode(Node):
         self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
         self._last: EstimatorOutput | None = None
         self._last_good_wall = -math.inf
+        self._last_status_stamp = -math.inf
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos_in = measurement_qos(self._config.measurement_qos)
@@ -297,13 +302,19 @@ class EstimatorNode(Node):
             self._estimator.reset()
             return
         try:
-            messages = render_epoch(out, self._config, diagnostics=False)
+            epoch_status = out.stamp - self._last_status_stamp >= EPOCH_STATUS_PERIOD
+            messages = render_epoch(
+                out, self._config, sum(self._rejected.values()), diagnostics=epoch_status
+            )
         except VisnavMsgsError as err:
             self._rejected["unpublishable"] = self._rejected.get("unpublishable", 0) + 1
             self.get_logger().error(f"output not published: {err}", throttle_duration_sec=1.0)
             return
+        if epoch_status:
+            self._last_status_stamp = out.stamp
         for msg in messages:
-            self._pubs[msg.topic].publish(msg.data)
+            pub = self._diag_pub if msg.topic == "/diagnostics" else self._pubs[msg.topic]
+            pub.publish(msg.data)
             if self._writer is not None:
                 self._writer.write(
                     self.resolve_topic_name(msg.topic), builders.stamp_to_ns(stamp), msg.data
@@ -384,6 +395,7 @@ class EstimatorNode(Node):
             ("odom", "nav_msgs/msg/Odometry"),
             ("pose_cov", "geometry_msgs/msg/PoseWithCovarianceStamped"),
             ("glsdc/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+            ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
         ):
             writer.add_topic(self.resolve_topic_name(rel), msgtype)
         self._writer = writer
