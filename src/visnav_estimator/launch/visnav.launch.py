@@ -2,9 +2,12 @@
 
     ros2 launch visnav_estimator visnav.launch.py [params_file:=FILE] [record:=DIR]
 
-The parameter file holds one section per node (``sim_node``, ``estimator_node``,
-``recorder_node``); the default is the shipped ``config/visnav.yaml``. On a robot with
-the real sensor, replace the ``sim_node`` entry by ``driver_node`` of ``visnav_driver``.
+The parameter file holds one section per node (``/**/sim_node``, ``/**/estimator_node``,
+``/**/recorder_node``: rcl matches sections against the fully qualified node name, so a
+plain ``estimator_node:`` key would not reach ``/visnav/estimator_node``); the default is
+the shipped ``config/visnav.yaml``. ``record`` is the bag directory ``recorder_node``
+creates (default ``/tmp/visnav_record``; it must not exist yet). On a robot with the real
+sensor, replace the ``sim_node`` entry by ``driver_node`` of ``visnav_driver``.
 """
 
 from __future__ import annotations
@@ -24,12 +27,20 @@ def generate_launch_description() -> LaunchDescription:
         get_package_share_directory("visnav_estimator"), "config", "visnav.yaml"
     )
     params = LaunchConfiguration("params_file")
+    record = LaunchConfiguration("record")
     return LaunchDescription([
-        DeclareLaunchArgument("params_file", default_value=default_params),
+        DeclareLaunchArgument(
+            "params_file", default_value=default_params,
+            description="ROS 2 parameter file with a section per node",
+        ),
+        DeclareLaunchArgument(
+            "record", default_value="/tmp/visnav_record",
+            description="bag directory recorder_node creates (must not exist yet)",
+        ),
         Node(package="visnav_sim", executable="sim_node", name="sim_node",
              namespace="visnav", parameters=[params], output="screen"),
         Node(package="visnav_estimator", executable="estimator_node", name="estimator_node",
              namespace="visnav", parameters=[params], output="screen"),
         Node(package="visnav_msgs_py", executable="recorder_node", name="recorder_node",
-             namespace="visnav", parameters=[params], output="screen"),
+             namespace="visnav", parameters=[params, {"output": record}], output="screen"),
     ])
