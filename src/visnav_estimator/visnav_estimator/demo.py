@@ -204,6 +204,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     topics = "[" + ",".join(RECORDED_TOPICS) + "]"
     procs: list[Proc] = []
     status = 1
+    truth_bag: Path | None = None
+    calibration = Path()
+    if args.hardware:
+        try:
+            calibration, truth_bag = _prepare_hardware(args, env, out)
+        except RuntimeError as err:
+            print(f"visnav demo: FAILED: {err}", file=sys.stderr)
+            return 1
+        sim_time = "use_sim_time:=false"
     watcher = Watcher()
     try:
         procs.append(Proc("recorder_node", _node(
@@ -211,14 +220,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             "-p", sim_time), env, logs))
         estimator_args = ["-r", f"__ns:={NAMESPACE}", "--params-file", str(params), "-p", sim_time]
         if args.hardware:
-            estimator_args += ["-p", "mode:=ekf"]
+            estimator_args += ["-p", "mode:=ekf"]  # the serial sensor has no IMU
         procs.append(Proc("estimator_node", _node(
             "visnav_estimator.estimator_node", *estimator_args), env, logs))
-        watcher.wait_graph(60.0, {"/visnav/los": 2, "/visnav/pose": 2}, procs)
-
         if args.hardware:
-            source = _start_hardware_path(args, env, logs, procs)
+            watcher.wait_graph(60.0, {"/visnav/los": 1}, procs)
+            source = _start_hardware_path(args, env, logs, procs, calibration)
         else:
+            watcher.wait_graph(60.0, {"/visnav/los": 2, "/visnav/pose": 2}, procs)
             source = Proc("sim_node", _node(
                 "visnav_sim.sim_node", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
                 "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}",
@@ -256,35 +265,70 @@ def main(argv: Sequence[str] | None = None) -> int:
                 status = 1
     if status != 0:
         return status
-    return _report(out, bag)
+    return _report(out, bag, truth_bag)
+
+
+def _run_step(name: str, argv: list[str], env: dict[str, str], log_dir: Path) -> None:
+    """Run one preparation command to completion; raise with its log tail on failure."""
+    log = log_dir / f"{name}.log"
+    with log.open("w", encoding="utf-8") as fh:
+        code = subprocess.call(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    if code != 0:
+        tail = log.read_text(encoding="utf-8", errors="replace").splitlines()[-10:]
+        raise RuntimeError(f"{name} exited with status {code}:\n" + "\n".join(tail))
+
+
+def _prepare_hardware(
+    args: argparse.Namespace, env: dict[str, str], out: Path
+) -> tuple[Path, Path]:
+    """Calibrate the emulated sensor as a user calibrates theirs; write the truth bag.
+
+    Returns the calibration file and the truth bag (the emulator speaks serial only, so
+    the truth comes from the same scenario written offline; its stamps are scenario time,
+    as are the driver's with ``stamp_source:=sensor``).
+    """
+    logs = out / "logs"
+    py = sys.executable
+    print("hardware path: simulated lab data set -> visnav-calibrate (two-step) ...", flush=True)
+    _run_step("lab", [py, "-m", "visnav_sim.lab", "--out", str(out / "lab"),
+                      "--scenario", "approach", "--seed", str(args.seed), "--no-bag"], env, logs)
+    calibration = out / "calibration.json"
+    _run_step("calibrate", [py, "-m", "visnav_driver.calibrate_cli",
+                            "--data", str(out / "lab" / "calibration.csv"),
+                            "--out", str(calibration), "--no-sweep"], env, logs)
+    truth = out / "truth"
+    _run_step("truth", [py, "-m", "visnav_sim.cli", "--scenario", "approach",
+                        "--seed", str(args.seed), "--out", str(truth)], env, logs)
+    return calibration, truth
 
 
 def _start_hardware_path(
-    args: argparse.Namespace, env: dict[str, str], logs: Path, procs: list[Proc]
+    args: argparse.Namespace, env: dict[str, str], logs: Path, procs: list[Proc],
+    calibration: Path,
 ) -> Proc:
     """Start the serial sensor emulator and the driver; return the emulator's process."""
     link = logs.parent / "visnav_sensor"
-    emulator = Proc("sensor_emulator", _node(
-        "visnav_sim.emulator", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
-        "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}", "-p", f"link:={link}",
-        "-p", "wait_for_subscribers:=2"), env, logs)
+    emulator = Proc("sensor_emulator", [
+        sys.executable, "-m", "visnav_sim.emulator", "--scenario", "approach",
+        "--seed", str(args.seed), "--rate-factor", str(args.rate), "--link", str(link),
+    ], env, logs)
     procs.append(emulator)
     deadline = time.monotonic() + 30.0
     while not link.exists():
         if not emulator.running() or time.monotonic() > deadline:
             raise RuntimeError(f"the emulator did not create {link}")
-        time.sleep(0.05)
+        time.sleep(0.02)
     procs.append(Proc("driver_node", _node(
         "visnav_driver.driver_node", "-r", f"__ns:={NAMESPACE}", "-p", f"port:={link}",
-        "-p", "use_sim_time:=true"), env, logs))
+        "-p", f"calibration_file:={calibration}", "-p", "stamp_source:=sensor"), env, logs))
     return emulator
 
 
-def _report(out: Path, bag: Path) -> int:
+def _report(out: Path, bag: Path, truth_bag: Path | None) -> int:
     """Run the accuracy report on the recorded bag; print the table; judge the run."""
     from visnav_estimator.report import demo_report
 
-    result = demo_report(bag, out)
+    result = demo_report(bag, out, truth_bag)
     print(result.text)
     print(f"\nrecorded bag:   {bag}")
     print(f"plots (PNG):    {out}")
