@@ -132,32 +132,21 @@ def render_epoch(
     msgs: list[OutputMessage] = []
     e = out.estimate
     if e is not None:
-        pose = builders.pose_stamped(e.stamp, target, e.position, e.sigma)
-        odom = builders.odometry(
+        # Bytes equal serialize(builders.pose_stamped / twist / odometry /
+        # pose_with_covariance(..., e.P[:6, :6])), written without the generic serializer.
+        filt = builders.filter_messages_cdr(
             e.stamp, target, sensor, e.position, e.sigma, e.velocity, e.omega, e.P
         )
-        pose_cov = builders.pose_with_covariance(e.stamp, target, e.position, e.sigma, e.P[:6, :6])
-        twist = builders.twist(e.velocity, e.omega)
         msgs += [
-            OutputMessage("pose", OUTPUT_TOPICS["pose"], serialize(pose, OUTPUT_TOPICS["pose"])),
-            OutputMessage(
-                "twist", OUTPUT_TOPICS["twist"], serialize(twist, OUTPUT_TOPICS["twist"])
-            ),
-            OutputMessage("odom", OUTPUT_TOPICS["odom"], serialize(odom, OUTPUT_TOPICS["odom"])),
-            OutputMessage(
-                "pose_cov", OUTPUT_TOPICS["pose_cov"],
-                serialize(pose_cov, OUTPUT_TOPICS["pose_cov"]),
-            ),
+            OutputMessage("pose", OUTPUT_TOPICS["pose"], filt.pose),
+            OutputMessage("twist", OUTPUT_TOPICS["twist"], filt.twist),
+            OutputMessage("odom", OUTPUT_TOPICS["odom"], filt.odom),
+            OutputMessage("pose_cov", OUTPUT_TOPICS["pose_cov"], filt.pose_cov),
         ]
     g = out.glsdc
     if g.converged:
-        glsdc = builders.pose_with_covariance(out.glsdc_stamp, target, g.p, g.sigma, g.P)
-        msgs.append(
-            OutputMessage(
-                "glsdc/pose", OUTPUT_TOPICS["glsdc/pose"],
-                serialize(glsdc, OUTPUT_TOPICS["glsdc/pose"]),
-            )
-        )
+        glsdc = builders.pose_with_covariance_cdr(out.glsdc_stamp, target, g.p, g.sigma, g.P)
+        msgs.append(OutputMessage("glsdc/pose", OUTPUT_TOPICS["glsdc/pose"], glsdc))
     if diagnostics:
         array = builders.diagnostic_array(out.stamp, [diagnostic_status(out, rejected)])
         msgs.append(

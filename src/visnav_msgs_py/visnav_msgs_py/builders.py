@@ -25,9 +25,11 @@ NaN or inf anywhere, wrong shapes, negative variances and stamps that do not fit
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping, Sequence
 from enum import IntEnum
 from fractions import Fraction
+from functools import lru_cache
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
@@ -35,23 +37,33 @@ import numpy as np
 import numpy.typing as npt
 
 from visnav_msgs_py.attitude import mrp_to_quat, ros_orientation_jacobian
+from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import AttitudeError, MessageBuildError
-from visnav_msgs_py.types import msg_class
+from visnav_msgs_py.types import (
+    ODOMETRY,
+    POSE_COV_STAMPED,
+    POSE_STAMPED,
+    TWIST,
+    msg_class,
+)
 
 __all__ = [
     "COVARIANCE_FLOOR",
     "DiagLevel",
     "DiagStatus",
+    "FilterMessagesCdr",
     "beacon_markers",
     "clock",
     "diagnostic_array",
     "diagnostics",
+    "filter_messages_cdr",
     "header",
     "imu",
     "ns_to_time",
     "odometry",
     "pose_stamped",
     "pose_with_covariance",
+    "pose_with_covariance_cdr",
     "stamp_to_ns",
     "stamp_to_time",
     "state_cov_to_ros",
@@ -344,8 +356,13 @@ def _state_cov_to_ros(sigma: Any, P: Any, name: str) -> FloatArray:
         raise MessageBuildError(f"{name} must be (6, 6) or (12, 12), got shape {shape!r}")
     size = shape[0]
     p = _covariance(P, size, name)
-    t = np.eye(size)
-    t[3:6, 3:6] = ros_orientation_jacobian(s)
+    return _map_cov(ros_orientation_jacobian(s), p)
+
+
+def _map_cov(J: FloatArray, p: FloatArray) -> FloatArray:
+    """``T p Tᵀ`` symmetrized, ``T = blockdiag(I₃, J, I)``; ``p`` symmetric ``(n, n)``."""
+    t = np.eye(p.shape[0])
+    t[3:6, 3:6] = J
     out = t @ p @ t.T
     result: FloatArray = 0.5 * (out + out.T)
     return result
@@ -699,3 +716,220 @@ def beacon_markers(
         for i, p in zip(ids, label_pos, strict=True)
     ]
     return msg_class("visualization_msgs/msg/MarkerArray")(markers=markers)
+
+
+# --------------------------------------------------------------------------- CDR fast path
+#
+# The live estimator publishes four filter messages and a GLSDC pose per epoch. Building
+# typestore dataclasses and running the generic serializer on them costs more than the
+# filter update, so these functions write the CDR bytes directly: a cached byte template
+# per frame (encapsulation, header frame string, alignment padding) around the stamp and
+# the packed float64 values. The numbers are computed by the same numpy operations as
+# the builders above (one attitude Jacobian and one quaternion shared by the messages of
+# an epoch), so the bytes equal ``serialize(builder(...), msgtype)`` exactly. Any input
+# the fast path does not accept as valid is handed to the builders, which raise the
+# usual :class:`MessageBuildError`.
+
+#: CDR encapsulation header of little-endian plain CDR (as rosbags and rmw write it).
+_CDR_LE = b"\x00\x01\x00\x00"
+_TIME = struct.Struct("<iI")
+
+
+class _SlowPathError(Exception):
+    """Internal: the fast path does not take this input; the builders decide."""
+
+
+class FilterMessagesCdr(NamedTuple):
+    """CDR bytes of one filter epoch's messages (SPEC §2).
+
+    Attributes:
+        pose: ``geometry_msgs/msg/PoseStamped``.
+        twist: ``geometry_msgs/msg/Twist``.
+        odom: ``nav_msgs/msg/Odometry``.
+        pose_cov: ``geometry_msgs/msg/PoseWithCovarianceStamped`` over the ``[p, σ]`` block.
+    """
+
+    pose: bytes
+    twist: bytes
+    odom: bytes
+    pose_cov: bytes
+
+
+def _cdr_string(text: str, pos: int) -> tuple[bytes, int]:
+    """CDR string at body offset ``pos`` (4-aligned first); returns (bytes, end offset)."""
+    pad = -pos % 4
+    raw = text.encode() + b"\x00"
+    chunk = b"\x00" * pad + struct.pack("<I", len(raw)) + raw
+    return chunk, pos + len(chunk)
+
+
+@lru_cache(maxsize=32)
+def _frames_tail(frame_id: str, child_frame_id: str | None) -> bytes:
+    """Bytes after ``header.stamp`` up to the first float64 (8-aligned).
+
+    Holds ``header.frame_id``, then ``child_frame_id`` when given (Odometry).
+    """
+    chunk, pos = _cdr_string(frame_id, 8)
+    if child_frame_id is not None:
+        child, pos = _cdr_string(child_frame_id, pos)
+        chunk += child
+    return chunk + b"\x00" * (-pos % 8)
+
+
+def _stamp_bytes(stamp: float) -> bytes:
+    sec, nanosec = divmod(stamp_to_ns(stamp), _NS_PER_S)
+    return _TIME.pack(sec, nanosec)
+
+
+def _finite_vector(value: Any, size: int) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (size,) or not np.isfinite(arr).all():
+        raise _SlowPathError
+    return arr
+
+
+def _checked_cov(value: Any, size: int) -> FloatArray:
+    """``0.5 (P + Pᵀ)`` as :func:`_covariance` makes it, for a finite, valid ``P``."""
+    p = np.asarray(value, dtype=np.float64)
+    if p.shape != (size, size) or not np.isfinite(p).all() or (np.diagonal(p) < 0.0).any():
+        raise _SlowPathError
+    out: FloatArray = 0.5 * (p + p.T)
+    return out
+
+
+def _frame_ok(frame_id: object) -> str:
+    if not isinstance(frame_id, str) or not frame_id:
+        raise _SlowPathError
+    return frame_id
+
+
+def _stamp_ok(stamp: object) -> float:
+    if isinstance(stamp, bool) or not isinstance(stamp, int | float | np.floating | np.integer):
+        raise _SlowPathError
+    value = float(stamp)
+    if not math.isfinite(value) or value < 0.0 or value >= _INT32_MAX + 1.0:
+        raise _SlowPathError
+    return value
+
+
+def _pose_values(p: FloatArray, s: FloatArray) -> bytes:
+    """Packed Pose (position, quaternion of ``Aᵀ``), as :func:`_pose` computes it."""
+    try:
+        q = mrp_to_quat(s)
+    except AttitudeError as err:
+        raise _SlowPathError from err
+    return p.tobytes() + np.asarray(q, dtype="<f8").tobytes()
+
+
+def filter_messages_cdr(
+    stamp: float,
+    frame_id: str,
+    child_frame_id: str,
+    position: Any,
+    sigma: Any,
+    velocity: Any,
+    omega: Any,
+    P12: Any,
+) -> FilterMessagesCdr:
+    """CDR bytes of ``pose``, ``twist``, ``odom`` and ``pose_cov`` for one filter estimate.
+
+    The bytes equal ``serialize(pose_stamped(stamp, frame_id, position, sigma))``,
+    ``serialize(twist(velocity, omega))``, ``serialize(odometry(stamp, frame_id,
+    child_frame_id, position, sigma, velocity, omega, P12))`` and
+    ``serialize(pose_with_covariance(stamp, frame_id, position, sigma, P12[:6, :6]))``.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        child_frame_id: Child (sensor) frame of the odometry.
+        position: Sensor position in the target frame, m, ``(3,)``.
+        sigma: MRPs of ``A``, ``(3,)``.
+        velocity: Sensor-frame velocity, m/s, ``(3,)``.
+        omega: Sensor-frame angular rate, rad/s, ``(3,)``.
+        P12: Covariance of ``[p, σ, v, ω]``, ``(12, 12)``.
+
+    Returns:
+        The four messages' bytes.
+
+    Raises:
+        MessageBuildError: as the builders (bad stamp, frames, shapes, non-finite values,
+            negative variance, invalid MRP).
+    """
+    try:
+        t = _stamp_ok(stamp)
+        frame, child = _frame_ok(frame_id), _frame_ok(child_frame_id)
+        p = _finite_vector(position, 3)
+        s = _finite_vector(sigma, 3)
+        v = _finite_vector(velocity, 3)
+        w = _finite_vector(omega, 3)
+        cov12 = _checked_cov(P12, 12)
+        # 0.5 (P + Pᵀ) is elementwise, so its [p, σ] block is what _covariance makes of
+        # P[:6, :6]; a contiguous copy, as that one is.
+        cov6 = np.ascontiguousarray(cov12[:6, :6])
+        pose = _pose_values(p, s)
+        J = ros_orientation_jacobian(s)
+        stamp_b = _stamp_bytes(t)
+    except (_SlowPathError, MessageBuildError, AttitudeError):
+        # The builders in the order the messages were always built, so the first
+        # invalid value is reported as before.
+        pose_b = serialize(pose_stamped(stamp, frame_id, position, sigma), POSE_STAMPED)
+        odom_b = serialize(
+            odometry(stamp, frame_id, child_frame_id, position, sigma, velocity, omega, P12),
+            ODOMETRY,
+        )
+        pose_cov_b = serialize(
+            pose_with_covariance(stamp, frame_id, position, sigma, np.asarray(P12)[:6, :6]),
+            POSE_COV_STAMPED,
+        )
+        return FilterMessagesCdr(
+            pose_b, serialize(twist(velocity, omega), TWIST), odom_b, pose_cov_b
+        )
+    m12 = _map_cov(J, cov12)
+    twist_b = v.tobytes() + w.tobytes()
+    head = _CDR_LE + stamp_b
+    return FilterMessagesCdr(
+        pose=head + _frames_tail(frame, None) + pose,
+        twist=_CDR_LE + twist_b,
+        odom=(
+            head + _frames_tail(frame, child) + pose + _floored(m12[:6, :6]).tobytes()
+            + twist_b + _floored(m12[6:, 6:]).tobytes()
+        ),
+        pose_cov=head + _frames_tail(frame, None) + pose + _floored(_map_cov(J, cov6)).tobytes(),
+    )
+
+
+def pose_with_covariance_cdr(
+    stamp: float, frame_id: str, position: Any, sigma: Any, P6: Any
+) -> bytes:
+    """CDR bytes of :func:`pose_with_covariance` (``PoseWithCovarianceStamped``).
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        position: Sensor position in ``frame_id``, m, ``(3,)``.
+        sigma: MRPs of ``A``, ``(3,)``.
+        P6: Covariance of ``[p (m), σ (additive MRP)]``, ``(6, 6)``.
+
+    Returns:
+        Bytes equal to ``serialize(pose_with_covariance(...), POSE_COV_STAMPED)``.
+
+    Raises:
+        MessageBuildError: as :func:`pose_with_covariance`.
+    """
+    try:
+        t = _stamp_ok(stamp)
+        frame = _frame_ok(frame_id)
+        p = _finite_vector(position, 3)
+        s = _finite_vector(sigma, 3)
+        cov6 = _checked_cov(P6, 6)
+        pose = _pose_values(p, s)
+        J = ros_orientation_jacobian(s)
+        stamp_b = _stamp_bytes(t)
+    except (_SlowPathError, MessageBuildError, AttitudeError):
+        return serialize(
+            pose_with_covariance(stamp, frame_id, position, sigma, P6), POSE_COV_STAMPED
+        )
+    return (
+        _CDR_LE + stamp_b + _frames_tail(frame, None) + pose
+        + _floored(_map_cov(J, cov6)).tobytes()
+    )
