@@ -24,6 +24,7 @@ dataclass of :mod:`rosbags` and the rclpy message alike (duck-typed: only attrib
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Sequence
 from functools import lru_cache
 from typing import Any, NamedTuple
@@ -382,6 +383,33 @@ def los_from_pointcloud(msg: Any, default_sigma: float | None = None) -> LosSet:
         raw = msg.data
     except (AttributeError, TypeError, ValueError) as err:
         raise LosFormatError(f"not a PointCloud2 message: {type(msg).__name__!r}") from err
+    return _decode_cloud(
+        _Cloud(height, width, point_step, row_step, big_endian, key, stamp, frame_id, raw),
+        default_sigma,
+    )
+
+
+class _Cloud(NamedTuple):
+    """The PointCloud2 attributes the decoder reads, already converted."""
+
+    height: int
+    width: int
+    point_step: int
+    row_step: int
+    big_endian: bool
+    key: tuple[tuple[str, int, int, int], ...]
+    stamp: float
+    frame_id: str
+    raw: Any
+
+
+def _decode_cloud(cloud: _Cloud, default_sigma: float | None) -> LosSet:
+    """Validate a cloud's layout and values and return its line-of-sight set.
+
+    Raises:
+        LosFormatError: as :func:`los_from_pointcloud`.
+    """
+    height, width, point_step, row_step, big_endian, key, stamp, frame_id, raw = cloud
     if big_endian:
         raise LosFormatError("big-endian PointCloud2 (is_bigendian=True) is not supported")
     if width < 0 or height < 0:
@@ -455,9 +483,120 @@ def los_from_cdr(
         LosFormatError: the bytes are not a PointCloud2, or the cloud is malformed.
     """
     try:
+        cloud = _parse_cdr(data)
+    except _NotFastPathError:
+        pass
+    else:
+        return _decode_cloud(cloud, default_sigma)
+    try:
         msg = deserialize(data, POINTCLOUD2)
     except Exception as err:  # rosbags raises assorted errors on short or garbled bytes
         raise LosFormatError(
             f"CDR bytes ({len(data)!r} bytes) are not a PointCloud2: {err}"
         ) from err
     return los_from_pointcloud(msg, default_sigma)
+
+
+# --------------------------------------------------------------------------- CDR fast path
+#
+# The live estimator decodes one cloud per epoch. The generic deserializer builds a
+# typestore dataclass per PointField; this parser reads the few values the decoder needs
+# straight from little-endian CDR bytes. It takes only input it reads exactly as
+# rosbags does (little-endian encapsulation, NUL-terminated UTF-8 strings, nothing left
+# over but up to 3 bytes of padding); anything else goes through ``deserialize``, so
+# every error is reported as before.
+
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")
+_HEIGHT_WIDTH = struct.Struct("<II")
+_FIELD_TAIL = struct.Struct("<IBxxxI")  # offset, datatype, (pad to 4), count
+_STEPS = struct.Struct("<II")
+
+
+class _NotFastPathError(Exception):
+    """Internal: these bytes are left to the generic deserializer."""
+
+
+def _align4(pos: int) -> int:
+    return pos + (-pos % 4)
+
+
+def _cdr_str(buf: bytes, pos: int) -> tuple[str, int]:
+    """String at body offset ``pos`` (4-aligned); returns (text, end offset)."""
+    (length,) = _U32.unpack_from(buf, pos)
+    end = pos + 4 + length
+    if length == 0 or end > len(buf) or buf[end - 1] != 0:
+        raise _NotFastPathError
+    try:
+        text = buf[pos + 4 : end - 1].decode()
+    except UnicodeDecodeError as err:
+        raise _NotFastPathError from err
+    return text, end
+
+
+#: Field lists seen recently: their CDR bytes (from the sequence length on) → the list.
+#: A publisher sends the same list every epoch, so it is parsed once.
+_FIELD_BLOCKS: dict[bytes, tuple[tuple[str, int, int, int], ...]] = {}
+_FIELD_BLOCKS_MAX = 8
+
+
+def _field_block(buf: bytes, pos: int) -> tuple[tuple[tuple[str, int, int, int], ...], int]:
+    """The ``fields`` sequence at 4-aligned body offset ``pos``; returns (list, end).
+
+    Every alignment inside the block is 4, so its bytes alone determine the list.
+    """
+    for block, known in _FIELD_BLOCKS.items():
+        if buf.startswith(block, pos):
+            return known, pos + len(block)
+    start = pos
+    (n_fields,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if n_fields > len(buf):
+        raise _NotFastPathError
+    fields: list[tuple[str, int, int, int]] = []
+    for _ in range(n_fields):  # the cloud's field list, not beacons
+        name, pos = _cdr_str(buf, pos)
+        pos = _align4(pos)
+        offset, datatype, count = _FIELD_TAIL.unpack_from(buf, pos)
+        pos += _FIELD_TAIL.size
+        fields.append((name, offset, datatype, count))
+    known = tuple(fields)
+    if len(_FIELD_BLOCKS) >= _FIELD_BLOCKS_MAX:
+        _FIELD_BLOCKS.pop(next(iter(_FIELD_BLOCKS)))
+    _FIELD_BLOCKS[buf[start:pos]] = known
+    return known, pos
+
+
+def _parse_cdr(data: bytes | bytearray | memoryview) -> _Cloud:
+    """Read the decoder's PointCloud2 attributes from little-endian CDR bytes.
+
+    Raises:
+        _NotFastPathError: not plain little-endian CDR of a PointCloud2 read exactly.
+    """
+    raw = bytes(data)
+    if raw[:2] != b"\x00\x01" or len(raw) < 4:
+        raise _NotFastPathError
+    buf = raw[4:]
+    try:
+        sec, nanosec = _TIME.unpack_from(buf, 0)
+        frame_id, pos = _cdr_str(buf, 8)
+        pos = _align4(pos)
+        height, width = _HEIGHT_WIDTH.unpack_from(buf, pos)
+        pos += 8
+        fields, pos = _field_block(buf, pos)
+        big_endian = buf[pos] != 0
+        pos = _align4(pos + 1)
+        point_step, row_step = _STEPS.unpack_from(buf, pos)
+        (n_data,) = _U32.unpack_from(buf, pos + 8)
+        start = pos + 12
+        pos = start + n_data + 1  # data, then is_dense
+        if pos > len(buf):
+            raise _NotFastPathError
+    except (struct.error, IndexError) as err:
+        raise _NotFastPathError from err
+    if pos + 3 < len(buf):
+        raise _NotFastPathError
+    return _Cloud(
+        height, width, point_step, row_step, big_endian, tuple(fields),
+        sec + nanosec * 1e-9, frame_id, memoryview(buf)[start : start + n_data],
+    )
