@@ -48,7 +48,8 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
         assert found, "colcon is part of requirements.txt; run make setup"
         colcon = Path(found)
     ws = tmp_path_factory.mktemp("colcon_ws")
-    shutil.copytree(ROOT / "src", ws / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info")
+    shutil.copytree(ROOT / "src", ws / "src", ignore=ignore)
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     result = subprocess.run(
@@ -68,7 +69,9 @@ def test_colcon_installs_package_index(workspace: Path, package: str) -> None:
 
 
 def _executables() -> list[tuple[str, str]]:
-    return [(p, name) for p in PACKAGES for name, _ in console_scripts(ROOT / "src" / p / "setup.py")]
+    return [
+        (p, name) for p in PACKAGES for name, _ in console_scripts(ROOT / "src" / p / "setup.py")
+    ]
 
 
 @pytest.mark.parametrize(("package", "name"), _executables())
