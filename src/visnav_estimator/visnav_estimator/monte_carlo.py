@@ -414,6 +414,8 @@ def format_monte_carlo(result: MonteCarloResult) -> str:
     lines.append(head)
     bands = list(next(iter(result.band_rms.values())))
     for b in bands:
+        if all(math.isnan(result.band_rms[s][b][0]) for s in result.band_rms):
+            continue  # no epoch of this scenario in that band
         pos = " | ".join(
             f"{result.band_rms[s][b][0]:10.5f} ({result.band_sigma[s][b][0]:10.5f})"
             for s in result.band_rms
