@@ -30,10 +30,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-        # "estimator_node = visnav_estimator.estimator_node:main",
-        "visnav-estimate = visnav_estimator.estimate_cli:main",
-        "visnav-report = visnav_estimator.report_cli:main",
-        # "visnav-replay = visnav_estimator.replay_cli:main",
+            "estimator_node = visnav_estimator.estimator_node:main",
+            "visnav-estimate = visnav_estimator.estimate_cli:main",
+            "visnav-report = visnav_estimator.report_cli:main",
+            "visnav-demo = visnav_estimator.demo:main",
         ],
     },
 )

@@ -31,6 +31,7 @@ setup(
     entry_points={
         "console_scripts": [
             "recorder_node = visnav_msgs_py.recorder_node:main",
+            "visnav-replay = visnav_msgs_py.replay:main",
         ],
     },
 )
