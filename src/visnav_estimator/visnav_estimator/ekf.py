@@ -277,25 +277,29 @@ def chi2_gate_2dof(probability: float) -> float:
 def expm_small(M: FloatArray) -> FloatArray:
     """Matrix exponential by scaling and squaring with a Taylor series (n, n).
 
-    The argument is scaled by ``2^-s`` until its 1-norm is at most 1/2, the series is
-    summed until a term falls below 1e-17 of the sum (at most 24 terms; the remainder is
-    then below 2^-24/24! relative), and the result squared ``s`` times. For the filters'
-    steps (``‖F Δt‖ ≈ 1e-2``) this is 5–7 small matrix products, much cheaper than a
-    general Padé ``expm`` call.
+    The argument is scaled by ``2^-s`` until its 1-norm ``ν`` is at most 1/2; the series is
+    summed up to the first term ``K`` whose bound ``ν^K/K!`` is at most 1e-17 (the remainder
+    is then below ``1e-17 ν/(K+1)``, relative to ``‖e^M‖ >= e^-ν``), and the result squared
+    ``s`` times. For the
+    filters' steps (``‖F Δt‖ ≈ 1e-2``) this is 5–7 small matrix products, much cheaper
+    than a general Padé ``expm`` call.
     """
     norm = float(np.max(np.sum(np.abs(M), axis=0)))
     s = 0
     if norm > 0.5:
         s = math.ceil(math.log2(norm / 0.5))
         M = M / (2.0**s)
-    n = M.shape[0]
-    result = np.eye(n) + M
+        norm /= 2.0**s
+    n_terms = 1
+    bound = norm
+    while bound > 1e-17 and n_terms < 30:
+        n_terms += 1
+        bound *= norm / n_terms
+    result = np.eye(M.shape[0]) + M
     term = M
-    for k in range(2, 25):
-        term = term @ M / k
-        result = result + term
-        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(result))):
-            break
+    for k in range(2, n_terms + 1):
+        term = (term @ M) * (1.0 / k)
+        result += term
     for _ in range(s):
         result = result @ result
     return result
@@ -566,7 +570,7 @@ class LosEkf(abc.ABC):
             pred = los_prediction(x[0:3], x[3:6], beacons)
             h = pred.h
             Hs = np.zeros((n_b, 2, self.n))
-            Hs[:, :, :6] = np.einsum("nij,njk->nik", T, pred.H)
+            Hs[:, :, :6] = np.matmul(T, pred.H)
         else:
             # Each beacon from the pose carried back to its sample time; Jacobian H Φ(τ).
             p_i, s_i = self._retrodict(x, tau)
@@ -582,7 +586,7 @@ class LosEkf(abc.ABC):
                 + tau[:, None, None] * F6[None]
                 + (0.5 * tau * tau)[:, None, None] * F2_6[None]
             )
-            Hs = np.einsum("nij,njk,nkl->nil", T, pred.H, Phi6)
+            Hs = np.matmul(np.matmul(T, pred.H), Phi6)
         e_all = np.einsum("nij,nj->ni", T, b - h)  # (N, 2)
         Hflat = Hs.reshape(2 * n_b, self.n)
         var = np.repeat(sigma * sigma, 2)
