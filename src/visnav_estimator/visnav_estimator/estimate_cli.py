@@ -15,7 +15,8 @@ the input message:
   ``<ns>/pose_cov`` (PoseWithCovarianceStamped): the filter estimate, when there is one;
 * ``<ns>/glsdc/pose`` (PoseWithCovarianceStamped): the epoch's GLSDC pose, when it
   converged;
-* ``/diagnostics`` (DiagnosticArray): one status per epoch (:func:`diagnostic_status`),
+* ``/diagnostics`` (DiagnosticArray): one status per epoch
+  (:func:`visnav_estimator.outputs.diagnostic_status`),
   whether or not there is a pose.
 
 Rejected inputs (unknown beacon, stale stamp, malformed cloud) are counted and skipped.
@@ -38,162 +39,20 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from visnav_msgs_py.bag import BagReader, BagWriter
-from visnav_msgs_py.cdr import deserialize, serialize
+from visnav_msgs_py.cdr import deserialize
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import los_from_cdr
 
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.estimator import Estimator, RejectedMeasurement
+from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch
 from visnav_msgs_py import builders
 
-__all__ = ["OUTPUT_TOPICS", "RunSummary", "diagnostic_status", "main", "output_messages", "run"]
-
-#: Output topics relative to the namespace (``/diagnostics`` is absolute), with types.
-OUTPUT_TOPICS: dict[str, str] = {
-    "pose": "geometry_msgs/msg/PoseStamped",
-    "twist": "geometry_msgs/msg/Twist",
-    "odom": "nav_msgs/msg/Odometry",
-    "pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "glsdc/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
-
-#: Name of the estimator's diagnostic status.
-DIAG_NAME = "visnav_estimator"
-
-_LEVELS = {
-    "ok": builders.DiagLevel.OK,
-    "initializing": builders.DiagLevel.OK,
-    "reinitialized": builders.DiagLevel.WARN,
-    "coasting": builders.DiagLevel.WARN,
-    "degraded": builders.DiagLevel.WARN,
-    "no_pose": builders.DiagLevel.ERROR,
-}
-
+__all__ = ["OUTPUT_TOPICS", "RunSummary", "diagnostic_status", "main", "run"]
 
 class RunSummary(dict[str, Any]):
     """Counts of one run: epochs, imu, outputs, rejected (by reason), wall time, ratio."""
-
-
-def _finite(value: float) -> float | str:
-    """A float for the diagnostics, or its text when not finite (``inf``)."""
-    return float(value) if math.isfinite(value) else repr(float(value))
-
-
-def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagStatus:
-    """The estimator's ``DiagnosticStatus`` for one epoch.
-
-    Keys: ``mode``, ``health``, ``beacons_seen``, ``beacons_used``, ``glsdc_converged``,
-    ``glsdc_iterations``, ``glsdc_condition_number``, ``glsdc_J``, ``glsdc_reason``,
-    ``nis``, ``nis_dof``, ``time_since_update`` (s), ``rejected_inputs``, and in
-    ``ekf_imu`` mode ``accel_bias_{x,y,z}`` (m/s²), ``gyro_bias_{x,y,z}`` (rad/s) with their
-    1-sigma ``*_std``. Non-finite numbers are written as text (``'inf'``).
-
-    Args:
-        out: the epoch's estimator output.
-        rejected: inputs rejected so far.
-    """
-    g = out.glsdc
-    values: dict[str, str | int | float | bool] = {
-        "mode": out.mode,
-        "health": out.health,
-        "beacons_seen": out.n_beacons,
-        "beacons_used": out.n_used,
-        "glsdc_converged": g.converged,
-        "glsdc_iterations": g.iterations,
-        "glsdc_condition_number": _finite(g.condition_number),
-        "glsdc_J": _finite(g.J),
-        "glsdc_reason": g.reason,
-        "nis": _finite(out.nis),
-        "nis_dof": out.nis_dof,
-        "time_since_update": _finite(out.time_since_update),
-        "rejected_inputs": rejected,
-    }
-    est = out.estimate
-    if est is not None and est.accel_bias is not None and est.gyro_bias is not None:
-        assert est.P_bias is not None
-        std = [math.sqrt(max(v, 0.0)) for v in est.P_bias.diagonal()]
-        for i, axis in enumerate("xyz"):
-            values[f"accel_bias_{axis}"] = float(est.accel_bias[i])
-            values[f"accel_bias_{axis}_std"] = std[i]
-        for i, axis in enumerate("xyz"):
-            values[f"gyro_bias_{axis}"] = float(est.gyro_bias[i])
-            values[f"gyro_bias_{axis}_std"] = std[3 + i]
-    message = out.health if not out.message else f"{out.health}: {out.message}"
-    return builders.DiagStatus(
-        name=DIAG_NAME, level=int(_LEVELS[out.health]), message=message, values=values
-    )
-
-
-def output_messages(
-    out: EstimatorOutput, target_frame: str, sensor_frame: str, rejected: int = 0
-) -> list[tuple[str, str, Any]]:
-    """The messages one epoch's output publishes: ``(relative topic, msgtype, message)``.
-
-    ``pose``, ``twist``, ``odom`` and ``pose_cov`` when there is an estimate,
-    ``glsdc/pose`` when GLSDC converged, and ``/diagnostics`` always (the live node
-    publishes the same list, so offline and live outputs agree).
-
-    Args:
-        out: the estimator's output for the epoch.
-        target_frame: parent frame id.
-        sensor_frame: child frame id.
-        rejected: inputs rejected so far (reported in the diagnostics).
-    """
-    msgs: list[tuple[str, str, Any]] = []
-    e = out.estimate
-    if e is not None:
-        msgs.append(
-            (
-                "pose",
-                OUTPUT_TOPICS["pose"],
-                builders.pose_stamped(e.stamp, target_frame, e.position, e.sigma),
-            )
-        )
-        msgs.append(("twist", OUTPUT_TOPICS["twist"], builders.twist(e.velocity, e.omega)))
-        msgs.append(
-            (
-                "odom",
-                OUTPUT_TOPICS["odom"],
-                builders.odometry(
-                    e.stamp,
-                    target_frame,
-                    sensor_frame,
-                    e.position,
-                    e.sigma,
-                    e.velocity,
-                    e.omega,
-                    e.P,
-                ),
-            )
-        )
-        msgs.append(
-            (
-                "pose_cov",
-                OUTPUT_TOPICS["pose_cov"],
-                builders.pose_with_covariance(
-                    e.stamp, target_frame, e.position, e.sigma, e.P[:6, :6]
-                ),
-            )
-        )
-    g = out.glsdc
-    if g.converged:
-        msgs.append(
-            (
-                "glsdc/pose",
-                OUTPUT_TOPICS["glsdc/pose"],
-                builders.pose_with_covariance(out.glsdc_stamp, target_frame, g.p, g.sigma, g.P),
-            )
-        )
-    msgs.append(
-        (
-            "/diagnostics",
-            OUTPUT_TOPICS["/diagnostics"],
-            builders.diagnostic_array(out.stamp, [diagnostic_status(out, rejected)]),
-        )
-    )
-    return msgs
 
 
 def _topic(namespace: str, rel: str) -> str:
@@ -227,7 +86,6 @@ def run(
     rejected: dict[str, int] = {}
     n_los = n_imu = n_pose = n_glsdc = 0
     first_ns = last_ns = None
-    target, sensor = config.target_frame, config.sensor_frame
     start = time.perf_counter()
     with BagReader(bag_in) as reader:
         if los_topic not in reader.topics:
@@ -267,10 +125,8 @@ def run(
                 except VisnavMsgsError:
                     rejected["malformed"] = rejected.get("malformed", 0) + 1
                     continue
-                for rel, msgtype, message in output_messages(
-                    out, target, sensor, sum(rejected.values())
-                ):
-                    writer.write(names[rel], msg.t_ns, serialize(message, msgtype))
+                for rendered in render_epoch(out, config, sum(rejected.values())):
+                    writer.write(names[rendered.topic], msg.t_ns, rendered.data)
                 n_pose += out.estimate is not None
                 n_glsdc += out.glsdc.converged
     wall = time.perf_counter() - start
