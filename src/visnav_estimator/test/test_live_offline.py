@@ -143,7 +143,10 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path) -> None:
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         )
         values = _wait_published(ctx, watcher, n_poses, node_proc, timeout=40.0)
-        assert int(values.get("poses_published", "-1")) == n_poses, values
+        if int(values.get("poses_published", "-1")) != n_poses:
+            node_proc.send_signal(signal.SIGINT)
+            out, _ = node_proc.communicate(timeout=20)
+            raise AssertionError(f"{values!r}\n{out.decode()}")
         assert values["rejected_total"] == "0", values
         assert values["los_received"] == str(n_poses)
         assert values["imu_received"] == str(n_poses)

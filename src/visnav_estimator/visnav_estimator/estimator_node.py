@@ -98,9 +98,14 @@ FIXED_AT_START = (
 #: writes every epoch; live it is thinned to 10 Hz), in measurement time, s.
 EPOCH_STATUS_PERIOD = 0.1
 
-#: How long an epoch waits for the IMU to catch up in ekf_imu mode (wall clock), s; an
-#: IMU sample waits as long for the epoch it precedes.
+#: In ekf_imu mode an epoch waits for the IMU to catch up, and an IMU sample for the
+#: epoch it precedes, until the other stream has been silent this long (wall clock), s:
+#: a dropout of either stream must not stall the other.
 IMU_SYNC_WAIT = 0.05
+
+#: Longest anything is held while the other stream still flows (wall clock), s: a stream
+#: whose stamps lag the other's this much is taken as it comes.
+MAX_SYNC_HOLD = 1.0
 
 _MSG_CLASSES: dict[str, Any] = {
     "geometry_msgs/msg/PoseStamped": PoseStamped,
@@ -144,6 +149,7 @@ class EstimatorNode(Node):
         # delivers late on the other topic.
         self._imu_ahead: deque[tuple[int, float, Any]] = deque()
         self._los_seen: float = -math.inf
+        self._last_arrival = {Kind.LOS: -math.inf, Kind.IMU: -math.inf}  # monotonic s
         self._rejected: dict[str, int] = {}
         self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
         self._last: EstimatorOutput | None = None
@@ -234,6 +240,7 @@ class EstimatorNode(Node):
             self._reject("malformed", str(err))
             return
         now = time.monotonic()
+        self._last_arrival[Kind.LOS] = now
         key = builders.stamp_to_ns(los.stamp)
         self._release_imu_ahead(key)
         self._los_seen = max(self._los_seen, key)
@@ -254,8 +261,10 @@ class EstimatorNode(Node):
         except Exception as err:  # any decoding failure is a bad message, never a crash
             self._reject("malformed", f"imu message does not decode: {err}")
             return
+        now = time.monotonic()
+        self._last_arrival[Kind.IMU] = now
         if self._sequencer.order_imu and key > self._los_seen:
-            self._imu_ahead.append((key, time.monotonic(), sample))
+            self._imu_ahead.append((key, now, sample))
             return
         self._release_imu_ahead(math.inf)
         self._push_imu(key, sample)
@@ -274,9 +283,16 @@ class EstimatorNode(Node):
             self._push_imu(key, sample)
 
     def _flush_sequencer(self) -> None:
+        """Stop waiting for a stream that has gone silent (or lags beyond MAX_SYNC_HOLD)."""
         now = time.monotonic()
-        self._release_imu_ahead(-math.inf, wall_before=now - IMU_SYNC_WAIT)
-        for item in self._sequencer.flush(now):
+        los_silent = now - self._last_arrival[Kind.LOS] >= IMU_SYNC_WAIT
+        imu_silent = now - self._last_arrival[Kind.IMU] >= IMU_SYNC_WAIT
+        self._release_imu_ahead(
+            -math.inf, wall_before=now - (IMU_SYNC_WAIT if los_silent else MAX_SYNC_HOLD)
+        )
+        # The sequencer releases epochs held max_wait (= IMU_SYNC_WAIT) before its "now".
+        horizon = now if imu_silent else now - (MAX_SYNC_HOLD - IMU_SYNC_WAIT)
+        for item in self._sequencer.flush(horizon):
             self._process(item.kind, item.payload)
 
     def _process(self, kind: Kind, payload: Any) -> None:
