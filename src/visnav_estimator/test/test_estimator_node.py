@@ -36,10 +36,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, PointCloud2
 from std_srvs.srv import Trigger
-from visnav_estimator.estimator_node import EstimatorNode
+from visnav_estimator.estimator import Estimator
+from visnav_estimator.estimator_node import IMU_SYNC_WAIT, EstimatorNode
+from visnav_estimator.outputs import render_epoch
 from visnav_msgs_py.bag import BagReader
 from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.los import LosSet, los_from_cdr, los_to_cdr, los_to_pointcloud
@@ -47,6 +50,7 @@ from visnav_msgs_py.ros import measurement_qos
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
+from visnav_msgs_py import builders
 from visnav_sim import cli as sim_cli
 
 pytestmark = pytest.mark.ros
@@ -538,3 +542,64 @@ def test_parameter_type_mismatch_is_refused(harness_factory: Callable[..., Harne
     assert not result.successful
     assert "expected 'Type.DOUBLE' got 'Type.STRING'" in result.reason
     assert h.get_parameter("default_sigma") == CONFIG.default_sigma
+
+
+# --------------------------------------------------------------------------- ordering
+def _expected_odom(epochs: list[Epoch], config: EstimatorConfig) -> list[bytes]:
+    """The odom bytes of the epochs fed in bag order (IMU before LOS at equal stamps)."""
+    est = Estimator(config)
+    out = []
+    for e in epochs:
+        imu = deserialize(e.imu, "sensor_msgs/msg/Imu")
+        a, w = imu.linear_acceleration, imu.angular_velocity
+        est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
+        result = est.on_los(los_from_cdr(e.los, default_sigma=config.default_sigma))
+        out += [m.data for m in render_epoch(result, config, diagnostics=False)
+                if m.topic == "odom"]
+    return out
+
+
+@pytest.mark.parametrize("imu_lead", [0, 1, 3])
+def test_imu_ahead_of_its_epoch_is_put_back_in_order(
+    harness_factory: Callable[..., Harness], epochs: list[Epoch], imu_lead: int
+) -> None:
+    """IMU samples delivered ``imu_lead`` epochs early give the bag-order result exactly."""
+    h = harness_factory(mode="ekf_imu")
+    chunk = epochs[:60]
+    n = len(chunk)
+    # Arrival order: the IMU stream runs imu_lead samples ahead of the line of sight.
+    order = [("imu", k) for k in range(min(imu_lead, n))]
+    for k in range(n):
+        if k + imu_lead < n:
+            order.append(("imu", k + imu_lead))
+        order.append(("los", k))
+    for topic, k in order:
+        if topic == "imu":
+            h.node._on_imu_raw(chunk[k].imu)
+        else:
+            h.node._on_los_raw(chunk[k].los)
+    h.spin_until(lambda: h.count("odom") >= n, what=f"{n} odom messages")
+    expected = [
+        deserialize_message(data, Odometry)
+        for data in _expected_odom(chunk, CONFIG.with_updates(mode="ekf_imu"))
+    ]
+    got = h.received["odom"]
+    assert len(got) == len(expected) == n
+    assert got == expected  # every field equal (CDR padding bytes aside)
+
+
+def test_imu_dropout_does_not_stall_the_line_of_sight(
+    harness_factory: Callable[..., Harness], epochs: list[Epoch]
+) -> None:
+    h = harness_factory(mode="ekf_imu")
+    h.feed(epochs[:20])
+    start = time.monotonic()
+    for e in epochs[20:30]:  # no IMU: each epoch waits out the IMU's silence, then goes
+        before = h.count("glsdc/pose")
+        h.pubs["los"].publish(e.los)
+        h.spin_until(lambda b=before: h.count("glsdc/pose") > b, what="epoch without IMU")
+    assert h.count("glsdc/pose") == 30
+    assert time.monotonic() - start < 10 * (IMU_SYNC_WAIT + 0.5)
+    status = h.wait_status(lambda v: v.get("los_received") == "30", "summary of 30 epochs")
+    assert status["epochs_waiting_for_imu"] == "0"
+    assert status["imu_received"] == "20"
