@@ -8,6 +8,12 @@ serialized bytes, decodes them with the same codecs ``visnav-estimate`` uses, fe
 ``pose_cov``, ``glsdc/pose``. ``beacons`` (MarkerArray) is latched and repeated every 5 s;
 ``/diagnostics`` summarizes the last second.
 
+Time order is the bag's: header stamps in integer nanoseconds, IMU before LOS at equal
+stamps. DDS does not order one topic against the other, so in ``ekf_imu`` mode an epoch
+waits for the IMU sample at or after its stamp, and an IMU sample for the epochs before
+it, until the other stream has been silent ``IMU_SYNC_WAIT`` (a dropout never stalls the
+line of sight). A bag replayed into the node thus gives ``visnav-estimate``'s output.
+
 Parameters are those of :class:`visnav_estimator.config.EstimatorConfig` (SPEC §4). An
 invalid value is refused with its reason; at start-up the node exits with status 2 and
 one line. ``mode`` and ``outlier_gate`` change at run time without losing the state; a
