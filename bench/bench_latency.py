@@ -14,8 +14,10 @@ Blocks alternate: for each estimator mode, at 100 Hz and at 1 kHz, a pass-throug
 block then an estimator block, repeated ``--rounds`` times. 1 kHz epochs reuse the
 100 Hz geometry with stamps 1 ms apart (``t_offset`` scaled by the same factor so
 every beacon sample stays inside its epoch); each node sees strictly increasing stamps
-over the whole run. An epoch is dropped when no pose for it arrives within
-``DRAIN`` seconds after its block.
+over the whole run. After a block the bench waits while poses keep arriving; an epoch
+is dropped when its pose has not come once none has arrived for ``DRAIN`` seconds.
+A node slower than the epoch rate queues (reliable, keep-all QoS), so its latency grows
+through the block; the table then shows it as a large p50 rather than as drops.
 
 Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
 at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
@@ -47,7 +49,7 @@ REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "src" / "visnav_estimator" / "config" / "approach.yaml"
 PASSTHROUGH = Path(__file__).resolve().parent / "latency_passthrough.py"
 
-#: Seconds to wait for late poses after a block.
+#: An epoch is dropped when no pose has arrived for this long after its block, s.
 DRAIN = 0.5
 #: Seconds to wait for a child's topics to be matched.
 DISCOVERY_TIMEOUT = 30.0
@@ -227,8 +229,12 @@ class Harness:
                 self.imu_pub.publish(imu[i])
             sent[i] = clock()
             pub.publish(data)
-        deadline = time.perf_counter() + DRAIN
-        while time.perf_counter() < deadline and len(sink) < len(los):
+        # Drain: a node that fell behind keeps delivering; stop when all poses are in, or
+        # when none has arrived for DRAIN seconds (then the missing ones are dropped).
+        seen, quiet_since = -1, time.perf_counter()
+        while len(sink) < len(los) and time.perf_counter() - quiet_since < DRAIN:
+            if len(sink) != seen:
+                seen, quiet_since = len(sink), time.perf_counter()
             time.sleep(0.01)
         first: dict[int, int] = {}
         for t_recv, raw in list(sink):
@@ -239,6 +245,35 @@ class Harness:
                 first.setdefault(k, t_recv)
         latencies = [(t - sent[k]) * 1e-9 for k, t in sorted(first.items())]
         return latencies, len(los) - len(first)
+
+    def publish_cost(self, messages: list[tuple[str, str, bytes]], repeat: int = 500) -> float:
+        """Median cost of publishing one epoch's output bytes to matched readers, s.
+
+        Args:
+            messages: (topic, msgtype, CDR bytes) of one epoch, as the node publishes them.
+            repeat: epochs timed.
+        """
+        from visnav_msgs_py.ros import output_qos, rclpy_class
+
+        pubs = []
+        for i, (_topic, msgtype, data) in enumerate(messages):
+            name = f"/visnav_bench_sink/m{i}"
+            cls = rclpy_class(msgtype)
+            pubs.append((self.node.create_publisher(cls, name, output_qos()), data))
+            self.node.create_subscription(cls, name, lambda _m: None, output_qos(), raw=True)
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
+        while any(p.get_subscription_count() == 0 for p, _ in pubs):
+            if time.monotonic() > deadline:
+                raise RuntimeError("publish-cost readers not matched")
+            time.sleep(0.02)
+        cost = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for pub, data in pubs:
+                pub.publish(data)
+            cost.append(time.perf_counter() - t0)
+            time.sleep(0.002)
+        return float(np.median(cost))
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -254,13 +289,12 @@ def _estimator_argv(mode: str) -> list[str]:
     ]
 
 
-def measure(rounds: int, seconds_100: float, seconds_1k: float, warmup: float
-            ) -> list[Block]:
+def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float,
+            warmup: float) -> list[Block]:
     """Run every block; return them in run order."""
     rates = (100, 1000)
     per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
     scen = Scenario(per_mode)
-    harness = Harness()
     floor = Child("floor", [sys.executable, str(PASSTHROUGH), "--ros-args",
                             "-r", "__ns:=/visnav_floor", "--log-level", "warn"])
     blocks: list[Block] = []
@@ -300,7 +334,6 @@ def measure(rounds: int, seconds_100: float, seconds_1k: float, warmup: float
                     print(f"estimator_node ({mode}) exited {rc}", flush=True)
     finally:
         floor.stop()
-        harness.close()
     return blocks
 
 
@@ -335,7 +368,7 @@ def print_table(blocks: list[Block]) -> None:
     print("target: 0 dropped and p50 within 0.5 ms of the floor; p99 for information")
 
 
-def stage_costs(n_epochs: int = 600) -> None:
+def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[str, str, bytes]]]:
     """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs)."""
     from visnav_estimator.estimator import Estimator
     from visnav_estimator.outputs import render_epoch
@@ -349,6 +382,8 @@ def stage_costs(n_epochs: int = 600) -> None:
           "warm-up, µs)")
     print(f"{'mode':>8} | {'decode los':>10} {'decode imu':>10} {'estimator':>10} "
           f"{'render':>8} {'total':>8}")
+    medians: dict[str, np.ndarray] = {}
+    rendered: list = []
     for mode in ("ekf", "ekf_imu"):
         config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
         estimator = Estimator(config)
@@ -368,12 +403,101 @@ def stage_costs(n_epochs: int = 600) -> None:
                 estimator.on_imu(los.stamp, (a.x, a.y, a.z), (w.x, w.y, w.z))
             out = estimator.on_los(los)
             t3 = clock()
-            render_epoch(out, config, diagnostics=False)
+            rendered = render_epoch(out, config, diagnostics=False)
             t4 = clock()
             cost[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
         med = np.median(cost[100:], axis=0) * 1e6
         print(f"{mode:>8} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>10.1f} {med[3]:>8.1f} "
               f"{med.sum():>8.1f}")
+        medians[mode] = med
+    return medians, [(m.topic, m.msgtype, m.data) for m in rendered]
+
+
+def budget(blocks: list[Block], medians: dict[str, np.ndarray], publish: float) -> None:
+    """Split the 100 Hz latency above the floor into stages (µs)."""
+    print("\nbudget at 100 Hz: p50 above the floor = stages + the rest (executor, sequencer, "
+          "DDS threads, scheduling), µs; publish = the epoch's 5 messages to matched readers "
+          "in this process")
+    print(f"{'mode':>8} | {'p50-floor':>9} {'decode':>7} {'estim.':>7} {'render':>7} "
+          f"{'publish':>7} {'rest':>7}")
+    for mode, med in medians.items():
+        est = [x for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == 100
+               for x in b.latencies]
+        flo = [x for b in blocks if b.node == "floor" and b.mode == mode and b.rate == 100
+               for x in b.latencies]
+        if not est or not flo:
+            continue
+        delta = (_pct(est, 50) - _pct(flo, 50)) * 1e3
+        stages = med[0] + med[1] + med[2] + med[3] + publish * 1e6
+        print(f"{mode:>8} | {delta:>9.0f} {med[0] + med[1]:>7.0f} {med[2]:>7.0f} "
+              f"{med[3]:>7.0f} {publish * 1e6:>7.0f} {delta - stages:>7.0f}")
+
+
+def codec_check(cases: int = 1000, seed: int = 7) -> bool:
+    """The CDR fast paths against rosbags' generic (de)serializer; True when identical."""
+    from visnav_msgs_py.cdr import deserialize, serialize
+    from visnav_msgs_py.errors import LosFormatError
+
+    from visnav_msgs_py import builders as b
+    from visnav_msgs_py import los as los_codec
+
+    rng = np.random.default_rng(seed)
+    bad = 0
+    for i in range(cases):
+        frame, child = "t" * int(rng.integers(1, 12)), "s" * int(rng.integers(1, 12))
+        stamp = float(rng.uniform(0.0, 2e9)) if i % 2 else float(rng.integers(0, 10**6)) * 0.01
+        p = rng.normal(size=3) * 10 ** rng.uniform(-3, 3)
+        sig = rng.normal(size=3) * rng.uniform(0.0, 1.5)
+        v, w = rng.normal(size=3), rng.normal(size=3)
+        m = rng.normal(size=(12, 12)) * 10 ** rng.uniform(-6, 2)
+        P = m @ m.T
+        fast = b.filter_messages_cdr(stamp, frame, child, p, sig, v, w, P)
+        ref = (
+            serialize(b.pose_stamped(stamp, frame, p, sig), "geometry_msgs/msg/PoseStamped"),
+            serialize(b.twist(v, w), "geometry_msgs/msg/Twist"),
+            serialize(b.odometry(stamp, frame, child, p, sig, v, w, P), "nav_msgs/msg/Odometry"),
+            serialize(b.pose_with_covariance(stamp, frame, p, sig, P[:6, :6]),
+                      "geometry_msgs/msg/PoseWithCovarianceStamped"),
+        )
+        glsdc = b.pose_with_covariance_cdr(stamp, frame, p, sig, P[6:, 6:])
+        glsdc_ref = serialize(b.pose_with_covariance(stamp, frame, p, sig, P[6:, 6:]),
+                              "geometry_msgs/msg/PoseWithCovarianceStamped")
+        bad += tuple(fast) != ref or glsdc != glsdc_ref
+
+    def generic(data: bytes) -> object:
+        try:
+            msg = deserialize(data, los_codec.POINTCLOUD2)
+        except Exception as err:
+            raise LosFormatError(
+                f"CDR bytes ({len(data)!r} bytes) are not a PointCloud2: {err}"
+            ) from err
+        return los_codec.los_from_pointcloud(msg, 0.002)
+
+    def outcome(decode: object, data: bytes) -> tuple[object, ...]:
+        try:
+            r = decode(data)  # type: ignore[operator]
+        except Exception as err:  # both paths must fail alike, whatever the error
+            return (type(err).__name__, str(err))
+        return tuple(x.tobytes() if isinstance(x, np.ndarray) else x for x in r)
+
+    scen = Scenario(200)
+    los_bad = los_cases = 0
+    for k in range(0, 200, 4):
+        data = los_codec.los_to_cdr(scen.los[k])
+        variants = [data, data + b"\0\0\0", data + b"\0\0\0\0", data[:-1]]
+        for _ in range(10):
+            raw = bytearray(data)
+            raw[int(rng.integers(0, len(raw)))] = int(rng.integers(0, 256))
+            variants.append(bytes(raw))
+        for data_v in variants:
+            los_cases += 1
+            los_bad += outcome(generic, data_v) != outcome(
+                lambda d: los_codec.los_from_cdr(d, 0.002), data_v
+            )
+    print(f"\ncodec fast paths vs rosbags: output messages {cases - bad}/{cases} byte-identical; "
+          f"los decode {los_cases - los_bad}/{los_cases} identical outcomes (valid, padded, "
+          "truncated and corrupted bytes)")
+    return bad == 0 and los_bad == 0
 
 
 def main() -> int:
@@ -393,11 +517,18 @@ def main() -> int:
           f"{args.rounds} rounds of {args.seconds_100} s at 100 Hz and {args.seconds_1k} s "
           "at 1 kHz per mode", flush=True)
     start = time.perf_counter()
-    blocks = measure(args.rounds, args.seconds_100, args.seconds_1k, args.warmup)
-    print_table(blocks)
-    stage_costs()
+    harness = Harness()
+    try:
+        blocks = measure(harness, args.rounds, args.seconds_100, args.seconds_1k, args.warmup)
+        print_table(blocks)
+        medians, messages = stage_costs()
+        publish = harness.publish_cost(messages)
+        budget(blocks, medians, publish)
+    finally:
+        harness.close()
+    identical = codec_check()
     print(f"\nbench_latency: {time.perf_counter() - start:.1f} s")
-    return 0
+    return 0 if identical else 1
 
 
 if __name__ == "__main__":
