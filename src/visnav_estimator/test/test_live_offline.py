@@ -138,7 +138,7 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path) -> None:
     try:
         replay_proc = subprocess.Popen(
             [sys.executable, "-m", "visnav_msgs_py.replay", "--bag", str(bag), "--rate", "0",
-             "--topics", "/visnav/los", "/visnav/imu", "--no-clock", "--linger", "0.5",
+             "--topics", "/visnav/los", "/visnav/imu", "--no-clock", "--ack-timeout", "30",
              "--wait-subscribers", "20"],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         )

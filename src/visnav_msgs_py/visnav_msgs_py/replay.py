@@ -9,7 +9,8 @@ Pacing:
 - ``--rate R`` (R > 0): message ``k`` is published at wall time ``t0 + (t_k - t_first) / R``.
 - ``--rate 0``: as fast as the subscribers keep up. Messages are published reliably with
   KEEP_ALL history, so DDS flow control holds the publisher back when a reader's
-  history is full instead of dropping samples. A subscriber with reliable KEEP_ALL QoS
+  history is full instead of dropping samples, and the tool exits only once every
+  subscriber has acknowledged every message. A subscriber with reliable KEEP_ALL QoS
   (the VisNav nodes' default ``reliable`` measurement QoS) loses no message; a KEEP_LAST
   subscriber may drop the oldest unread ones if it falls behind.
 
@@ -56,8 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="wait up to this long for a subscriber on every replayed topic (0: don't wait)",
     )
     parser.add_argument(
-        "--linger", type=float, default=1.0, metavar="SECONDS",
-        help="keep the publishers up this long after the last message, for retransmissions",
+        "--ack-timeout", type=float, default=60.0, metavar="SECONDS",
+        help="after the last message, wait up to this long until every subscriber has "
+        "acknowledged every message (a slow reader may still be taking them)",
     )
     parser.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     return parser
@@ -135,9 +137,20 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
                 clock_pub.publish(clock)
             pubs[message.topic].publish(message.data)
             counts[message.topic] += 1
-        end = time.monotonic() + args.linger
-        while time.monotonic() < end:
-            rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+        # Reliable KEEP_ALL: an unacknowledged sample dies with its writer, so stay up until
+        # every matched reader has every message (or the timeout says it never will).
+        deadline = time.monotonic() + args.ack_timeout
+        pending = list(pubs.values())
+        while pending and time.monotonic() < deadline:
+            pending = [
+                p for p in pending
+                if not p.wait_for_all_acked(rclpy.duration.Duration(seconds=0.2))
+            ]
+        if pending:
+            node.get_logger().error(
+                f"{len(pending)} topic(s) not acknowledged within {args.ack_timeout} s"
+            )
+            status = 1
         summary = ", ".join(f"{t}: {n}" for t, n in counts.items())
         node.get_logger().info(f"replayed {summary}")
     except (KeyboardInterrupt, ExternalShutdownException):
