@@ -13,15 +13,19 @@ publish time, both on this process's monotonic clock.
 Blocks alternate: for each estimator mode, at 100 Hz and at 1 kHz, a pass-through
 block then an estimator block, repeated ``--rounds`` times. 1 kHz epochs reuse the
 100 Hz geometry with stamps 1 ms apart (``t_offset`` scaled by the same factor so
-every beacon sample stays inside its epoch); each node sees strictly increasing stamps
-over the whole run. After a block the bench waits while poses keep arriving; an epoch
-is dropped when its pose has not come once none has arrived for ``DRAIN`` seconds.
-A node slower than the epoch rate queues (reliable, keep-all QoS), so its latency grows
-through the block; the table then shows it as a large p50 rather than as drops.
+every beacon sample stays inside its epoch, the IMU's angular rate by 10 and specific
+force by 100 so that it agrees with the time-compressed motion); each node sees
+strictly increasing stamps over the whole run. After a block the bench waits while
+poses keep arriving; an epoch is dropped when its pose has not come once none has
+arrived for ``DRAIN`` seconds. A node slower than the epoch rate queues (reliable,
+keep-all QoS), so its latency grows through the block; the table then shows it as a
+large p50 rather than as drops.
 
 Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
 at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
-measured in this process on the same epochs. Exits 0 whenever the run completes.
+measured in this process on the same epochs, and checks the CDR fast paths of
+``visnav_msgs_py`` byte for byte against rosbags' serializer. Exits 0 when the run
+completes and the fast paths agree, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -110,8 +114,10 @@ class Scenario:
             los_bytes.append(los_to_cdr(los))
             stamps.append(builders.stamp_to_ns(stamp))
             if with_imu:
+                # Time compressed by `scale`: rates grow by 1/scale, accelerations by 1/scale².
                 s = self.imu[k]
-                msg = builders.imu(stamp, self.scenario.sensor_frame, s.accel, s.gyro, a_var, g_var)
+                msg = builders.imu(stamp, self.scenario.sensor_frame, s.accel / scale**2,
+                                   s.gyro / scale, a_var, g_var)
                 imu_bytes.append(serialize(msg, "sensor_msgs/msg/Imu"))
         self.next += count
         return los_bytes, imu_bytes, stamps
