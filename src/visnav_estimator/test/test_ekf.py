@@ -23,6 +23,7 @@ from visnav_estimator.ekf import (
     tangent_frames,
 )
 from visnav_estimator.errors import EstimatorError, MeasurementError
+from visnav_estimator.model import attitude_matrix, los_prediction
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from estimator_synthetic import BEACONS, NOISE, look_at, measure, random_walk_truth
@@ -149,7 +150,8 @@ def test_update_internals_joseph_form_and_symmetry() -> None:
     rng = np.random.default_rng(4)
     truth = random_walk_truth(rng, 3)
     ekf = _started_filter(truth)
-    ekf.set_state(0.0, ekf.x + 0.01, np.diag(np.full(12, 1e-2)))
+    # Small enough for the first-order update (no second-order terms).
+    ekf.set_state(0.0, ekf.x + 0.01, np.diag(np.full(12, 1e-6)))
     b = measure(rng, truth.p[1], truth.R[1])
     up = ekf.update_epoch(truth.t[1], b, np.full(8, NOISE), BEACONS).groups[0]
     # Gain is P H^T S^-1, S = H P H^T + R.
@@ -321,3 +323,60 @@ def test_errors_name_the_bad_value() -> None:
     ekf.initialize(0.0, [-5.0, 0, 0], [0, 0, 0])
     with pytest.raises(MeasurementError, match="disagree"):
         ekf.update_epoch(0.0, np.zeros((2, 3)), np.zeros(3), BEACONS[:2])
+
+
+def _residual_hessians(x6: np.ndarray, b: np.ndarray, step: float = 1e-4) -> np.ndarray:
+    """Hessians (2N, 6, 6) of ``T h(p, σ)`` by second differences of the model itself."""
+    T = tangent_frames(b)
+
+    def th(z: np.ndarray) -> np.ndarray:
+        return np.einsum("nij,nj->ni", T, los_prediction(z[:3], z[3:], BEACONS).h).reshape(-1)
+
+    E = np.eye(6) * step
+    G = np.empty((2 * b.shape[0], 6, 6))
+    for i in range(6):
+        for j in range(6):
+            G[:, i, j] = (
+                th(x6 + E[i] + E[j]) - th(x6 + E[i] - E[j]) - th(x6 - E[i] + E[j])
+                + th(x6 - E[i] - E[j])
+            ) / (4.0 * step * step)
+    return G
+
+
+def test_second_order_terms_at_long_range_enter_innovation_and_covariance() -> None:
+    rng = np.random.default_rng(12)
+    ekf = ZeroAccelEkf(EkfSettings(outlier_gate=1.0))
+    p, s = np.array([-45.0, 25.0, 30.0]), np.array([0.05, -0.2, 0.15])
+    R_true = Rotation.from_matrix(attitude_matrix(s))
+    P0 = np.diag([4.0, 4.0, 4.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])
+    ekf.initialize(0.0, p, s, P0=P0)
+    b = measure(rng, p, R_true)
+    up = ekf.update_epoch(0.0, b, np.full(8, NOISE), BEACONS).groups[0]
+    G = _residual_hessians(np.r_[p, s], b)
+    P6 = P0[:6, :6]
+    GP = G @ P6
+    dS = 0.5 * np.einsum("kij,lji->kl", GP, GP)
+    dh = 0.5 * np.trace(GP, axis1=1, axis2=2)
+    R = np.full(16, NOISE**2)
+    first = up.H @ P0 @ up.H.T + np.diag(R)
+    # The second-order covariance is a sizeable part of S at 60 m with 2 m of position sigma.
+    assert np.max(np.diag(dS) / R) > 0.1
+    np.testing.assert_allclose(up.S, first + dS, rtol=1e-4, atol=1e-3 * NOISE**2)
+    T = tangent_frames(b)
+    e1 = np.einsum("nij,nj->ni", T, b - los_prediction(p, s, BEACONS).h).reshape(-1)
+    np.testing.assert_allclose(up.innovation, e1 - dh, rtol=1e-4, atol=1e-4 * NOISE)
+    # Joseph form with the effective measurement covariance R + dS: P - K S K^T.
+    np.testing.assert_allclose(ekf.P, up.prior_P - up.K @ up.S @ up.K.T, rtol=1e-6, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(ekf.P) > 0)
+
+
+def test_second_order_terms_are_left_out_for_small_uncertainty() -> None:
+    rng = np.random.default_rng(13)
+    ekf = ZeroAccelEkf(EkfSettings(outlier_gate=1.0))
+    p, s = np.array([-45.0, 25.0, 30.0]), np.array([0.05, -0.2, 0.15])
+    P0 = np.diag([1e-4] * 3 + [1e-8] * 3 + [1e-2] * 6)
+    ekf.initialize(0.0, p, s, P0=P0)
+    b = measure(rng, p, Rotation.from_matrix(attitude_matrix(s)))
+    up = ekf.update_epoch(0.0, b, np.full(8, NOISE), BEACONS)
+    g = up.groups[0]
+    np.testing.assert_allclose(g.S, g.H @ P0 @ g.H.T + np.diag(np.full(16, NOISE**2)), rtol=1e-12)

@@ -36,6 +36,18 @@ positive definite under round-off and with the sub-optimal gains of a gated upda
     S = H P⁻ Hᵀ + R,   K = P⁻ Hᵀ S⁻¹,   x⁺ = x⁻ + K e,
     P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ,   NIS = eᵀ S⁻¹ e  (χ² with 2M dof)
 
+Second-order terms (Gaussian second-order filter, Jazwinski 1970 §9.3): at long range the
+lateral-translation/rotation direction is weakly observable (about 5 m of position 1-sigma
+at 67 m on the approach) and the bearings curve along it, so a first-order update started
+from the GLSDC pose (itself metres off along that direction) takes the curvature for
+information: on the approach (seed 1) 76 % / 69 % of the position+attitude error
+components lay within 3 sigma in t = 0–5 s / 5–10 s, against 99 % and 99 % when the same
+filter started from the true pose with GLSDC's covariance. While ``tr(P_pp)/ρ²`` is not
+negligible against the LOS noise (:data:`SECOND_ORDER_THRESHOLD`), the update adds the
+second-order mean ``½ tr(G_k P₆)`` to the prediction and ``½ tr(G_k P₆ G_l P₆)`` to ``S``
+(``G_k`` the Hessian of residual component ``k`` in ``[p, σ]``, ``P₆`` that block of
+``P⁻``), both before the gate; the terms fade by themselves as ``P`` shrinks.
+
 Outlier gate: each beacon's own 2-dof statistic ``e_iᵀ S_ii⁻¹ e_i`` is compared with the
 chi-square quantile ``−2 ln(1 − P_gate)``; the beacons beyond it are left out of the update.
 The gate opens only after the first :data:`GATE_WARMUP_UPDATES` updates following an
@@ -121,6 +133,16 @@ FloatArray = NDArray[np.float64]
 
 #: Updates after an initialization before the outlier gate applies.
 GATE_WARMUP_UPDATES = 20
+
+#: ``tr(P_pp)/ρ²`` (rad², position variance over squared beacon range), as a fraction of
+#: the smallest LOS 1-sigma (rad), below which the second-order terms are left out.
+SECOND_ORDER_THRESHOLD = 0.1
+
+#: Largest ``√tr(P_pp)/ρ`` for which the second-order expansion is applied.
+SECOND_ORDER_MAX_RELATIVE = 0.25
+
+#: Central-difference step of the second-order terms, in units of each state's 1-sigma.
+SECOND_ORDER_STEP = 1e-3
 
 #: Sample times closer than this are one group of a time-multiplexed epoch, s.
 TIME_GROUP_TOLERANCE = 1e-9
@@ -316,6 +338,59 @@ def _van_loan(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, Flo
     Phi: FloatArray = E[n:, n:].T
     Qd = Phi @ E[:n, n:]
     return Phi, 0.5 * (Qd + Qd.T)
+
+
+def _second_order_terms(
+    x6: FloatArray, P6: FloatArray, T: FloatArray, beacons: FloatArray, sigma_min: float
+) -> tuple[FloatArray, FloatArray] | None:
+    """Second-order terms of the tangent-plane LOS model (Gaussian second-order filter).
+
+    With ``G_k`` (6, 6) the Hessian of residual component ``k`` of ``T h(p, σ)`` and
+    ``P₆`` the ``[p, σ]`` covariance of the prior at the group's mean sample time, the
+    prediction's mean shifts by ``½ tr(G_k P₆)`` and the innovation covariance gains
+    ``½ tr(G_k P₆ G_l P₆)`` (Jazwinski 1970, §9.3). At long range the
+    lateral-translation/rotation direction is weakly observable (metres of position
+    uncertainty at 60 m) and the curvature of the bearings along it is what a first-order
+    update ignores. The Hessians are central differences of the analytic Jacobian (step
+    ``SECOND_ORDER_STEP`` relative to each state's 1-sigma).
+
+    Returns ``None`` when the position uncertainty relative to the nearest beacon range,
+    ``tr(P_pp)/ρ²``, is below ``SECOND_ORDER_THRESHOLD`` of the smallest LOS 1-sigma
+    ``sigma_min`` (rad): the added variance, of order ``(tr(P_pp)/ρ²)²``, is then below
+    1 % of ``R``. Also ``None`` beyond the range of a local expansion,
+    ``√tr(P_pp)/ρ > SECOND_ORDER_MAX_RELATIVE`` (a start from far off with ``P0 = 1e3 I``,
+    which the first-order update with its gate warm-up handles).
+
+    Args:
+        x6: (6,) prior pose ``[p, σ]`` at the (mean) sample time.
+        P6: (6, 6) its covariance.
+        T: (N, 2, 3) tangent bases of the measured lines of sight.
+        beacons: (N, 3) beacon positions, target frame, m.
+        sigma_min: smallest LOS 1-sigma of the group, rad.
+
+    Returns:
+        ``(dh (N, 2), dS (2N, 2N))`` or ``None``.
+    """
+    d = beacons - x6[0:3]
+    rho2 = float(np.min(np.einsum("ij,ij->i", d, d)))
+    rel = float(np.trace(P6[0:3, 0:3])) / rho2
+    if rel < SECOND_ORDER_THRESHOLD * sigma_min or rel > SECOND_ORDER_MAX_RELATIVE**2:
+        return None
+    n_b = beacons.shape[0]
+    G = np.empty((n_b, 2, 6, 6))
+    steps = SECOND_ORDER_STEP * np.sqrt(np.diag(P6))
+    for j in range(6):  # six state directions (not beacons): the beacons are vectorized
+        dx = np.zeros(6)
+        dx[j] = steps[j]
+        Hp = los_prediction(x6[0:3] + dx[:3], x6[3:6] + dx[3:], beacons).H
+        Hm = los_prediction(x6[0:3] - dx[:3], x6[3:6] - dx[3:], beacons).H
+        G[:, :, :, j] = np.matmul(T, Hp - Hm) / (2.0 * steps[j])
+    Gk = G.reshape(2 * n_b, 6, 6)
+    Gk = 0.5 * (Gk + np.transpose(Gk, (0, 2, 1)))
+    GP = Gk @ P6  # (2N, 6, 6)
+    dh = 0.5 * np.trace(GP, axis1=1, axis2=2).reshape(n_b, 2)
+    dS = 0.5 * np.einsum("kij,lji->kl", GP, GP)
+    return dh, dS
 
 
 # ---------------------------------------------------------------------------- records
@@ -593,6 +668,19 @@ class LosEkf(abc.ABC):
         PHt_all = P @ Hflat.T  # (n, 2N)
         S_all = Hflat @ PHt_all
         S_all[np.diag_indices_from(S_all)] += var
+        if np.all(tau == 0.0):
+            x6, P6 = x[:6], P[:6, :6]
+        else:  # the pose and its covariance carried back to the mean sample time
+            tau_m = np.array([float(np.mean(tau))])
+            p_m, s_m = self._retrodict(x, tau_m)
+            x6 = np.concatenate([p_m[0], s_m[0]])
+            F = self._jacobian(x)
+            Phi6 = np.eye(6, self.n) + tau_m[0] * F[:6] + 0.5 * tau_m[0] ** 2 * (F[:6] @ F)
+            P6 = Phi6 @ P @ Phi6.T
+        second = _second_order_terms(x6, P6, T, beacons, float(np.min(sigma)))
+        if second is not None:
+            e_all = e_all - second[0]
+            S_all += second[1]
         # Per-beacon 2-dof statistic from the diagonal 2x2 blocks.
         ar = np.arange(n_b)
         blocks = S_all.reshape(n_b, 2, n_b, 2)[ar, :, ar, :]
@@ -621,10 +709,10 @@ class LosEkf(abc.ABC):
                 nis=0.0,
                 dof=0,
             )
+        rows = np.repeat(accepted, 2)
         if np.all(accepted):
             e, H, S, PHt, R = e_all.reshape(-1), Hflat, S_all, PHt_all, var
         else:
-            rows = np.repeat(accepted, 2)
             e = e_all[accepted].reshape(-1)
             H = Hflat[rows]
             S = S_all[np.ix_(rows, rows)]
@@ -647,7 +735,12 @@ class LosEkf(abc.ABC):
                 f"innovation covariance at t = {t_out!r} is not positive definite (NIS {nis!r})"
             )
         IKH = np.eye(self.n) - K @ H
-        P_new = IKH @ P @ IKH.T + (K * R) @ K.T
+        # Joseph form with the measurement's effective covariance: R plus the
+        # second-order term (the part of S that H P Hᵀ does not give).
+        KRK = (K * R) @ K.T
+        if second is not None:
+            KRK += K @ second[1][np.ix_(rows, rows)] @ K.T
+        P_new = IKH @ P @ IKH.T + KRK
         self._x = x + K @ e
         self._P = 0.5 * (P_new + P_new.T)
         self._shadow_switch()
