@@ -491,3 +491,11 @@ def test_decodes_a_real_rclpy_pointcloud2() -> None:
     np.testing.assert_array_equal(decoded.beacon_ids, [2, 9])
     np.testing.assert_array_equal(decoded.vectors, [[0, 0, 1], [0, 0, -1]])
     np.testing.assert_array_equal(decoded.sigma, [1e-3, 1e-3])
+
+
+@pytest.mark.parametrize("point_step", [2**31, 2**31 + 68, 2**40])
+def test_huge_point_step_is_a_format_error_not_a_crash(point_step: int) -> None:
+    msg = los_to_pointcloud(_two_points())
+    bad = dataclasses.replace(msg, point_step=point_step, row_step=2 * point_step)
+    with pytest.raises(LosFormatError, match="point_step"):
+        los_from_pointcloud(bad)

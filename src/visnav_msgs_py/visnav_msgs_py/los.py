@@ -338,9 +338,13 @@ def _layout(fields: tuple[tuple[str, int, int, int], ...], point_step: int) -> _
         names.append(name)
         formats.append(_FORMATS[datatype])
         offsets.append(offset)
-    dtype = np.dtype(
-        {"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}
-    )
+    try:
+        dtype = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}
+        )
+    except (ValueError, TypeError, OverflowError) as err:
+        # e.g. a corrupted point_step beyond what numpy can lay out (>= 2**31)
+        raise LosFormatError(f"point_step {point_step!r} cannot hold the fields: {err}") from err
     return _Layout(dtype, frozenset(names))
 
 
