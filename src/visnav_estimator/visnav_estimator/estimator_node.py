@@ -245,6 +245,9 @@ class EstimatorNode(Node):
         except VisnavMsgsError as err:
             self._reject("malformed", str(err))
             return
+        except Exception as err:  # a decoder fault is still one bad message, never a crash
+            self._reject("malformed", f"los message does not decode: {err!r}")
+            return
         now = time.monotonic()
         self._last_arrival[Kind.LOS] = now
         key = builders.stamp_to_ns(los.stamp)
