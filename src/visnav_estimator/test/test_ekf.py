@@ -19,11 +19,13 @@ from visnav_estimator.ekf import (
     mrp_exp_step,
     mrp_exp_steps,
     mrp_rate_jacobian,
+    pose_covariance_second_order,
     shadow_jacobian,
     tangent_frames,
 )
 from visnav_estimator.errors import EstimatorError, MeasurementError
-from visnav_estimator.model import attitude_matrix, los_prediction
+from visnav_estimator.glsdc import GlsdcSettings, solve
+from visnav_estimator.model import los_prediction
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from estimator_synthetic import BEACONS, NOISE, look_at, measure, random_walk_truth
@@ -347,7 +349,7 @@ def test_second_order_terms_at_long_range_enter_innovation_and_covariance() -> N
     rng = np.random.default_rng(12)
     ekf = ZeroAccelEkf(EkfSettings(outlier_gate=1.0))
     p, s = np.array([-45.0, 25.0, 30.0]), np.array([0.05, -0.2, 0.15])
-    R_true = Rotation.from_matrix(attitude_matrix(s))
+    R_true = Rotation.from_mrp(s)
     P0 = np.diag([4.0, 4.0, 4.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])
     ekf.initialize(0.0, p, s, P0=P0)
     b = measure(rng, p, R_true)
@@ -376,7 +378,40 @@ def test_second_order_terms_are_left_out_for_small_uncertainty() -> None:
     p, s = np.array([-45.0, 25.0, 30.0]), np.array([0.05, -0.2, 0.15])
     P0 = np.diag([1e-4] * 3 + [1e-8] * 3 + [1e-2] * 6)
     ekf.initialize(0.0, p, s, P0=P0)
-    b = measure(rng, p, Rotation.from_matrix(attitude_matrix(s)))
+    b = measure(rng, p, Rotation.from_mrp(s))
     up = ekf.update_epoch(0.0, b, np.full(8, NOISE), BEACONS)
     g = up.groups[0]
-    np.testing.assert_allclose(g.S, g.H @ P0 @ g.H.T + np.diag(np.full(16, NOISE**2)), rtol=1e-12)
+    np.testing.assert_allclose(
+        g.S, g.H @ P0 @ g.H.T + np.diag(np.full(16, NOISE**2)), rtol=1e-12, atol=1e-9 * NOISE**2
+    )
+
+
+def test_second_order_pose_covariance_is_consistent_at_long_range() -> None:
+    # GLSDC at 67 m: its first-order covariance is far too narrow in the directions the
+    # bearing curvature couples to the metre-sized lateral/rotation ambiguity.
+    rng = np.random.default_rng(21)
+    p, s = np.array([-50.0, 30.0, 30.0]), np.array([0.02, 0.12, -0.15])
+    A = Rotation.from_mrp(s)
+    sig = np.full(8, NOISE)
+    first, second = [], []
+    for _ in range(150):
+        b = measure(rng, p, A)
+        r = solve(b, sig, BEACONS, (p, s), GlsdcSettings())
+        assert r.converged
+        e = np.r_[r.p - p, r.sigma - s]
+        first.append(float(e @ np.linalg.solve(r.P, e)))
+        P2 = pose_covariance_second_order(r.p, r.sigma, r.P, b, sig, BEACONS)
+        second.append(float(e @ np.linalg.solve(P2, e)))
+    assert np.mean(first) > 20.0
+    assert 4.0 < np.mean(second) < 8.5  # chi-square(6): mean 6, std of the mean 0.3
+
+
+def test_second_order_pose_covariance_keeps_short_range_and_checks_shapes() -> None:
+    rng = np.random.default_rng(22)
+    p, s = np.array([-0.5, 0.1, 0.1]), np.array([0.0, 0.0, 0.05])
+    b = measure(rng, p, Rotation.from_mrp(s))
+    r = solve(b, np.full(8, NOISE), BEACONS, (p, s), GlsdcSettings())
+    P2 = pose_covariance_second_order(r.p, r.sigma, r.P, b, np.full(8, NOISE), BEACONS)
+    np.testing.assert_array_equal(P2, r.P)  # terms negligible: GLSDC's own covariance
+    with pytest.raises(EstimatorError, match=r"\(5, 5\)"):
+        pose_covariance_second_order(r.p, r.sigma, np.eye(5), b, np.full(8, NOISE), BEACONS)

@@ -82,7 +82,10 @@ def test_filter_modes_initialize_from_glsdc_and_converge(run, mode) -> None:
     est = Estimator(EstimatorConfig(mode=mode, **IMU_CFG))
     outs = _feed(est, run, 0, 300, np.random.default_rng(2))
     assert outs[0].health == "initializing" and outs[0].n_used == 0
-    np.testing.assert_allclose(outs[0].estimate.P[:6, :6], outs[0].glsdc.P)
+    # GLSDC's covariance with the second-order terms: never smaller, close at this range.
+    P_init, P_glsdc = outs[0].estimate.P[:6, :6], outs[0].glsdc.P
+    np.testing.assert_allclose(P_init, P_glsdc, rtol=2e-2, atol=1e-3 * np.max(np.diag(P_glsdc)))
+    assert np.min(np.linalg.eigvalsh(P_init - P_glsdc)) > -1e-12 * np.max(np.diag(P_glsdc))
     assert all(o.health == "ok" for o in outs[1:])
     last = outs[-1]
     err = _err(last, run, 299)

@@ -17,10 +17,11 @@ samples into state estimates, in the order they arrive:
    * ``"ekf_imu"``: the VisNav/IMU EKF (:class:`visnav_estimator.ekf_imu.ImuEkf`), fed by
      :meth:`Estimator.on_imu`; it starts once an IMU sample is held.
 
-   A filter is initialized from the first converged GLSDC pose: ``[p, σ]`` and their
-   covariance ``(AᵀWA)⁻¹`` from GLSDC (that epoch's lines of sight are then not used
-   again), velocity and rate zero with variance ``initial_covariance`` (eq. 6.1 / 6.3),
-   biases zero with the ``initial_*_bias_std`` priors.
+   A filter is initialized from the first converged GLSDC pose: ``[p, σ]`` from GLSDC
+   and their covariance ``(AᵀWA)⁻¹`` with the bearing model's second-order terms
+   (:func:`visnav_estimator.ekf.pose_covariance_second_order`; that epoch's lines of sight
+   are then not used again), velocity and rate zero with variance ``initial_covariance``
+   (eq. 6.1 / 6.3), biases zero with the ``initial_*_bias_std`` priors.
 4. **Health**. An epoch is *bad* when the filter gated out every beacon offered or its NIS
    exceeds the ``outlier_gate`` chi-square quantile for its degrees of freedom. The
    filter is declared diverged, and re-initialized from GLSDC, after
@@ -45,7 +46,13 @@ from scipy.stats import chi2
 from visnav_msgs_py.los import LosSet
 
 from visnav_estimator.config import MODES, EstimatorConfig
-from visnav_estimator.ekf import EkfSettings, EpochUpdate, LosEkf, ZeroAccelEkf
+from visnav_estimator.ekf import (
+    EkfSettings,
+    EpochUpdate,
+    LosEkf,
+    ZeroAccelEkf,
+    pose_covariance_second_order,
+)
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
 from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, solve
@@ -339,7 +346,7 @@ class Estimator:
         reinitialized = self._just_reinitialized
         self._just_reinitialized = False
         if self._filter is None:
-            started = self._start_filter(glsdc, glsdc_stamp)
+            started = self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons))
             if not started:
                 reason = glsdc.reason if not glsdc.converged else "waiting for the first IMU sample"
                 return self._empty_output(stamp, glsdc, glsdc_stamp, n, reason)
@@ -361,7 +368,7 @@ class Estimator:
             # Too long without an update: restart from this epoch's GLSDC pose, keeping
             # what the IMU filter knows about the biases.
             self._filter = None
-            self._start_filter(glsdc, glsdc_stamp, carry=filt)
+            self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons), carry=filt)
             return self._filter_output(
                 stamp,
                 glsdc,
@@ -378,7 +385,7 @@ class Estimator:
             # A numerically broken filter (e.g. a singular innovation covariance).
             self._filter = None
             self._bad_epochs = 0
-            if self._start_filter(glsdc, glsdc_stamp):
+            if self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons)):
                 return self._filter_output(
                     stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"filter failed: {err}"
                 )
@@ -402,7 +409,7 @@ class Estimator:
             )
             self._filter = None
             self._bad_epochs = 0
-            if self._start_filter(glsdc, glsdc_stamp):
+            if self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons)):
                 return self._filter_output(
                     stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"diverged: {why}"
                 )
@@ -435,15 +442,25 @@ class Estimator:
             self._last_glsdc = None  # a failed warm start: next epoch starts afresh
         return result
 
-    def _start_filter(self, glsdc: GlsdcResult, t: float, carry: LosEkf | None = None) -> bool:
+    def _start_filter(
+        self,
+        glsdc: GlsdcResult,
+        t: float,
+        los: tuple[FloatArray, FloatArray, FloatArray],
+        carry: LosEkf | None = None,
+    ) -> bool:
         """Initialize the mode's filter from a converged GLSDC pose; False if impossible.
 
+        The pose covariance is GLSDC's with the second-order terms of the bearing model
+        (:func:`visnav_estimator.ekf.pose_covariance_second_order`) for the epoch's
+        lines of sight ``los = (b (N, 3), sigma (N,), beacons (N, 3))``.
         ``carry``: a previous IMU filter whose bias estimates and covariance to keep.
         """
         if not glsdc.converged:
             return False
         cfg = self._config
         c = cfg.initial_covariance
+        P_pose = pose_covariance_second_order(glsdc.p, glsdc.sigma, glsdc.P, *los)
         filt: LosEkf
         if cfg.mode == "ekf":
             ekf = ZeroAccelEkf(
@@ -455,7 +472,7 @@ class Estimator:
                 )
             )
             P0 = c * np.eye(12)
-            P0[:6, :6] = glsdc.P
+            P0[:6, :6] = P_pose
             ekf.initialize(t, glsdc.p, glsdc.sigma, P0=P0)
             filt = ekf
         else:
@@ -475,7 +492,7 @@ class Estimator:
             stamp, a, g = self._imu_held
             imu.on_imu(stamp, a, g)
             P0 = c * np.eye(15)
-            P0[:6, :6] = glsdc.P
+            P0[:6, :6] = P_pose
             P0[9:12, 9:12] = cfg.initial_accel_bias_std**2 * np.eye(3)
             P0[12:15, 12:15] = cfg.initial_gyro_bias_std**2 * np.eye(3)
             bias = np.zeros(6)
