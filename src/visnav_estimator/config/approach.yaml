@@ -15,7 +15,7 @@
     gravity: [0.0, 0.0, 0.0]      # m/s^2, target frame (space)
     # GLSDC (seed Figure 28, eq. 4.40).
     max_iterations: 20
-    tolerance: 1.0e-10
+    tolerance: 2.5               # eps of eq. 4.40: relative change of J < eps/||W|| = 1e-5
     max_condition_number: 1.0e10
     # EKF start (eq. 6.1 / 6.3). Zero-acceleration process noise: tuned from eq. 6.2's
     # 1e-5 / 1e-3 to cover the approach's 0.1 m/s^2 accelerations (NEES 450 -> 5.7; see

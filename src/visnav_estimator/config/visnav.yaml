@@ -36,7 +36,7 @@
     gravity: [0.0, 0.0, 0.0]      # m/s^2, target frame (space)
     # GLSDC (seed Figure 28, eq. 4.40).
     max_iterations: 20
-    tolerance: 1.0e-10
+    tolerance: 2.5               # eps of eq. 4.40: relative change of J < eps/||W|| = 1e-5
     max_condition_number: 1.0e10
     # Filter start (eq. 6.1 / 6.3) and process noise (see visnav_estimator.config).
     initial_covariance: 1000.0
