@@ -341,9 +341,22 @@ def _van_loan(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, Flo
     return Phi, 0.5 * (Qd + Qd.T)
 
 
+def _second_order_applies(
+    p: FloatArray, P_pp: FloatArray, beacons: FloatArray, sigma_min: float
+) -> bool:
+    """Whether :func:`_second_order_terms` matter for a prior at ``p`` (3,), m, with
+    position covariance ``P_pp`` (3, 3), m², beacons (N, 3), m, and smallest LOS 1-sigma
+    ``sigma_min``, rad (criteria in :func:`_second_order_terms`)."""
+    d = beacons - p
+    rel = float(P_pp[0, 0] + P_pp[1, 1] + P_pp[2, 2]) / float(
+        np.min(np.einsum("ij,ij->i", d, d))
+    )
+    return SECOND_ORDER_THRESHOLD * sigma_min <= rel <= SECOND_ORDER_MAX_RELATIVE**2
+
+
 def _second_order_terms(
-    x6: FloatArray, P6: FloatArray, T: FloatArray, beacons: FloatArray, sigma_min: float
-) -> tuple[FloatArray, FloatArray] | None:
+    x6: FloatArray, P6: FloatArray, T: FloatArray, beacons: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Second-order terms of the tangent-plane LOS model (Gaussian second-order filter).
 
     With ``G_k`` (6, 6) the Hessian of residual component ``k`` of ``T h(p, σ)`` and
@@ -355,28 +368,22 @@ def _second_order_terms(
     update ignores. The Hessians are central differences of the analytic Jacobian (step
     ``SECOND_ORDER_STEP`` relative to each state's 1-sigma).
 
-    Returns ``None`` when the position uncertainty relative to the nearest beacon range,
-    ``tr(P_pp)/ρ²``, is below ``SECOND_ORDER_THRESHOLD`` of the smallest LOS 1-sigma
-    ``sigma_min`` (rad): the added variance, of order ``(tr(P_pp)/ρ²)²``, is then below
-    1 % of ``R``. Also ``None`` beyond the range of a local expansion,
-    ``√tr(P_pp)/ρ > SECOND_ORDER_MAX_RELATIVE`` (a start from far off with ``P0 = 1e3 I``,
-    which the first-order update with its gate warm-up handles).
+    They are left out (:func:`_second_order_applies`) when the position uncertainty
+    relative to the nearest beacon range, ``tr(P_pp)/ρ²``, is below
+    ``SECOND_ORDER_THRESHOLD`` of the smallest LOS 1-sigma (rad): the added variance, of
+    order ``(tr(P_pp)/ρ²)²``, is then below 1 % of ``R``; and beyond the range of a local
+    expansion, ``√tr(P_pp)/ρ > SECOND_ORDER_MAX_RELATIVE`` (a start from far off with
+    ``P0 = 1e3 I``, which the first-order update with its gate warm-up handles).
 
     Args:
         x6: (6,) prior pose ``[p, σ]`` at the (mean) sample time.
         P6: (6, 6) its covariance.
         T: (N, 2, 3) tangent bases of the measured lines of sight.
         beacons: (N, 3) beacon positions, target frame, m.
-        sigma_min: smallest LOS 1-sigma of the group, rad.
 
     Returns:
-        ``(dh (N, 2), dS (2N, 2N))`` or ``None``.
+        ``(dh (N, 2), dS (2N, 2N))``.
     """
-    d = beacons - x6[0:3]
-    rho2 = float(np.min(np.einsum("ij,ij->i", d, d)))
-    rel = float(np.trace(P6[0:3, 0:3])) / rho2
-    if rel < SECOND_ORDER_THRESHOLD * sigma_min or rel > SECOND_ORDER_MAX_RELATIVE**2:
-        return None
     n_b = beacons.shape[0]
     G = np.empty((n_b, 2, 6, 6))
     steps = SECOND_ORDER_STEP * np.sqrt(np.diag(P6))
@@ -439,11 +446,11 @@ def pose_covariance_second_order(
     H = np.matmul(T, los_prediction(x6[:3], x6[3:], beacons).H).reshape(-1, 6)
     R = np.diag(np.repeat(sigma_los * sigma_los, 2))
     for _ in range(iterations):
-        second = _second_order_terms(x6, P6, T, beacons, float(np.min(sigma_los)))
-        if second is None:
+        if not _second_order_applies(x6[:3], P6[:3, :3], beacons, float(np.min(sigma_los))):
             break
+        dS = _second_order_terms(x6, P6, T, beacons)[1]
         try:
-            info = H.T @ np.linalg.solve(R + second[1], H)
+            info = H.T @ np.linalg.solve(R + dS, H)
             P6 = np.linalg.inv(info)
         except np.linalg.LinAlgError as err:
             raise EstimatorError("second-order pose information is singular") from err
@@ -726,16 +733,17 @@ class LosEkf(abc.ABC):
         PHt_all = P @ Hflat.T  # (n, 2N)
         S_all = Hflat @ PHt_all
         S_all[np.diag_indices_from(S_all)] += var
-        if np.all(tau == 0.0):
+        second = None
+        if _second_order_applies(x[0:3], P[0:3, 0:3], beacons, float(np.min(sigma))):
             x6, P6 = x[:6], P[:6, :6]
-        else:  # the pose and its covariance carried back to the mean sample time
-            tau_m = np.array([float(np.mean(tau))])
-            p_m, s_m = self._retrodict(x, tau_m)
-            x6 = np.concatenate([p_m[0], s_m[0]])
-            F = self._jacobian(x)
-            Phi6 = np.eye(6, self.n) + tau_m[0] * F[:6] + 0.5 * tau_m[0] ** 2 * (F[:6] @ F)
-            P6 = Phi6 @ P @ Phi6.T
-        second = _second_order_terms(x6, P6, T, beacons, float(np.min(sigma)))
+            if not np.all(tau == 0.0):  # pose and covariance at the mean sample time
+                tau_m = np.array([float(np.mean(tau))])
+                p_m, s_m = self._retrodict(x, tau_m)
+                x6 = np.concatenate([p_m[0], s_m[0]])
+                F = self._jacobian(x)
+                Phi6 = np.eye(6, self.n) + tau_m[0] * F[:6] + 0.5 * tau_m[0] ** 2 * (F[:6] @ F)
+                P6 = Phi6 @ P @ Phi6.T
+            second = _second_order_terms(x6, P6, T, beacons)
         if second is not None:
             e_all = e_all - second[0]
             S_all += second[1]

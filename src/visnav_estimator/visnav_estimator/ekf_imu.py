@@ -32,8 +32,9 @@ gives the seed's values; SPEC §7 / Table 6 those of the reference scenario).
 
 Propagation runs at the IMU rate: each sample is held (zero-order hold) until the next
 one, and a line-of-sight epoch between samples propagates with the held sample to its
-sample time(s) and updates there (the update, gate, Joseph form, shadow set and
-``t_offset`` handling are those of :class:`visnav_estimator.ekf.LosEkf`). The state is
+sample time(s) and updates there (the update with its second-order terms at long
+range, gate, Joseph form, shadow set and ``t_offset`` handling are those of
+:class:`visnav_estimator.ekf.LosEkf`). The state is
 integrated exactly for the held ``f̂`` and ``ω̂``: the attitude by the MRP exponential of
 :func:`visnav_estimator.ekf.mrp_exp_step`, and with ``Aᵀ(t) = Aᵀ(σ₀) exp([ω̂×]t)``::
 
