@@ -128,6 +128,9 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path) -> None:
         sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
         "-r", "__ns:=/visnav", "--params-file", str(PARAMS),
         "-p", "mode:=ekf_imu", "-p", f"record_path:={live_bag}",
+        # At --rate 0 on a loaded machine a stream can pause longer than the 50 ms a robot
+        # waits for the other one; the identity needs every epoch in bag order.
+        "-p", "sync_wait:=3.0",
     ]
     node_proc = subprocess.Popen(node_cmd, env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT)

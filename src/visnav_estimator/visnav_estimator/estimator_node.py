@@ -11,8 +11,10 @@ serialized bytes, decodes them with the same codecs ``visnav-estimate`` uses, fe
 Time order is the bag's: header stamps in integer nanoseconds, IMU before LOS at equal
 stamps. DDS does not order one topic against the other, so in ``ekf_imu`` mode an epoch
 waits for the IMU sample at or after its stamp, and an IMU sample for the epochs before
-it, until the other stream has been silent ``IMU_SYNC_WAIT`` (a dropout never stalls the
-line of sight). A bag replayed into the node thus gives ``visnav-estimate``'s output.
+it, until the other stream has been silent for the ``sync_wait`` parameter (50 ms; a
+dropout never stalls the line of sight). A bag replayed into the node thus gives
+``visnav-estimate``'s output, as long as neither stream pauses longer than ``sync_wait``
+(on a loaded machine at ``--rate 0``, raise it).
 
 Parameters are those of :class:`visnav_estimator.config.EstimatorConfig` (SPEC §4). An
 invalid value is refused with its reason; at start-up the node exits with status 2 and
@@ -110,8 +112,16 @@ EPOCH_STATUS_PERIOD = 0.1
 IMU_SYNC_WAIT = 0.05
 
 #: Longest anything is held while the other stream still flows (wall clock), s: a stream
-#: whose stamps lag the other's this much is taken as it comes.
+#: whose stamps lag the other's this much is taken as it comes (at least 20 sync_wait).
 MAX_SYNC_HOLD = 1.0
+
+#: The node parameter that sets IMU_SYNC_WAIT (not an estimator setting: it only says how
+#: long the live node waits for DDS to deliver the other stream).
+SYNC_WAIT_PARAM = "sync_wait"
+SYNC_WAIT_DOC = (
+    "ekf_imu: how long (wall clock, s) an epoch waits for the IMU stream, and an IMU sample "
+    "for the los stream, before the other is taken as silent; read-only"
+)
 
 _MSG_CLASSES: dict[str, Any] = {
     "geometry_msgs/msg/PoseStamped": PoseStamped,
@@ -142,9 +152,16 @@ class EstimatorNode(Node):
             self.declare_parameter(name, value, _descriptor(name))
         params = {name: self.get_parameter(name).value for name in defaults}
         self._config = EstimatorConfig.from_parameter_dict(params)
+        self.declare_parameter(SYNC_WAIT_PARAM, IMU_SYNC_WAIT, ParameterDescriptor(
+            description=SYNC_WAIT_DOC, read_only=True
+        ))
+        self._sync_wait = float(self.get_parameter(SYNC_WAIT_PARAM).value)
+        if not (math.isfinite(self._sync_wait) and self._sync_wait > 0.0):
+            raise ConfigError(f"{SYNC_WAIT_PARAM} {self._sync_wait!r} must be finite and > 0")
+        self._max_hold = max(MAX_SYNC_HOLD, 20.0 * self._sync_wait)
         self._estimator = Estimator(self._config)
         self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
-            order_imu=self._config.mode == "ekf_imu", max_wait=IMU_SYNC_WAIT
+            order_imu=self._config.mode == "ekf_imu", max_wait=self._sync_wait
         )
         # Both streams are ordered by their header stamps in integer nanoseconds, as a bag
         # orders them by log time: the float stamps of the two codecs may differ by one
@@ -190,7 +207,7 @@ class EstimatorNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_timer(5.0, self._publish_beacons)
-        self.create_timer(IMU_SYNC_WAIT / 2, self._flush_sequencer)
+        self.create_timer(self._sync_wait / 2, self._flush_sequencer)
         self._publish_beacons()
         self.get_logger().info(
             f"estimating in mode {self._config.mode!r} with {len(self._config.beacon_ids)} "
@@ -294,13 +311,12 @@ class EstimatorNode(Node):
     def _flush_sequencer(self) -> None:
         """Stop waiting for a stream that has gone silent (or lags beyond MAX_SYNC_HOLD)."""
         now = time.monotonic()
-        los_silent = now - self._last_arrival[Kind.LOS] >= IMU_SYNC_WAIT
-        imu_silent = now - self._last_arrival[Kind.IMU] >= IMU_SYNC_WAIT
-        self._release_imu_ahead(
-            -math.inf, wall_before=now - (IMU_SYNC_WAIT if los_silent else MAX_SYNC_HOLD)
-        )
-        # The sequencer releases epochs held max_wait (= IMU_SYNC_WAIT) before its "now".
-        horizon = now if imu_silent else now - (MAX_SYNC_HOLD - IMU_SYNC_WAIT)
+        wait, hold = self._sync_wait, self._max_hold
+        los_silent = now - self._last_arrival[Kind.LOS] >= wait
+        imu_silent = now - self._last_arrival[Kind.IMU] >= wait
+        self._release_imu_ahead(-math.inf, wall_before=now - (wait if los_silent else hold))
+        # The sequencer releases epochs held max_wait (= sync_wait) before its "now".
+        horizon = now if imu_silent else now - (hold - wait)
         for item in self._sequencer.flush(horizon):
             self._process(item.kind, item.payload)
 
@@ -443,9 +459,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
     if wants_help(args):
         defaults = EstimatorConfig().to_parameter_dict()
-        print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], {
-            name: ParamDoc(defaults[name], PARAM_DOCS.get(name, "")) for name in defaults
-        }))
+        docs = {name: ParamDoc(defaults[name], PARAM_DOCS.get(name, "")) for name in defaults}
+        docs[SYNC_WAIT_PARAM] = ParamDoc(IMU_SYNC_WAIT, SYNC_WAIT_DOC)
+        print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
     rclpy.init(args=args)
     node: EstimatorNode | None = None
