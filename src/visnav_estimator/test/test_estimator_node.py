@@ -526,7 +526,8 @@ def test_help_lists_every_parameter() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     listed = {line.split()[0] for line in proc.stdout.splitlines() if line.startswith("  ")}
-    assert listed == set(CONFIG.to_parameter_dict())
+    # every estimator parameter, plus the node's own sync_wait
+    assert listed == set(CONFIG.to_parameter_dict()) | {"sync_wait"}
 
 
 def test_parameter_type_mismatch_is_refused(harness_factory: Callable[..., Harness]) -> None:
@@ -603,3 +604,14 @@ def test_imu_dropout_does_not_stall_the_line_of_sight(
     status = h.wait_status(lambda v: v.get("los_received") == "30", "summary of 30 epochs")
     assert status["epochs_waiting_for_imu"] == "0"
     assert status["imu_received"] == "20"
+
+
+@pytest.mark.parametrize("value", ["0.0", "-1.0"])
+def test_nonpositive_sync_wait_refused_at_start(value: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
+         "-p", f"sync_wait:={value}"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 2
+    assert "sync_wait" in proc.stderr and "must be finite and > 0" in proc.stderr
