@@ -36,17 +36,18 @@ positive definite under round-off and with the sub-optimal gains of a gated upda
     S = H P⁻ Hᵀ + R,   K = P⁻ Hᵀ S⁻¹,   x⁺ = x⁻ + K e,
     P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ,   NIS = eᵀ S⁻¹ e  (χ² with 2M dof)
 
-Second-order terms (Gaussian second-order filter, Jazwinski 1970 §9.3): at long range the
+Second-order terms (the Gaussian second-order filter): at long range the
 lateral-translation/rotation direction is weakly observable (about 5 m of position 1-sigma
 at 67 m on the approach) and the bearings curve along it, so a first-order update started
 from the GLSDC pose (itself metres off along that direction) takes the curvature for
 information: on the approach (seed 1) 76 % / 69 % of the position+attitude error
-components lay within 3 sigma in t = 0–5 s / 5–10 s, against 99 % and 99 % when the same
+components lay within 3 sigma in t = 0–5 s / 5–10 s, against 98.6–100 % when the same
 filter started from the true pose with GLSDC's covariance. While ``tr(P_pp)/ρ²`` is not
 negligible against the LOS noise (:data:`SECOND_ORDER_THRESHOLD`), the update adds the
 second-order mean ``½ tr(G_k P₆)`` to the prediction and ``½ tr(G_k P₆ G_l P₆)`` to ``S``
 (``G_k`` the Hessian of residual component ``k`` in ``[p, σ]``, ``P₆`` that block of
-``P⁻``), both before the gate; the terms fade by themselves as ``P`` shrinks.
+``P⁻``), both before the gate, and the Joseph form takes ``R`` plus that term as the
+measurement covariance; the terms fade by themselves as ``P`` shrinks.
 
 Outlier gate: each beacon's own 2-dof statistic ``e_iᵀ S_ii⁻¹ e_i`` is compared with the
 chi-square quantile ``−2 ln(1 − P_gate)``; the beacons beyond it are left out of the update.
@@ -362,7 +363,7 @@ def _second_order_terms(
     With ``G_k`` (6, 6) the Hessian of residual component ``k`` of ``T h(p, σ)`` and
     ``P₆`` the ``[p, σ]`` covariance of the prior at the group's mean sample time, the
     prediction's mean shifts by ``½ tr(G_k P₆)`` and the innovation covariance gains
-    ``½ tr(G_k P₆ G_l P₆)`` (Jazwinski 1970, §9.3). At long range the
+    ``½ tr(G_k P₆ G_l P₆)`` (Gaussian second-order filter). At long range the
     lateral-translation/rotation direction is weakly observable (metres of position
     uncertainty at 60 m) and the curvature of the bearings along it is what a first-order
     update ignores. The Hessians are central differences of the analytic Jacobian (step
