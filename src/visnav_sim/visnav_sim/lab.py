@@ -66,6 +66,9 @@ COLUMNS = (
 #: Bag topics of the two sets.
 TOPICS = {"calibration": "/visnav/lab/calibration", "validation": "/visnav/lab/validation"}
 
+#: Spawn keys of the calibration and validation streams (see :func:`run_lab`).
+LAB_STREAMS = (100, 101)
+
 DEFAULT_STEP_DEG = 0.99
 DEFAULT_RANGE = 10.0
 
@@ -230,10 +233,16 @@ def run_lab(
 ) -> tuple[LabSet, LabSet]:
     """The whole procedure: ``(calibration set, validation set)``.
 
-    The two sets use independent random streams spawned from ``seed``.
+    The two sets use independent random streams of ``seed``, spawn keys
+    :data:`LAB_STREAMS` (``(100,)`` and ``(101,)``), disjoint from the world's streams
+    (:func:`visnav_sim.world.stream_rng`, spawn keys ``(k,)`` for small ``k``), so a lab
+    run and a flight with the same seed share no random draws.
     """
     s = settings if settings is not None else LabSettings()
-    cal_rng, val_rng = np.random.default_rng(seed).spawn(2)
+    cal_rng, val_rng = (
+        np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
+        for key in LAB_STREAMS
+    )
     fov = distortion.fov_half_angle
     cal = measure(
         "calibration", table_grid(fov, s.step_deg), distortion, s.samples, s, cal_rng
