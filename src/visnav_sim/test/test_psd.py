@@ -16,7 +16,7 @@ from visnav_sim.psd import (
     normalized_from_terminals,
     terminal_voltages,
 )
-from visnav_sim.scenario import load_scenario
+from visnav_sim.scenario import PsdSettings, load_scenario
 
 F = 0.01
 
@@ -86,21 +86,76 @@ def _global_fit_residual(dist: TrueDistortion, degree: int) -> float:
     return float(np.sqrt(np.mean((basis @ coef - yz[:, 0]) ** 2)))
 
 
-def test_fine_structure_escapes_a_25th_order_global_polynomial() -> None:
+def _split(sc_psd: PsdSettings) -> tuple[PsdSettings, PsdSettings]:
+    """(localized terms only, field-wide terms only) of a PSD's fine structure."""
+    local = tuple(r for r in sc_psd.ripples if r.width is not None)
+    wide = tuple(r for r in sc_psd.ripples if r.width is None)
+    return dataclasses.replace(sc_psd, ripples=local), dataclasses.replace(sc_psd, ripples=wide)
+
+
+def test_localized_defects_sit_in_the_central_region() -> None:
     sc = load_scenario("approach")
-    dist = TrueDistortion.from_scenario(sc)
+    local = [r for r in sc.psd.ripples if r.width is not None]
+    assert len(local) >= 2
+    centres = np.array([r.centre for r in local])
+    widths = np.array([r.width for r in local], dtype=np.float64)
+    # Central region: well inside the ±0.57 voltage box of the lab grid, FWHM about one
+    # 12 x 12 local cell (0.094 in normalized voltage).
+    assert np.all(np.hypot(centres[:, 0], centres[:, 1]) < 0.25)
+    assert np.all((2.3548 * widths > 0.08) & (2.3548 * widths < 0.25))
+    dist = TrueDistortion(_split(sc.psd)[0], F, sc.sensor.fov_half_angle)
+    # Envelope by hand: 1 at a defect centre, exp(−1/2) one width away from it.
+    r = local[0]
+    w = float(r.width)  # type: ignore[arg-type]
+    u = np.array([r.centre, (r.centre[0] + w, r.centre[1])])
+    np.testing.assert_allclose(dist.envelope(u)[:, 0], [1.0, math.exp(-0.5)], rtol=1e-14)
     smooth = TrueDistortion(dataclasses.replace(sc.psd, ripples=()), F, sc.sensor.fov_half_angle)
+    np.testing.assert_allclose(dist.voltages(np.zeros((1, 2))), smooth.voltages(np.zeros((1, 2))),
+                               atol=1e-17)
+    # Far from the centre (the field edge) the defects are gone to a constant.
+    edge = np.array([[0.95 * F, 0.0], [0.0, -0.95 * F]])
+    diff = dist.voltages(edge) - smooth.voltages(edge)
+    at_zero = dist.envelope(np.zeros(2)) * np.sin(np.array([q.phase for q in local]))
+    const = [-sum(q.amplitude * z for q, z in zip(local, at_zero, strict=True) if q.axis == ax)
+             for ax in (0, 1)]
+    np.testing.assert_allclose(diff, [const, const], atol=1e-12)
+
+
+def test_localized_defects_escape_a_25th_order_global_polynomial() -> None:
+    sc = load_scenario("approach")
+    local, wide = _split(sc.psd)
+    fov = sc.sensor.fov_half_angle
+    smooth = TrueDistortion(dataclasses.replace(sc.psd, ripples=()), F, fov)
     residual_smooth = _global_fit_residual(smooth, 25)
-    residual_true = _global_fit_residual(dist, 25)
-    # The smooth part is captured almost exactly; the ripples leave a residual a global
-    # map of order 25 cannot remove (the fine ones most of it), so the error budget has
-    # a part only a local model or the noise floor decides.
-    fine_only = TrueDistortion(
-        dataclasses.replace(sc.psd, ripples=sc.psd.ripples[4:]), F, sc.sensor.fov_half_angle
-    )
+    residual_local = _global_fit_residual(TrueDistortion(local, F, fov), 25)
+    residual_wide = _global_fit_residual(TrueDistortion(wide, F, fov), 25)
+    residual_true = _global_fit_residual(TrueDistortion.from_scenario(sc), 25)
+    # The smooth part is captured almost exactly; the central defects leave most of
+    # what a global map of order 25 cannot remove (the field-wide intermediate ripples
+    # the rest), the residual that puts it above the noise floor.
     assert residual_smooth < 1e-9
-    assert residual_true > 3.0e-6
-    assert residual_true > 4.0 * _global_fit_residual(fine_only, 25)
+    assert residual_local > 1.4 * residual_wide
+    assert residual_true > 1.5e-6
+    assert residual_local > 0.75 * residual_true
+
+
+def test_the_global_residual_of_the_defects_stays_in_the_central_region() -> None:
+    sc = load_scenario("approach")
+    local, _ = _split(sc.psd)
+    dist = TrueDistortion(local, F, sc.sensor.fov_half_angle)
+    yz = _field_grid(110)
+    v = dist.voltages(yz) / 0.8
+    basis = chebyshev.chebvander2d(v[:, 0], v[:, 1], [25, 25])
+    coef, *_ = np.linalg.lstsq(basis, yz[:, 0], rcond=None)
+    res = yz[:, 0] - basis @ coef
+    rho = np.hypot(yz[:, 0], yz[:, 1]) / F
+    central, outer = rho < 0.45, rho > 0.6
+    rms_central = float(np.sqrt(np.mean(res[central] ** 2)))
+    rms_outer = float(np.sqrt(np.mean(res[outer] ** 2)))
+    # What the global map leaves is confined to a few local cells around the defects:
+    # a local model of the central region has it to itself.
+    assert rms_central > 2.0e-6
+    assert rms_central > 3.5 * rms_outer
 
 
 def test_voltage_sigma_grows_three_times_centre_to_edge() -> None:

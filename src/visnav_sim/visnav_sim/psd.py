@@ -23,9 +23,14 @@ an ideal image point ``(ȳ, z̄)`` in m:
 3. PSD non-linearity growing toward the edge: ``u ← u (1 + k1 ρ² + k2 ρ⁴)``,
    ``ρ = |u| / full_scale``;
 4. axis gains and cross-coupling: ``V̄ = [[g_y, c_yz], [c_zy, g_z]] u``;
-5. fine local structure: ``V̄_axis += Σ a (sin(k_y u_y + k_z u_z + φ) − sin φ)``
-   (wavelengths far shorter than a 25th-order global polynomial resolves; zero at the
-   centre, so the optical centre stays at the offset);
+5. fine structure: ``V̄_axis += Σ a (E(u) sin(k·u + φ) − E(0) sin φ)``, each term either
+   over the whole field (``E = 1``) or localized by a Gaussian envelope
+   ``E(u) = exp(−|u − c|² / (2 w²))``. The shipped sensor has localized defects in the
+   central region (seed §3.4: the two-step model corrects "the systematic distortion
+   ... at the central region of the PSD" the global map cannot capture), narrow enough
+   to escape a 25th-order global map, plus two intermediate-scale field-wide ripples
+   that only orders of about 20 and above resolve (the sweep of Figures 18–19). Every
+   term is zero at the centre, so the optical centre stays at the offset;
 6. optical-centre offset: ``V = V̄ + (V_yo, V_zo)`` (seed: 0.0004, 0.0517).
 
 Voltage noise: ``σ_V = σ_c (1 + (ratio − 1) ρ_i²)`` with ``ρ_i`` the ideal normalized
@@ -114,6 +119,12 @@ class TrueDistortion:
         self._rip_k = np.array([r.wavenumber for r in rip], dtype=np.float64).reshape(-1, 2)
         self._rip_phase = np.array([r.phase for r in rip], dtype=np.float64)
         self._rip_axis = np.array([r.axis for r in rip], dtype=np.int64)
+        self._rip_centre = np.array([r.centre for r in rip], dtype=np.float64).reshape(-1, 2)
+        widths = [math.inf if r.width is None else r.width for r in rip]
+        self._rip_width = np.array(widths, dtype=np.float64)
+        if np.any(self._rip_width <= 0.0):
+            raise SensorModelError(f"ripple widths must be > 0, got {widths!r}")
+        self._rip_at_zero = self.envelope(np.zeros(2)) * np.sin(self._rip_phase)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> TrueDistortion:
@@ -140,11 +151,20 @@ class TrueDistortion:
         v = u @ self._mix.T
         if self._rip_amp.size:
             phase = u @ self._rip_k.T + self._rip_phase  # (..., R)
-            terms = self._rip_amp * (np.sin(phase) - np.sin(self._rip_phase))
+            terms = self._rip_amp * (self.envelope(u) * np.sin(phase) - self._rip_at_zero)
             v = v + np.stack(
                 [np.sum(terms * (self._rip_axis == ax), axis=-1) for ax in (0, 1)], axis=-1
             )
         return np.asarray(v + self._offset, dtype=np.float64)
+
+    def envelope(self, u: npt.ArrayLike) -> FloatArray:
+        """Envelopes ``E`` (..., R) of the R ripples at distorted voltages ``u`` (..., 2).
+
+        1 for a field-wide ripple, ``exp(−|u − c|² / (2 w²))`` for a localized one.
+        """
+        uu = _pairs(u, "u")
+        d2 = np.sum((uu[..., None, :] - self._rip_centre) ** 2, axis=-1)  # (..., R)
+        return np.asarray(np.exp(-d2 / (2.0 * self._rip_width**2)), dtype=np.float64)
 
     def voltage_sigma(self, yz: npt.ArrayLike) -> FloatArray:
         """Voltage-noise 1-sigma (...,) of ideal image points (..., 2) m (same on both axes)."""

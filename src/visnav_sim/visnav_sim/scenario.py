@@ -51,8 +51,8 @@ key ends in ``_deg`` or ``_deg_s``)::
                {time: 20.0, duration: 1.0, visible: []}]
     gravity: [0, 0, 0]
     psd: {full_scale, offset, fisheye, radial, gain, cross_coupling,
-          ripples: [{axis: y, amplitude, wavenumber: [ky, kz], phase}], sigma_center,
-          sigma_edge_ratio}
+          ripples: [{axis: y, amplitude, wavenumber: [ky, kz], phase,
+                     centre: [cy, cz], width}], sigma_center, sigma_edge_ratio}
     energy: {saturation_range, emission_exponent, incidence_exponent, ambient,
              target_level, detect_threshold, min_power, terminal_full_scale}
 
@@ -277,19 +277,27 @@ class DropoutSpec:
 
 @dataclass(frozen=True, eq=False)
 class Ripple:
-    """One term of the PSD fine structure: ``amplitude sin(ky u_y + kz u_z + phase)``.
+    """One term of the PSD fine structure: ``amplitude E(u) sin(ky u_y + kz u_z + phase)``.
+
+    ``E = 1`` over the whole field when ``width`` is ``None``; otherwise the term is
+    localized by the Gaussian envelope ``E(u) = exp(−|u − centre|² / (2 width²))``
+    (wavenumber (0, 0) and phase π/2 make it a plain Gaussian bump).
 
     Attributes:
         axis: 0 for v_y, 1 for v_z.
         amplitude: normalized-voltage amplitude.
         wavenumber: (ky, kz), rad per unit normalized voltage.
         phase: rad.
+        centre: (c_y, c_z) of the envelope, normalized voltage.
+        width: envelope 1-sigma, normalized voltage, > 0; ``None`` for no envelope.
     """
 
     axis: int
     amplitude: float
     wavenumber: tuple[float, float]
     phase: float
+    centre: tuple[float, float] = (0.0, 0.0)
+    width: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -303,7 +311,8 @@ class PsdSettings:
         radial: (k1, k2) PSD non-linearity ``u (1 + k1 ρ² + k2 ρ⁴)``, ρ = |u| / full_scale.
         gain: (g_y, g_z) axis gains.
         cross_coupling: (c_yz, c_zy) off-diagonal terms of the axis mixing matrix.
-        ripples: fine local structure a global polynomial cannot capture.
+        ripples: fine structure a global polynomial cannot capture: sinusoids over the
+            whole field, or localized by a Gaussian envelope (central defects).
         sigma_center: voltage-noise 1-sigma at the optical centre (normalized voltage).
         sigma_edge_ratio: sigma at the field-of-view edge / sigma at the centre (seed: ~3).
     """
@@ -681,9 +690,13 @@ def _parse_psd(sec: _Section) -> PsdSettings:
         axis = rs.take("axis")
         if axis not in ("y", "z"):
             raise ScenarioError(f"{rs.where}.axis: expected 'y' or 'z', got {axis!r}")
+        width = rs.take("width", None)
         ripples.append(
-            Ripple(0 if axis == "y" else 1, rs.number("amplitude"), _pair(rs, "wavenumber"),
-                   rs.number("phase", 0.0))
+            Ripple(0 if axis == "y" else 1, rs.number("amplitude"),
+                   _pair(rs, "wavenumber", [0.0, 0.0]), rs.number("phase", 0.0),
+                   _pair(rs, "centre", [0.0, 0.0]),
+                   None if width is None else _number(width, f"{rs.where}.width",
+                                                      positive=True))
         )
         rs.done()
     fisheye = sec.number("fisheye", 0.0)

@@ -66,11 +66,13 @@ psd:                                  # the true distortion the calibration has 
   gain: [1.0, 0.97]
   cross_coupling: [0.05, -0.035]      # axis coupling the traditional model cannot express
   ripples:
-    # fine structure, beyond a 25th-order global map (5 grid points per wavelength)
-    - {axis: y, amplitude: 0.000375, wavenumber: [71.0, 23.0], phase: 0.4}
-    - {axis: y, amplitude: 0.000225, wavenumber: [-37.0, 88.0], phase: 1.9}
-    - {axis: z, amplitude: 0.00033, wavenumber: [29.0, 79.0], phase: 2.6}
-    - {axis: z, amplitude: 0.00018, wavenumber: [93.0, -41.0], phase: 0.7}
+    # localized defects in the central region (seed §3.4): Gaussian bumps of 1-sigma
+    # 0.045 (FWHM 0.106, about one 12 x 12 local cell), too narrow for a 25th-order
+    # global map; zero wavenumber and phase pi/2 make the envelope the whole term
+    - {axis: y, amplitude: 0.016, centre: [0.08, 0.12], width: 0.045, phase: 1.5707963267948966}
+    - {axis: z, amplitude: -0.016, centre: [-0.1, 0.03], width: 0.045, phase: 1.5707963267948966}
+    - {axis: y, amplitude: -0.0128, centre: [-0.14, -0.12], width: 0.045, phase: 1.5707963267948966}
+    - {axis: z, amplitude: 0.0128, centre: [0.15, -0.09], width: 0.045, phase: 1.5707963267948966}
     # intermediate scale: only orders above about 20 resolve it (seed Figures 18-19)
     - {axis: y, amplitude: 0.003, wavenumber: [30.0, 10.0], phase: 0.2}
     - {axis: z, amplitude: 0.003, wavenumber: [-9.0, 31.0], phase: 1.3}
