@@ -207,15 +207,16 @@ def test_linear_map_clearly_worse(segment_runs: dict[str, Segment]) -> None:
     assert att >= 1.5, f"attitude RMS only {att:.3f} x ideal"
 
 
-def test_seed_grid_two_step_bounded_and_behind_the_finer_grid(
+def test_seed_grid_two_step_within_ten_percent_and_near_the_finer_grid(
     segment_runs: dict[str, Segment],
 ) -> None:
-    # The 12 x 12 local stage leaves the approach PSD's fine ripples in the LOS
-    # (about 1.3 x ideal here); the 30 x 30 grid resolves them.
+    # On this 5-10 m segment the seed's 12 x 12 two-step is within 10 % of ideal (1.08
+    # measured) and within 0.1 of the 30 x 30 grid, which resolves the PSD's central
+    # defects fully; both are far ahead of the linear map.
     coarse = _ratios(segment_runs, "two-step")
     fine = _ratios(segment_runs, "two-step 30x30")
     linear = _ratios(segment_runs, "linear")
     for c, f_, lin in zip(coarse, fine, linear, strict=True):
-        assert c <= 1.4
-        assert c >= f_ + 0.1
+        assert c <= 1.10
+        assert c <= f_ + 0.1
         assert c < 0.5 * lin
