@@ -5,12 +5,11 @@ Prints, measured side by side in one run:
 1. the model table on the simulator's lab data set (scenario ``approach``): traditional,
    global Chebyshev 25, two-step, and the one-sample noise floor, in image metres and in
    parts of the field of view, against the seed's progression (1/100 → 1/900 → 1/1000);
-2. the same for the PSD parameters proposed in the report (so the two can be compared);
-3. the global order sweep 5…30 on the validation points (Figures 18–19);
-4. invariants of the weighted-averaging surface (C¹ jumps, polynomial reproduction);
-5. range-dependent sets (§3.5) interpolated by range against a single-range set;
-6. evaluation speed (points/s, median of 5 runs of 10⁶ points);
-7. end to end: GLSDC on the approach with LOS from the two-step calibration, from ideal
+2. the global order sweep 5…30 on the validation points (Figures 18–19);
+3. invariants of the weighted-averaging surface (C¹ jumps, polynomial reproduction);
+4. range-dependent sets (§3.5) interpolated by range against a single-range set;
+5. evaluation speed (points/s, median of 5 runs of 10⁶ points);
+6. end to end: GLSDC on the approach with LOS from the two-step calibration, from ideal
    (undistorted) image points with the same voltage noise, and from the linear map only.
 
 Exits 0; the verdict columns only report.
@@ -18,7 +17,6 @@ Exits 0; the verdict columns only report.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 
@@ -39,7 +37,7 @@ from visnav_driver.calibration.dataset import LabDataset
 from visnav_driver.calibration.local import blend
 from visnav_sim.lab import LabSet, LabSettings, run_lab
 from visnav_sim.psd import TrueDistortion, image_from_ideal_voltages
-from visnav_sim.scenario import PsdSettings, Ripple, load_scenario
+from visnav_sim.scenario import load_scenario
 
 SEED = 2026
 
@@ -54,25 +52,6 @@ def to_dataset(s: LabSet, f: float) -> LabDataset:
         s.n_samples,
         s.range_m,
         np.column_stack((s.azimuth_deg, s.elevation_deg)),
-    )
-
-
-def proposed_psd(psd: PsdSettings) -> PsdSettings:
-    """The PSD parameters proposed in docs/calibration.md.
-
-    Stronger axis coupling (the traditional model's 1 in 100), the fine ripples at 0.15 of
-    their amplitude (global order 25 near 1 in 900 while the end-to-end errors stay
-    within 10 % of ideal LOS), two intermediate-scale ripples that
-    only orders of about 20 and above resolve (the sweep's descent of Figures 18-19), and
-    the centre noise that puts the one-sample floor at 1 in 1000.
-    """
-    fine = tuple(dataclasses.replace(r, amplitude=0.15 * r.amplitude) for r in psd.ripples)
-    middle = (
-        Ripple(axis=0, amplitude=0.003, wavenumber=(30.0, 10.0), phase=0.2),
-        Ripple(axis=1, amplitude=0.003, wavenumber=(-9.0, 31.0), phase=1.3),
-    )
-    return dataclasses.replace(
-        psd, cross_coupling=(0.05, -0.035), ripples=fine + middle, sigma_center=5.3e-4
     )
 
 
@@ -119,7 +98,7 @@ def sweep_table(cal: LabDataset, val: LabDataset, floor: float) -> None:
     orders = list(range(5, 31))
     sw = order_sweep(cal.v, cal.yz, orders, val.v, val.yz, cal.weights())
     comb = np.sqrt(0.5 * np.sum(sw * sw, axis=1))
-    print("\norder sweep on the validation points (proposed parameters)")
+    print("\norder sweep on the validation points")
     print(f"{'order':>6}{'rms y (m)':>11}{'rms z (m)':>11}{'x floor':>9}")
     for o, (ry, rz), c in zip(orders, sw, comb, strict=True):
         if o % 5 == 0 or o == orders[int(np.argmin(comb))]:
@@ -260,22 +239,20 @@ def end_to_end(label: str, dist: TrueDistortion, two: Calibration) -> None:
 def main() -> int:
     sc = load_scenario("approach")
     dist = TrueDistortion.from_scenario(sc)
-    two_yaml, _, _ = progression("scenario approach.yaml PSD parameters", dist)
-    prop = TrueDistortion(proposed_psd(sc.psd), dist.f, dist.fov_half_angle)
-    two_prop, cal, val = progression("proposed PSD parameters", prop)
+    two_step, cal, val = progression("scenario approach.yaml PSD parameters", dist)
     glob = fit_chebyshev(cal.v, cal.yz, 25, cal.focal_length, cal.weights())
     floor = noise_floor(glob, cal)
     assert floor is not None
     sweep_table(cal, val, floor)
     local_invariants()
-    range_dependence(prop)
-    assert isinstance(two_prop, Calibration)
+    range_dependence(dist)
+    assert isinstance(two_step, Calibration)
     speed(
         {
             "traditional": fit_traditional(cal.v, cal.yz, cal.focal_length),
             "chebyshev 25": glob,
-            "local 12x12 cubic": two_prop.local_map,  # type: ignore[attr-defined]
-            "two-step 25+12x12": two_prop,
+            "local 12x12 cubic": two_step.local_map,  # type: ignore[attr-defined]
+            "two-step 25+12x12": two_step,
         }
     )
     try:
@@ -283,8 +260,7 @@ def main() -> int:
     except ImportError as err:
         print(f"\nend to end: skipped, the estimator is not available ({err})")
         return 0
-    end_to_end("approach.yaml PSD", dist, two_yaml)
-    end_to_end("proposed PSD", prop, two_prop)
+    end_to_end("approach.yaml PSD", dist, two_step)
     return 0
 
 
