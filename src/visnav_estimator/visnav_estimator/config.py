@@ -12,7 +12,8 @@ Units and frames:
 * ``default_sigma``: rad, 1-sigma angular noise of a line of sight without ``sigma`` field.
 * ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3, ``c = 1e3``) for the
   states GLSDC does not give (velocity (m/s)², rate (rad/s)²); position and attitude start
-  with GLSDC's own covariance.
+  with GLSDC's covariance plus the bearing model's second-order terms
+  (:func:`visnav_estimator.ekf.pose_covariance_second_order`).
 * ``initial_accel_bias_std`` (m/s²) and ``initial_gyro_bias_std`` (rad/s): the bias prior of
   the IMU filter. The seed's ``1e3`` (31 rad/s for a gyro bias) is far outside the
   linear range of the attitude kinematics and leaves the filter overconfident for its
