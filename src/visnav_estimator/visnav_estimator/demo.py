@@ -295,7 +295,10 @@ def _prepare_hardware(
     calibration = out / "calibration.json"
     _run_step("calibrate", [py, "-m", "visnav_driver.calibrate_cli",
                             "--data", str(out / "lab" / "calibration.csv"),
-                            "--out", str(calibration), "--no-sweep"], env, logs)
+                            "--out", str(calibration), "--no-sweep",
+                            # 30 x 30 local cells resolve this PSD's central defects; the
+                            # seed's 12 x 12 leaves up to 13 % on GLSDC (bench_calibration_e2e)
+                            "--grid", "30"], env, logs)
     truth = out / "truth"
     _run_step("truth", [py, "-m", "visnav_sim.cli", "--scenario", "approach",
                         "--seed", str(args.seed), "--out", str(truth)], env, logs)
