@@ -342,6 +342,18 @@ def get_number(params: Mapping[str, Any], key: str) -> float:
     return float(value)
 
 
+def get_integer(params: Mapping[str, Any], key: str) -> int:
+    """``params[key]`` as an integer (an integral float such as ``25.0`` is accepted).
+
+    Raises:
+        CalibrationError: Missing key, not a number, or not integral.
+    """
+    value = get_number(params, key)
+    if value != int(value):
+        raise CalibrationError(f"{key!r} must be an integer, got {value!r}")
+    return int(value)
+
+
 def get_array(params: Mapping[str, Any], key: str, shape: tuple[int, ...]) -> FloatArray:
     """``params[key]`` (nested lists) as a finite float64 array of exactly ``shape``.
 

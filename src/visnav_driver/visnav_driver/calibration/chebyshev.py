@@ -36,7 +36,7 @@ from visnav_driver.calibration.base import (
     VoltageDomain,
     as_voltages,
     get_array,
-    get_number,
+    get_integer,
     weighted_lstsq,
 )
 
@@ -260,10 +260,7 @@ class ChebyshevCalibration(Calibration):
         provenance: Mapping[str, str],
     ) -> ChebyshevCalibration:
         """Rebuild from :meth:`params`, checking the coefficient count against the order."""
-        order_f = get_number(params, "order")
-        if order_f != int(order_f):
-            raise CalibrationError(f"'order' must be an integer, got {order_f!r}")
-        order = check_order(int(order_f))
+        order = check_order(get_integer(params, "order"))
         if "domain" not in params:
             raise CalibrationError("calibration parameters lack 'domain'")
         domain = VoltageDomain.from_dict(params["domain"])

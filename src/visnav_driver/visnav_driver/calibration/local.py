@@ -44,7 +44,7 @@ from visnav_driver.calibration.base import (
     VoltageDomain,
     as_voltages,
     get_array,
-    get_number,
+    get_integer,
 )
 from visnav_driver.calibration.chebyshev import (
     axis_weights,
@@ -256,10 +256,7 @@ class LocalCalibration(Calibration):
         provenance: Mapping[str, str],
     ) -> LocalCalibration:
         """Rebuild from :meth:`params`, checking every shape against grid and order."""
-        order_f = get_number(params, "order")
-        if order_f != int(order_f):
-            raise CalibrationError(f"'order' must be an integer, got {order_f!r}")
-        order = check_order(int(order_f), "local order")
+        order = check_order(get_integer(params, "order"), "local order")
         grid_a = get_array(params, "grid", (2,))
         if not np.all(grid_a == np.round(grid_a)):
             raise CalibrationError(f"'grid' must hold integers, got {grid_a.tolist()!r}")
