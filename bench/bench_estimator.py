@@ -13,7 +13,8 @@ Printed, from one run:
    its two-sided 95 % chi-square interval, pooled per-axis RMS by band beside the
    predicted 1-sigma, 3-sigma containment (overall and through the dropouts), bias errors
    at t = 40 s against the Table 6 amplitudes.
-4. GLSDC from the Table 5 guess (no fallback) on every epoch of approach seed 1:
+4. GLSDC from the Table 5 guess (approach.yaml settings, no fallback) on every epoch of
+   approach seed 1:
    fraction converged within 10 iterations.
 5. PASS/FAIL per acceptance criterion.
 
@@ -119,7 +120,12 @@ def glsdc_table5(seed: int = 1) -> tuple[float, float, int]:
     world = World(sc, seed=seed)
     ids = sc.beacon_ids.tolist()
     pos = np.asarray(sc.beacon_positions)
-    settings = GlsdcSettings(fallback=False)
+    # The estimator's own GLSDC settings (approach.yaml), without the closed-form fallback.
+    cfg = EstimatorConfig.from_ros_yaml(PARAMS)
+    settings = GlsdcSettings(
+        max_iterations=cfg.max_iterations, tolerance=cfg.tolerance,
+        max_condition=cfg.max_condition_number, fallback=False,
+    )
     conv = within = n = 0
     for k in range(world.n_epochs):
         los = world.epoch(k).los
