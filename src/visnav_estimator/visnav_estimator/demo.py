@@ -247,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise RuntimeError(f"{source.name} did not finish within {budget:.0f} s")
         # The estimator may still be working through queued epochs: wait for it.
         watcher.wait_drained(quiet=2.0, timeout=120.0)
-        print(f"poses received: {watcher.poses}", flush=True)
+        print(f"poses received by the demo's own subscriber: {watcher.poses}", flush=True)
         if watcher.poses == 0:
             raise RuntimeError("no pose was published")
         status = 0
@@ -327,17 +327,42 @@ def _start_hardware_path(
     return emulator
 
 
+def _check_bag(bag: Path, hardware: bool) -> str:
+    """Read the recorded bag with the independent mcap-ros2-support decoder.
+
+    Returns an empty string when every expected topic decoded, else the reason.
+    """
+    from collections import Counter
+
+    from mcap_ros2.reader import read_ros2_messages
+
+    files = sorted(bag.glob("*.mcap"))
+    if not files:
+        return f"no .mcap file in {bag}"
+    counts: Counter[str] = Counter()
+    for path in files:
+        for msg in read_ros2_messages(str(path)):
+            counts[msg.channel.topic] += 1
+    expected = [t for t in RECORDED_TOPICS
+                if not (hardware and t in ("/visnav/imu", "/visnav/truth/odom"))]
+    print("recorded bag, decoded by mcap-ros2-support: " + ", ".join(
+        f"{t} {counts[t]}" for t in expected))
+    missing = [t for t in expected if counts[t] == 0]
+    return f"topics missing from the bag: {missing!r}" if missing else ""
+
+
 def _report(out: Path, bag: Path, truth_bag: Path | None) -> int:
     """Run the accuracy report on the recorded bag; print the table; judge the run."""
     from visnav_estimator.report import demo_report
 
+    problem = _check_bag(bag, hardware=truth_bag is not None)
     result = demo_report(bag, out, truth_bag)
     print(result.text)
     print(f"\nrecorded bag:   {bag}")
     print(f"plots (PNG):    {out}")
     print(f"node logs:      {out / 'logs'}")
-    if not result.ok:
-        print(f"visnav demo: FAILED: {result.reason}", file=sys.stderr)
+    if not result.ok or problem:
+        print(f"visnav demo: FAILED: {problem or result.reason}", file=sys.stderr)
         return 1
     print("visnav demo: OK")
     return 0
