@@ -116,6 +116,7 @@ class Watcher:
 
         import rclpy
         from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from visnav_msgs_py.ros import measurement_qos
 
@@ -128,6 +129,13 @@ class Watcher:
         self.node.create_subscription(
             PoseStamped, f"{NAMESPACE}/pose", self._on_pose, measurement_qos("reliable"),
             raw=True,
+        )
+        # A second subscriber on the simulator's truth topic: sim_node's
+        # wait_for_subscribers counts every topic alike, and with the recorder and this one
+        # on truth/odom it can wait for 2 everywhere, i.e. for the estimator too on los/imu.
+        self.node.create_subscription(
+            Odometry, f"{NAMESPACE}/truth/odom", lambda _data: None,
+            measurement_qos("reliable"), raw=True,
         )
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
@@ -231,9 +239,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             source = Proc("sim_node", _node(
                 "visnav_sim.sim_node", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
                 "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}",
-                # Every topic then has its recorder (and the estimator) matched before the
-                # first epoch; the recorder subscribes once it has seen the publisher.
-                "-p", "wait_for_subscribers:=1"), env, logs)
+                # Every topic then has two subscribers matched before the first epoch:
+                # los, imu and /clock the estimator and the recorder (which subscribes once
+                # it has seen the publisher), truth/odom the recorder and the watcher.
+                "-p", "wait_for_subscribers:=2"), env, logs)
             procs.append(source)
         started = time.monotonic()
         budget = SCENARIO_SECONDS / args.rate + 60.0
