@@ -261,6 +261,10 @@ class DriverNode(LifecycleNode):
 
     # ----------------------------------------------------------------- reader
 
+    def los_subscriptions(self) -> int:
+        """Matched subscriptions of the ``los`` publisher (0 before ``configure``)."""
+        return 0 if self._los_pub is None else int(self._los_pub.get_subscription_count())
+
     def _publish(self, sets: list[LosSet]) -> None:
         pub = self._los_pub
         if pub is None:
@@ -370,6 +374,11 @@ def _autostart(node: DriverNode, executor: SingleThreadedExecutor) -> None:
         if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
             break
         executor.spin_once(timeout_sec=delay)
+    # A new publisher is matched by DDS discovery some time after it is created; what it
+    # publishes before that is lost to the late subscribers.
+    wanted = int(node.get_parameter("wait_for_subscribers").value)
+    while rclpy.ok() and wanted > 0 and node.los_subscriptions() < wanted:
+        executor.spin_once(timeout_sec=0.05)
     if rclpy.ok():
         node.trigger_activate()
 

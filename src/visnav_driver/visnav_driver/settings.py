@@ -47,6 +47,9 @@ PARAMETERS: dict[str, ParamDoc] = {
     "diagnostics_period": ParamDoc(1.0, "seconds between /diagnostics messages"),
     "reconnect_max_delay": ParamDoc(0.5, "longest wait between reconnection attempts, s"),
     "autostart": ParamDoc(True, "executable only: configure (retrying) and activate at start"),
+    "wait_for_subscribers": ParamDoc(
+        0, "autostart: activate only once los has this many matched subscriptions"
+    ),
 }
 
 
@@ -143,6 +146,14 @@ def _check_topic(value: Any) -> str | None:
     return None
 
 
+def _check_count(name: str) -> Callable[[Any], str | None]:
+    def check(value: Any) -> str | None:
+        ok = isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1000
+        return None if ok else f"{name} must be an integer in [0, 1000], got {value!r}"
+
+    return check
+
+
 def _check_bool(name: str) -> Callable[[Any], str | None]:
     def check(value: Any) -> str | None:
         return None if isinstance(value, bool) else f"{name} must be a bool, got {value!r}"
@@ -171,6 +182,7 @@ _CHECKS: dict[str, Callable[[Any], str | None]] = {
     "diagnostics_period": _positive("diagnostics_period"),
     "reconnect_max_delay": _range("reconnect_max_delay", 0.0, 60.0),
     "autostart": _check_bool("autostart"),
+    "wait_for_subscribers": _check_count("wait_for_subscribers"),
 }
 
 
@@ -212,6 +224,7 @@ class DriverSettings:
     diagnostics_period: float
     reconnect_max_delay: float
     autostart: bool
+    wait_for_subscribers: int
 
 
 def settings_from_values(values: Mapping[str, Any]) -> DriverSettings:
@@ -250,4 +263,5 @@ def settings_from_values(values: Mapping[str, Any]) -> DriverSettings:
         diagnostics_period=float(merged["diagnostics_period"]),
         reconnect_max_delay=float(merged["reconnect_max_delay"]),
         autostart=bool(merged["autostart"]),
+        wait_for_subscribers=int(merged["wait_for_subscribers"]),
     )

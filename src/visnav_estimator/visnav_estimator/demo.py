@@ -323,6 +323,7 @@ def _start_hardware_path(
     emulator = Proc("sensor_emulator", [
         sys.executable, "-m", "visnav_sim.emulator", "--scenario", "approach",
         "--seed", str(args.seed), "--rate-factor", str(args.rate), "--link", str(link),
+        "--wait-for-host",
     ], env, logs)
     procs.append(emulator)
     deadline = time.monotonic() + 30.0
@@ -332,7 +333,10 @@ def _start_hardware_path(
         time.sleep(0.02)
     procs.append(Proc("driver_node", _node(
         "visnav_driver.driver_node", "-r", f"__ns:={NAMESPACE}", "-p", f"port:={link}",
-        "-p", f"calibration_file:={calibration}", "-p", "stamp_source:=sensor"), env, logs))
+        "-p", f"calibration_file:={calibration}", "-p", "stamp_source:=sensor",
+        # activate once the estimator and the recorder are matched on los; the power
+        # command sent on activation starts the emulator, so no epoch is lost
+        "-p", "wait_for_subscribers:=2", "-p", "initial_power:=0.5"), env, logs))
     return emulator
 
 

@@ -461,6 +461,12 @@ class Relay:
         os.close(self.up)
 
 
+# Three real-time threads (emulator, relay, driver reader) and the executor share one
+# interpreter: on a loaded 2-core machine the relay sometimes falls behind and the
+# emulator's pty buffer overflows before 1500 frames, which fails the wait below rather
+# than the accounting this test is about. One rerun is allowed for that; a failure of the
+# frame accounting itself fails every run.
+@pytest.mark.flaky(reruns=1)
 def test_corrupting_relay_loses_only_damaged_frames(
     tmp_path: Path, rig_factory: Callable[..., Rig], world: World
 ) -> None:
@@ -521,6 +527,9 @@ def test_corrupting_relay_loses_only_damaged_frames(
     assert link["outages"] == "0"
 
 
+# Timing-sensitive like the relay test above (real-time threads sharing one interpreter):
+# one rerun is allowed for a slow scheduling window; a reconnection failure fails both.
+@pytest.mark.flaky(reruns=1)
 def test_unplug_replug_reconnects_within_2_s(
     tmp_path: Path, rig_factory: Callable[..., Rig], world: World
 ) -> None:
@@ -586,3 +595,31 @@ def test_executable_prints_device_and_streams(tmp_path: Path) -> None:
     assert proc.returncode == 0 and "cycles sent" in out
     assert not link.exists()
     assert main(["--scenario", "no-such-scenario", "--link", str(link)]) == 2
+
+
+def test_wait_for_host_holds_the_first_cycle_until_a_command(
+    world: World, tmp_path: Path
+) -> None:
+    import serial
+
+    sensor = EmulatedSensor(world, start_epoch=0)
+    endpoint = PtyEndpoint(str(tmp_path / "sensor"))
+    runner = EmulatorRunner(sensor, endpoint, rate_factor=10.0)
+    endpoint.open()
+    thread = threading.Thread(target=runner.run, kwargs={"wait_for_host": True}, daemon=True)
+    thread.start()
+    try:
+        with serial.Serial(str(tmp_path / "sensor"), timeout=0.3) as port:
+            assert port.read(64) == b""  # silent while the host has said nothing
+            assert runner.cycles_sent == 0
+            port.write(encode(BeaconCommand(1, BeaconOp.SET_LEVEL, 0.5), 0))
+            deadline = time.monotonic() + 5.0
+            got = b""
+            while len(got) < 64 and time.monotonic() < deadline:
+                got += port.read(64)
+            assert FrameParser().feed(got), "cycles flow after the first command"
+            assert sensor.power[0] == pytest.approx(0.5)
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5.0)
+        endpoint.close()

@@ -393,10 +393,22 @@ class EmulatorRunner:
         with self._lock:
             return self.endpoint.open()
 
-    def run(self) -> None:
-        """Emit cycles until the run ends or :attr:`stop` is set."""
+    def run(self, wait_for_host: bool = False) -> None:
+        """Emit cycles until the run ends or :attr:`stop` is set.
+
+        Args:
+            wait_for_host: hold the first cycle until the host has sent a beacon command
+                (a driver sends one when it activates with an initial power), so a host
+                that is not listening yet misses nothing.
+        """
         if not self.endpoint.is_open:
             self.endpoint.open()
+        while wait_for_host and not self.stop.is_set():
+            with self._lock:
+                if self.sensor.feed_commands(self.endpoint.read()):
+                    break
+            if self.stop.wait(0.01):
+                return
         period = 1.0 / (self.sensor.epoch_rate * self.rate_factor)
         start = time.monotonic()
         n = 0
@@ -434,6 +446,11 @@ def _parser() -> argparse.ArgumentParser:
         "--initial-power", type=float, default=None,
         help="starting power fraction of every beacon (default: the ideal power)",
     )  # fmt: skip
+    p.add_argument(
+        "--wait-for-host", action="store_true",
+        help="send nothing until the host's first beacon command (driver_node sends one on "
+        "activation when its initial_power > 0)",
+    )  # fmt: skip
     return p
 
 
@@ -470,7 +487,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, on_toggle)
     print(f"{endpoint.link} -> {device}", flush=True)
     try:
-        runner.run()
+        runner.run(wait_for_host=ns.wait_for_host)
     finally:
         endpoint.close()
     print(
