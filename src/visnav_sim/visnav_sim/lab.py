@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.errors import BagError
+from visnav_msgs_py.lab_format import COLUMNS, FORMAT, TOPIC_PREFIX, VERSION
 from visnav_msgs_py.types import POINTCLOUD2, msg_class
 
 from visnav_sim.errors import ScenarioError, SensorModelError, SimError
@@ -48,23 +49,8 @@ from visnav_sim.scenario import load_scenario
 
 FloatArray = npt.NDArray[np.float64]
 
-FORMAT = "visnav-lab-dataset"
-VERSION = 1
-#: CSV / PointCloud2 columns, in order (docs/calibration.md).
-COLUMNS = (
-    "azimuth_deg",
-    "elevation_deg",
-    "y_m",
-    "z_m",
-    "v_y",
-    "v_z",
-    "sigma_v_y",
-    "sigma_v_z",
-    "n_samples",
-    "range_m",
-)
 #: Bag topics of the two sets.
-TOPICS = {"calibration": "/visnav/lab/calibration", "validation": "/visnav/lab/validation"}
+TOPICS = {name: TOPIC_PREFIX + name for name in ("calibration", "validation")}
 
 #: Spawn keys of the calibration and validation streams (see :func:`run_lab`).
 LAB_STREAMS = (100, 101)

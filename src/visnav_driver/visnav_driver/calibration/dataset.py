@@ -39,24 +39,9 @@ from numpy.typing import NDArray
 from visnav_msgs_py.bag import BagReader
 from visnav_msgs_py.cdr import deserialize
 from visnav_msgs_py.errors import VisnavMsgsError
+from visnav_msgs_py.lab_format import FORMAT, REQUIRED, TOPIC_PREFIX
 
 from visnav_driver.calibration.base import CalibrationError, FloatArray
-
-FORMAT = "visnav-lab-dataset"
-COLUMNS = (
-    "azimuth_deg",
-    "elevation_deg",
-    "y_m",
-    "z_m",
-    "v_y",
-    "v_z",
-    "sigma_v_y",
-    "sigma_v_z",
-    "n_samples",
-    "range_m",
-)
-REQUIRED = ("y_m", "z_m", "v_y", "v_z")
-TOPIC_PREFIX = "/visnav/lab/"
 
 
 @dataclass(frozen=True)
