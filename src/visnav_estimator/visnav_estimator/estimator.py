@@ -383,14 +383,9 @@ class Estimator:
             update = filt.update_epoch(stamp, b, sig, beacons, off)
         except EstimatorError as err:
             # A numerically broken filter (e.g. a singular innovation covariance).
-            self._filter = None
-            self._bad_epochs = 0
-            if self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons)):
-                return self._filter_output(
-                    stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"filter failed: {err}"
-                )
-            self._just_reinitialized = True
-            return self._empty_output(stamp, glsdc, glsdc_stamp, n, f"filter failed: {err}")
+            return self._reinitialize(
+                stamp, glsdc, glsdc_stamp, n, (b, sig, beacons), f"filter failed: {err}"
+            )
         if update.n_accepted > 0:
             self._last_good_update = filt.t
         bad = update.n_offered > 0 and (
@@ -407,14 +402,9 @@ class Estimator:
                 if pos_std > self._config.max_position_std
                 else f"{self._bad_epochs} consecutive epochs beyond the NIS gate"
             )
-            self._filter = None
-            self._bad_epochs = 0
-            if self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons)):
-                return self._filter_output(
-                    stamp, glsdc, glsdc_stamp, n, None, "reinitialized", f"diverged: {why}"
-                )
-            self._just_reinitialized = True
-            return self._empty_output(stamp, glsdc, glsdc_stamp, n, f"diverged: {why}")
+            return self._reinitialize(
+                stamp, glsdc, glsdc_stamp, n, (b, sig, beacons), f"diverged: {why}"
+            )
         if n == 0:
             health, message = "coasting", "no beacons: propagating"
         elif bad:
@@ -428,6 +418,23 @@ class Estimator:
         return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message)
 
     # ------------------------------------------------------------------ internals
+    def _reinitialize(
+        self,
+        stamp: float,
+        glsdc: GlsdcResult,
+        glsdc_stamp: float,
+        n: int,
+        epoch: tuple[FloatArray, FloatArray, FloatArray],
+        why: str,
+    ) -> EstimatorOutput:
+        """Drop the filter and restart it from this epoch's GLSDC pose, if it has one."""
+        self._filter = None
+        self._bad_epochs = 0
+        if self._start_filter(glsdc, glsdc_stamp, epoch):
+            return self._filter_output(stamp, glsdc, glsdc_stamp, n, None, "reinitialized", why)
+        self._just_reinitialized = True
+        return self._empty_output(stamp, glsdc, glsdc_stamp, n, why)
+
     def _solve_glsdc(self, b: FloatArray, sig: FloatArray, beacons: FloatArray) -> GlsdcResult:
         x0: tuple[FloatArray, FloatArray] | None = None
         if self._last_glsdc is not None and self._last_glsdc.converged:
