@@ -14,14 +14,13 @@ from visnav_estimator.ekf import (
     EkfSettings,
     ZeroAccelEkf,
     chi2_gate_2dof,
-    expm_small,
     mrp_B,
     mrp_exp_step,
-    mrp_exp_steps,
     mrp_rate_jacobian,
     pose_covariance_second_order,
     shadow_jacobian,
     tangent_frames,
+    transition_and_noise,
 )
 from visnav_estimator.errors import EstimatorError, MeasurementError
 from visnav_estimator.glsdc import GlsdcSettings, solve
@@ -57,13 +56,6 @@ def test_mrp_exp_step_matches_scipy_rotation() -> None:
         if got @ got > 1.0:
             got = -got / (got @ got)
         np.testing.assert_allclose(got, want, atol=1e-12)
-
-
-def test_mrp_exp_steps_vectorized_matches_single_steps() -> None:
-    s, w = np.array([0.3, -0.2, 0.1]), np.array([0.5, -1.0, 2.0])
-    dts = np.array([-0.01, -1e-6, 0.0, 0.003, 0.2])
-    want = np.stack([mrp_exp_step(s, w, float(dt)) for dt in dts])
-    np.testing.assert_allclose(mrp_exp_steps(s, w, dts), want, atol=1e-15)
 
 
 def test_tangent_frames_are_orthonormal_and_normal() -> None:
@@ -118,12 +110,24 @@ def test_shadow_switch_keeps_attitude_and_transforms_covariance() -> None:
     np.testing.assert_allclose(ekf.P[3:6, 0:3], J @ P[3:6, 0:3], rtol=1e-12)
 
 
-def test_expm_small_matches_scipy() -> None:
+def test_transition_and_noise_match_van_loan_block_exponential() -> None:
     rng = np.random.default_rng(12)
-    for scale in (1e-3, 0.3, 5.0):
-        M = rng.normal(size=(24, 24)) * scale
-        want = scipy.linalg.expm(M)
-        np.testing.assert_allclose(expm_small(M), want, rtol=1e-11, atol=1e-13 * np.abs(want).max())
+    for n, scale, dt in ((12, 1.0, 0.01), (15, 1.0, 0.003), (12, 3.0, 2.0), (15, 0.5, 40.0)):
+        F = rng.normal(size=(n, n)) * scale
+        F[rng.random((n, n)) < 0.6] = 0.0  # sparse, as the filters' F
+        L = rng.normal(size=(n, n))
+        Qc = L @ L.T * 1e-3
+        M = np.zeros((2 * n, 2 * n))
+        M[:n, :n] = -F * dt
+        M[:n, n:] = Qc * dt
+        M[n:, n:] = F.T * dt
+        E = scipy.linalg.expm(M)
+        Phi_want = E[n:, n:].T
+        Qd_want = Phi_want @ E[:n, n:]
+        Phi, Qd = transition_and_noise(F, Qc, dt)
+        np.testing.assert_allclose(Phi, Phi_want, rtol=1e-10, atol=1e-12 * np.abs(Phi_want).max())
+        np.testing.assert_allclose(Qd, Qd_want, rtol=1e-9, atol=1e-11 * np.abs(Qd_want).max())
+        np.testing.assert_array_equal(Qd, Qd.T)
 
 
 def test_chi2_gate_matches_scipy() -> None:

@@ -77,17 +77,22 @@ Time-multiplexed beacons (``t_offset``): each beacon is predicted at its own sam
   A sample time earlier than the filter's time (negative ``t_offset``) is handled the
   same way in both methods.
 
+Implementation: the per-epoch arithmetic (propagation, update, shadow set, outputs) is
+compiled, :mod:`visnav_estimator.ekf_kernels`; the classes here hold the state and the
+bookkeeping.
+
 Discretization (better than eq. 5.10's ``Φ ≈ I + F Δt``)
 -------------------------------------------------------
 * The **state** is propagated with the exact solution of the kinematics for constant
   ``v`` and ``ω``: ``p ← p + v Δt`` and ``A(σ) ← exp(−[ω×] Δt) A(σ)``, i.e. the MRP
   composition ``σ ← σ_δ ⊗ σ`` with ``σ_δ = tan(|ω|Δt/4) ω/|ω|`` (eq. 4.24), so the
   attitude never drifts off the rotation group, whatever the step.
-* The **covariance** uses Van Loan's method: one matrix exponential of
+* The **covariance** uses Van Loan's method: the exponential of
   ``[[−F, Q_c], [0, Fᵀ]] Δt`` gives both ``Φ = e^{FΔt}`` and
-  ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step
-  (the exponential by scaling and squaring of its Taylor series, :func:`expm_small`,
-  accurate to round-off). ``F`` is evaluated at the mid-step attitude, so ``Φ`` agrees
+  ``Q_d = ∫₀^Δt e^{Fs} Q_c e^{Fᵀs} ds`` exactly for the linearization held over the step;
+  :func:`transition_and_noise` sums the two series that block exponential consists of,
+  with scaling and squaring, to round-off (:mod:`visnav_estimator.ekf_kernels`). ``F`` is
+  evaluated at the mid-step attitude, so ``Φ`` agrees
   with the Jacobian of the exact discrete flow to ``O(Δt³)`` (``I + FΔt``: ``O(Δt²)``);
   the position–velocity blocks of ``Φ`` and ``Q_d`` are exact.
   ``I + FΔt`` drops the ``F²Δt²/2`` terms; worse, pairing it with ``Q_c Δt`` puts no process
@@ -102,13 +107,13 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, cast
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from visnav_estimator import ekf_kernels as k
 from visnav_estimator.errors import EstimatorError, MeasurementError
-from visnav_estimator.model import attitude_matrix, los_prediction
 
 __all__ = [
     "EkfSettings",
@@ -119,16 +124,15 @@ __all__ = [
     "chi2_gate_2dof",
     "cross3",
     "dcm",
-    "expm_small",
     "mrp_B",
     "mrp_M",
     "mrp_exp_step",
-    "mrp_exp_steps",
     "mrp_rate_jacobian",
     "pose_covariance_second_order",
     "shadow_jacobian",
     "skew",
     "tangent_frames",
+    "transition_and_noise",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -163,73 +167,58 @@ def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
     )
 
 
-def tangent_frames(b: FloatArray) -> FloatArray:
+def _vec3(v: ArrayLike) -> FloatArray:
+    return np.ascontiguousarray(v, dtype=np.float64).reshape(3)
+
+
+def tangent_frames(b: ArrayLike) -> FloatArray:
     """Orthonormal bases (N, 2, 3) of the planes normal to unit vectors ``b`` (N, 3).
 
     Same contract as :func:`visnav_estimator.model.tangent_basis` (rows orthonormal and
     normal to ``b_i``), built without cross products for the filters' hot path: the
     branch-free construction of Duff et al. (2017), well conditioned for every ``b``.
     """
-    x, y, z = b[:, 0], b[:, 1], b[:, 2]
-    sign = np.where(z >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + z)
-    c = x * y * a
-    out = np.empty((b.shape[0], 2, 3))
-    out[:, 0, 0] = 1.0 + sign * x * x * a
-    out[:, 0, 1] = sign * c
-    out[:, 0, 2] = -sign * x
-    out[:, 1, 0] = c
-    out[:, 1, 1] = sign + y * y * a
-    out[:, 1, 2] = -y
-    return out
+    return k.tangent_frames(np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3))
 
 
-_I3 = np.eye(3)
-
-
-def dcm(sigma: FloatArray) -> FloatArray:
+def dcm(sigma: ArrayLike) -> FloatArray:
     """``A(σ)`` of eq. 4.14 for one (3,) MRP vector (no input checks; the hot-path form of
     :func:`visnav_estimator.model.attitude_matrix`)."""
-    ss = float(sigma @ sigma)
-    S = skew(sigma)
-    result: FloatArray = _I3 + (8.0 * (S @ S) - 4.0 * (1.0 - ss) * S) / (1.0 + ss) ** 2
-    return result
+    return k._dcm(_vec3(sigma))
 
 
-def mrp_M(sigma: FloatArray) -> FloatArray:
+def mrp_M(sigma: ArrayLike) -> FloatArray:
     """``M(σ) = 4 Bᵀ(σ)/(1+σᵀσ)²`` of eq. 4.29 (3, 3): ``∂(A r)/∂σ = [A r ×] M``."""
-    ss = float(sigma @ sigma)
-    result: FloatArray = (4.0 / (1.0 + ss) ** 2) * mrp_B(sigma).T
-    return result
+    return k._mrp_M(_vec3(sigma))
 
 
-def mrp_B(sigma: FloatArray) -> FloatArray:
+def mrp_B(sigma: ArrayLike) -> FloatArray:
     """``B(σ) = (1 − σᵀσ) I + 2[σ×] + 2σσᵀ`` (eq. 4.16), (3, 3); ``σ̇ = ¼ B ω``."""
-    ss = float(sigma @ sigma)
-    return (1.0 - ss) * _I3 + 2.0 * skew(sigma) + 2.0 * np.outer(sigma, sigma)
+    return k._mrp_B(_vec3(sigma))
 
 
-def mrp_rate_jacobian(sigma: FloatArray, omega: FloatArray) -> FloatArray:
+def mrp_rate_jacobian(sigma: ArrayLike, omega: ArrayLike) -> FloatArray:
     """``∂σ̇/∂σ = ½(−ωσᵀ − [ω×] + (σᵀω) I + σωᵀ)`` (eq. 5.18 / 5.25), (3, 3), 1/s.
 
     Args:
         sigma: (3,) MRPs.
         omega: (3,) angular rate, sensor frame, rad/s.
     """
-    return 0.5 * (
-        -np.outer(omega, sigma)
-        - skew(omega)
-        + float(sigma @ omega) * _I3
-        + np.outer(sigma, omega)
-    )
+    out = np.empty((3, 3))
+    k._rate_jacobian(_vec3(sigma), _vec3(omega), out)
+    return out
 
 
-def mrp_exp_step(sigma: FloatArray, omega: FloatArray, dt: float) -> FloatArray:
+def mrp_exp_step(sigma: ArrayLike, omega: ArrayLike, dt: float) -> FloatArray:
     """Exact MRP propagation for a constant body rate: ``A(σ') = exp(−[ω×]dt) A(σ)``.
 
     ``σ_δ = tan(|ω| dt / 4) ω / |ω|`` is the MRP of the incremental rotation (eq. 4.12 with
-    angle ``|ω| dt``) and ``σ' = σ_δ ⊗ σ`` is the composition of eq. 4.24. The result is not
-    switched to the shadow set; ``dt`` may be negative.
+    angle ``|ω| dt``, its series ``dt/4 (1 + (|ω|dt)²/48)`` below 1e-4 rad) and
+    ``σ' = σ_δ ⊗ σ`` is the composition of eq. 4.24::
+
+        σ' = ((1 − |σ|²) σ_δ + (1 − |σ_δ|²) σ − 2 σ_δ × σ) / (1 + |σ|²|σ_δ|² − 2 σ·σ_δ)
+
+    The result is not switched to the shadow set; ``dt`` may be negative.
 
     Args:
         sigma: (3,) MRPs at the start.
@@ -239,36 +228,7 @@ def mrp_exp_step(sigma: FloatArray, omega: FloatArray, dt: float) -> FloatArray:
     Returns:
         (3,) MRPs at ``t + dt``.
     """
-    w = math.sqrt(float(omega @ omega))
-    angle = w * dt
-    if abs(angle) < 1e-4:
-        # tan(x/4)/w with x = w dt, series to O(x^5): dt/4 (1 + x²/48).
-        d = omega * (0.25 * dt * (1.0 + angle * angle / 48.0))
-    else:
-        d = omega * (math.tan(0.25 * angle) / w)
-    ss = float(sigma @ sigma)
-    dd = float(d @ d)
-    num = (1.0 - ss) * d + (1.0 - dd) * sigma - 2.0 * cross3(d, sigma)
-    den = 1.0 + ss * dd - 2.0 * float(sigma @ d)
-    result: FloatArray = num / den
-    return result
-
-
-def mrp_exp_steps(sigma: FloatArray, omega: FloatArray, dt: FloatArray) -> FloatArray:
-    """:func:`mrp_exp_step` for many steps ``dt`` (M,) from one state -> (M, 3) MRPs."""
-    w = math.sqrt(float(omega @ omega))
-    angle = w * dt
-    small = np.abs(angle) < 1e-4
-    coef = np.where(small, 0.25 * dt * (1.0 + angle * angle / 48.0), 0.0)
-    if w > 0.0 and not np.all(small):
-        coef = np.where(small, coef, np.tan(0.25 * angle) / w)
-    d = coef[:, None] * omega[None, :]
-    ss = float(sigma @ sigma)
-    dd = np.einsum("ij,ij->i", d, d)
-    num = (1.0 - ss) * d + (1.0 - dd)[:, None] * sigma[None, :] - 2.0 * (d @ skew(sigma))
-    den = 1.0 + ss * dd - 2.0 * (d @ sigma)
-    result: FloatArray = num / den[:, None]
-    return result
+    return k.mrp_exp_step(_vec3(sigma), _vec3(omega), float(dt))
 
 
 def shadow_jacobian(sigma: ArrayLike) -> FloatArray:
@@ -298,61 +258,16 @@ def chi2_gate_2dof(probability: float) -> float:
     return -2.0 * math.log1p(-probability)
 
 
-def expm_small(M: FloatArray) -> FloatArray:
-    """Matrix exponential by scaling and squaring with a Taylor series (n, n).
+def transition_and_noise(F: ArrayLike, Qc: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+    """``Φ = e^{F dt}`` and ``Q_d = ∫₀^dt e^{Fs} Q_c e^{Fᵀs} ds`` (n, n) each.
 
-    The argument is scaled by ``2^-s`` until its 1-norm ``ν`` is at most 1/2; the series is
-    summed up to the first term ``K`` whose bound ``ν^K/K!`` is at most 1e-17 (the remainder
-    is then below ``1e-17 ν/(K+1)``, relative to ``‖e^M‖ >= e^-ν``), and the result squared
-    ``s`` times. For the
-    filters' steps (``‖F Δt‖ ≈ 1e-2``) this is 5–7 small matrix products, much cheaper
-    than a general Padé ``expm`` call.
+    The two series of Van Loan's block exponential, with scaling and squaring, summed to
+    round-off (:mod:`visnav_estimator.ekf_kernels`).
     """
-    norm = float(np.max(np.sum(np.abs(M), axis=0)))
-    s = 0
-    if norm > 0.5:
-        s = math.ceil(math.log2(norm / 0.5))
-        M = M / (2.0**s)
-        norm /= 2.0**s
-    n_terms = 1
-    bound = norm
-    while bound > 1e-17 and n_terms < 30:
-        n_terms += 1
-        bound *= norm / n_terms
-    result = np.eye(M.shape[0]) + M
-    term = M
-    for k in range(2, n_terms + 1):
-        term = (term @ M) * (1.0 / k)
-        result += term
-    for _ in range(s):
-        result = result @ result
-    return result
-
-
-def _van_loan(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
-    """``Φ = e^{F dt}`` and ``Q_d = ∫₀^dt e^{Fs} Q_c e^{Fᵀs} ds`` by Van Loan's method."""
-    n = F.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -F * dt
-    M[:n, n:] = Qc * dt
-    M[n:, n:] = F.T * dt
-    E = expm_small(M)
-    Phi: FloatArray = E[n:, n:].T
-    Qd = Phi @ E[:n, n:]
-    return Phi, 0.5 * (Qd + Qd.T)
-
-
-def _second_order_applies(
-    p: FloatArray, P_pp: FloatArray, beacons: FloatArray, sigma_min: float
-) -> bool:
-    """Whether :func:`_second_order_terms` matter for a prior at ``p`` (3,), m, with
-    position covariance ``P_pp`` (3, 3), m², beacons (N, 3), m, and smallest LOS 1-sigma
-    ``sigma_min``, rad (criteria in :func:`_second_order_terms`)."""
-    d = beacons - p
-    rel = float(P_pp[0, 0] + P_pp[1, 1] + P_pp[2, 2]) / float(
-        np.min(np.einsum("ij,ij->i", d, d))
+    return k.phi_qd(
+        np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(Qc, dtype=np.float64),
+        float(dt),
     )
-    return SECOND_ORDER_THRESHOLD * sigma_min <= rel <= SECOND_ORDER_MAX_RELATIVE**2
 
 
 def _second_order_terms(
@@ -369,12 +284,12 @@ def _second_order_terms(
     update ignores. The Hessians are central differences of the analytic Jacobian (step
     ``SECOND_ORDER_STEP`` relative to each state's 1-sigma).
 
-    They are left out (:func:`_second_order_applies`) when the position uncertainty
-    relative to the nearest beacon range, ``tr(P_pp)/ρ²``, is below
-    ``SECOND_ORDER_THRESHOLD`` of the smallest LOS 1-sigma (rad): the added variance, of
-    order ``(tr(P_pp)/ρ²)²``, is then below 1 % of ``R``; and beyond the range of a local
-    expansion, ``√tr(P_pp)/ρ > SECOND_ORDER_MAX_RELATIVE`` (a start from far off with
-    ``P0 = 1e3 I``, which the first-order update with its gate warm-up handles).
+    They are left out when the position uncertainty relative to the nearest beacon range,
+    ``tr(P_pp)/ρ²``, is below ``SECOND_ORDER_THRESHOLD`` of the smallest LOS 1-sigma
+    (rad): the added variance, of order ``(tr(P_pp)/ρ²)²``, is then below 1 % of ``R``;
+    and beyond the range of a local expansion, ``√tr(P_pp)/ρ > SECOND_ORDER_MAX_RELATIVE``
+    (a start from far off with ``P0 = 1e3 I``, which the first-order update with its gate
+    warm-up handles).
 
     Args:
         x6: (6,) prior pose ``[p, σ]`` at the (mean) sample time.
@@ -384,21 +299,13 @@ def _second_order_terms(
 
     Returns:
         ``(dh (N, 2), dS (2N, 2N))``.
+
+    Raises:
+        MeasurementError: a perturbed pose on a beacon.
     """
-    n_b = beacons.shape[0]
-    G = np.empty((n_b, 2, 6, 6))
-    steps = SECOND_ORDER_STEP * np.sqrt(np.diag(P6))
-    for j in range(6):  # six state directions (not beacons): the beacons are vectorized
-        dx = np.zeros(6)
-        dx[j] = steps[j]
-        Hp = los_prediction(x6[0:3] + dx[:3], x6[3:6] + dx[3:], beacons).H
-        Hm = los_prediction(x6[0:3] - dx[:3], x6[3:6] - dx[3:], beacons).H
-        G[:, :, :, j] = np.matmul(T, Hp - Hm) / (2.0 * steps[j])
-    Gk = G.reshape(2 * n_b, 6, 6)
-    Gk = 0.5 * (Gk + np.transpose(Gk, (0, 2, 1)))
-    GP = Gk @ P6  # (2N, 6, 6)
-    dh = 0.5 * np.trace(GP, axis1=1, axis2=2).reshape(n_b, 2)
-    dS = 0.5 * np.einsum("kij,lji->kl", GP, GP)
+    dh, dS, ok = k.second_order_terms(x6, P6, T, beacons, SECOND_ORDER_STEP)
+    if not ok:
+        raise MeasurementError("a second-order perturbation of the pose sits on a beacon")
     return dh, dS
 
 
@@ -443,13 +350,22 @@ def pose_covariance_second_order(
     P6 = np.array(P, dtype=np.float64)
     if P6.shape != (6, 6) or x6.shape != (6,):
         raise EstimatorError(f"pose shapes {x6.shape!r}, {P6.shape!r}; (6,), (6, 6) expected")
+    X = np.ascontiguousarray(beacons, dtype=np.float64)
     T = tangent_frames(b)
-    H = np.matmul(T, los_prediction(x6[:3], x6[3:], beacons).H).reshape(-1, 6)
+    n_b = X.shape[0]
+    h = np.empty((n_b, 3))
+    H3 = np.empty((n_b, 3, 6))
+    if not k.los_prediction(x6[:3], x6[3:], X, h, H3):
+        raise MeasurementError(f"sensor position {x6[:3]!r} coincides with a beacon")
+    H = np.matmul(T, H3).reshape(-1, 6)
     R = np.diag(np.repeat(sigma_los * sigma_los, 2))
     for _ in range(iterations):
-        if not _second_order_applies(x6[:3], P6[:3, :3], beacons, float(np.min(sigma_los))):
+        if not k.second_order_applies(
+            x6[:3], P6, X, float(np.min(sigma_los)), SECOND_ORDER_THRESHOLD,
+            SECOND_ORDER_MAX_RELATIVE,
+        ):
             break
-        dS = _second_order_terms(x6, P6, T, beacons)[1]
+        dS = _second_order_terms(x6, P6, T, X)[1]
         try:
             info = H.T @ np.linalg.solve(R + dS, H)
             P6 = np.linalg.inv(info)
@@ -567,6 +483,8 @@ class LosEkf(abc.ABC):
         self._P: FloatArray | None = None
         self._t = math.nan
         self._updates = 0
+        z3 = np.zeros(3)
+        self._no_retro = (np.zeros((self.n, self.n)), z3, z3, z3)
 
     # -- state access
     @property
@@ -643,8 +561,13 @@ class LosEkf(abc.ABC):
         """``F = ∂f/∂x`` (n, n) at ``x``."""
 
     @abc.abstractmethod
-    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Deterministic ``(p, σ)`` (N, 3) each at ``t + τ_i`` for short ``τ`` (N,) <= 0."""
+    def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
+        """Propagate ``x``, ``P`` in place by ``dt > 0`` (then the shadow-set switch)."""
+
+    @abc.abstractmethod
+    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Rate (sensor frame), acceleration and its rate (target frame) carrying the pose
+        back over short ``τ <= 0``: ``p + τv + τ²/2 a + τ³/6 ȧ``, ``σ ⊗ exp(ω τ)``."""
 
     def propagate_to(self, t: float) -> None:
         """Propagate state and covariance to time ``t`` (no-op if ``t`` is not later).
@@ -656,24 +579,13 @@ class LosEkf(abc.ABC):
         dt = t - self._t
         if dt <= 0.0:
             return
-        x_new, Phi, Qd = self._transition(x, dt)
-        P_new = Phi @ P @ Phi.T + Qd
-        self._x = x_new
-        self._P = 0.5 * (P_new + P_new.T)
+        self._propagate(x, P, dt)
         self._t = float(t)
-        self._shadow_switch()
 
     def _shadow_switch(self) -> None:
         """Switch σ to its shadow set when |σ| > 1, transforming P with the exact Jacobian."""
         x, P = self._state()
-        s = x[3:6]
-        if float(s @ s) <= 1.0:
-            return
-        J = shadow_jacobian(s)
-        x[3:6] = -s / float(s @ s)
-        P[3:6, :] = J @ P[3:6, :]
-        P[:, 3:6] = P[:, 3:6] @ J.T
-        self._P = 0.5 * (P + P.T)
+        k.shadow_switch(x, P)
 
     # -- measurement update
     def update_los(
@@ -688,7 +600,8 @@ class LosEkf(abc.ABC):
 
         The filter propagates to the latest sample time (if later than its own); beacons
         sampled earlier are predicted through the deterministic transition back to their
-        time (module docstring, "batch").
+        time (module docstring, "batch"). The arithmetic is
+        :func:`visnav_estimator.ekf_kernels.los_update`.
 
         Args:
             t: sample time, s: a float for all beacons or an (N,) array.
@@ -699,130 +612,64 @@ class LosEkf(abc.ABC):
 
         Returns:
             The update's internals.
+
+        Raises:
+            MeasurementError: the predicted sensor position coincides with a beacon.
+            EstimatorError: the innovation covariance is not positive definite.
         """
         n_b = b.shape[0]
         times = np.broadcast_to(np.asarray(t, dtype=np.float64), (n_b,))
-        self.propagate_to(float(np.max(times)))
+        self.propagate_to(float(times.max()))
         x, P = self._state()
         idx = np.arange(n_b) if index is None else index
         tau = times - self._t
-        T = tangent_frames(b)
-        if np.all(tau == 0.0):
-            pred = los_prediction(x[0:3], x[3:6], beacons)
-            h = pred.h
-            Hs = np.zeros((n_b, 2, self.n))
-            Hs[:, :, :6] = np.matmul(T, pred.H)
-        else:
-            # Each beacon from the pose carried back to its sample time; Jacobian H Φ(τ).
-            p_i, s_i = self._retrodict(x, tau)
-            d = beacons - p_i
-            r = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-            h = np.einsum("nij,nj->ni", attitude_matrix(s_i), r)
-            pred = los_prediction(x[0:3], x[3:6], beacons)
+        if tau.any():
             F = self._jacobian(x)
-            F6 = F[:6]
-            F2_6 = F6 @ F
-            Phi6 = (
-                np.eye(6, self.n)[None]
-                + tau[:, None, None] * F6[None]
-                + (0.5 * tau * tau)[:, None, None] * F2_6[None]
-            )
-            Hs = np.matmul(np.matmul(T, pred.H), Phi6)
-        e_all = np.einsum("nij,nj->ni", T, b - h)  # (N, 2)
-        Hflat = Hs.reshape(2 * n_b, self.n)
-        var = np.repeat(sigma * sigma, 2)
-        PHt_all = P @ Hflat.T  # (n, 2N)
-        S_all = Hflat @ PHt_all
-        S_all[np.diag_indices_from(S_all)] += var
-        second = None
-        if _second_order_applies(x[0:3], P[0:3, 0:3], beacons, float(np.min(sigma))):
-            x6, P6 = x[:6], P[:6, :6]
-            if not np.all(tau == 0.0):  # pose and covariance at the mean sample time
-                tau_m = np.array([float(np.mean(tau))])
-                p_m, s_m = self._retrodict(x, tau_m)
-                x6 = np.concatenate([p_m[0], s_m[0]])
-                F = self._jacobian(x)
-                Phi6 = np.eye(6, self.n) + tau_m[0] * F[:6] + 0.5 * tau_m[0] ** 2 * (F[:6] @ F)
-                P6 = Phi6 @ P @ Phi6.T
-            second = _second_order_terms(x6, P6, T, beacons)
-        if second is not None:
-            e_all = e_all - second[0]
-            S_all += second[1]
-        # Per-beacon 2-dof statistic from the diagonal 2x2 blocks.
-        ar = np.arange(n_b)
-        blocks = S_all.reshape(n_b, 2, n_b, 2)[ar, :, ar, :]
-        a, c, dd = blocks[:, 0, 0], blocks[:, 0, 1], blocks[:, 1, 1]
-        e0, e1 = e_all[:, 0], e_all[:, 1]
-        beacon_nis = (dd * e0 * e0 - 2.0 * c * e0 * e1 + a * e1 * e1) / (a * dd - c * c)
-        if self._updates < GATE_WARMUP_UPDATES:
-            accepted = np.ones(n_b, dtype=np.bool_)
+            w, acc, jerk = self._retro_terms(x)
         else:
-            accepted = beacon_nis <= self._gate
+            F, w, acc, jerk = self._no_retro
+        use_gate = self._updates >= GATE_WARMUP_UPDATES
         self._updates += 1
-        prior_x, prior_P = x.copy(), P.copy()
+        status, accepted, beacon_nis, e, H, S, K, nis, x_new, P_new = k.los_update(
+            x,
+            P,
+            np.ascontiguousarray(b, dtype=np.float64),
+            np.ascontiguousarray(sigma, dtype=np.float64),
+            np.ascontiguousarray(beacons, dtype=np.float64),
+            tau,
+            F,
+            w,
+            acc,
+            jerk,
+            self._gate,
+            use_gate,
+            SECOND_ORDER_THRESHOLD,
+            SECOND_ORDER_MAX_RELATIVE,
+            SECOND_ORDER_STEP,
+        )
         t_out = float(self._t)
-        if not np.any(accepted):
-            return LosUpdate(
-                t=t_out,
-                beacon_index=idx,
-                accepted=accepted,
-                beacon_nis=beacon_nis,
-                prior_x=prior_x,
-                prior_P=prior_P,
-                innovation=np.zeros(0),
-                H=np.zeros((0, self.n)),
-                S=np.zeros((0, 0)),
-                K=np.zeros((self.n, 0)),
-                nis=0.0,
-                dof=0,
-            )
-        rows = np.repeat(accepted, 2)
-        if np.all(accepted):
-            e, H, S, PHt, R = e_all.reshape(-1), Hflat, S_all, PHt_all, var
-        else:
-            e = e_all[accepted].reshape(-1)
-            H = Hflat[rows]
-            S = S_all[np.ix_(rows, rows)]
-            PHt = PHt_all[:, rows]
-            R = var[rows]
-        # K = P Hᵀ S⁻¹ and the NIS from one solve with S (symmetric positive definite).
-        rhs = np.empty((S.shape[0], self.n + 1))
-        rhs[:, : self.n] = PHt.T
-        rhs[:, self.n] = e
-        try:
-            Y = np.linalg.solve(S, rhs)
-        except np.linalg.LinAlgError as err:
-            raise EstimatorError(
-                f"innovation covariance at t = {t_out!r} is singular"
-            ) from err
-        K = cast(FloatArray, Y[:, : self.n].T)
-        nis = float(e @ Y[:, self.n])
-        if not nis >= 0.0:
+        if status == k.UPDATE_ZERO_RANGE:
+            raise MeasurementError(f"sensor position {x[0:3]!r} coincides with a beacon")
+        if status == k.UPDATE_NOT_POSITIVE_DEFINITE:
             raise EstimatorError(
                 f"innovation covariance at t = {t_out!r} is not positive definite (NIS {nis!r})"
             )
-        IKH = np.eye(self.n) - K @ H
-        # Joseph form with the measurement's effective covariance: R plus the
-        # second-order term (the part of S that H P Hᵀ does not give).
-        KRK = (K * R) @ K.T
-        if second is not None:
-            KRK += K @ second[1][np.ix_(rows, rows)] @ K.T
-        P_new = IKH @ P @ IKH.T + KRK
-        self._x = x + K @ e
-        self._P = 0.5 * (P_new + P_new.T)
-        self._shadow_switch()
+        if status == k.UPDATE_OK:
+            self._x = x_new
+            self._P = P_new
         return LosUpdate(
             t=t_out,
             beacon_index=idx,
             accepted=accepted,
             beacon_nis=beacon_nis,
-            prior_x=prior_x,
-            prior_P=prior_P,
+            # After an update the filter holds new arrays, so the old ones are the prior.
+            prior_x=x if status == k.UPDATE_OK else x_new,
+            prior_P=P if status == k.UPDATE_OK else P_new,
             innovation=e,
             H=H,
             S=S,
             K=K,
-            nis=nis,
+            nis=float(nis),
             dof=int(e.shape[0]),
         )
 
@@ -864,7 +711,7 @@ class LosEkf(abc.ABC):
         offsets = np.zeros(n_b) if t_offset is None else np.asarray(t_offset, dtype=np.float64)
         if offsets.shape != (n_b,):
             raise MeasurementError(f"t_offset shape {offsets.shape!r} does not match ({n_b},)")
-        spread = float(np.ptp(offsets))
+        spread = float(offsets.max() - offsets.min())
         if spread <= TIME_GROUP_TOLERANCE:
             groups = [self.update_los(stamp + float(offsets[0]), b, sigma, beacons)]
         elif not sequential:
@@ -882,6 +729,12 @@ class LosEkf(abc.ABC):
                 )
                 for members in np.split(order, breaks)
             ]
+        if len(groups) == 1:
+            g = groups[0]
+            return EpochUpdate(
+                groups=(g,), nis=g.nis, dof=g.dof, n_offered=n_b,
+                n_accepted=int(np.count_nonzero(g.accepted)),
+            )
         n_acc = int(sum(int(np.count_nonzero(g.accepted)) for g in groups))
         return EpochUpdate(
             groups=tuple(groups),
@@ -922,9 +775,9 @@ class ZeroAccelEkf(LosEkf):
         """Create an uninitialized filter with ``settings`` (defaults: the seed's)."""
         self.settings = settings or EkfSettings()
         super().__init__(self.settings.outlier_gate)
-        self._Qc = np.zeros((12, 12))
-        self._Qc[6:9, 6:9] = self.settings.q_velocity * np.eye(3)
-        self._Qc[9:12, 9:12] = self.settings.q_rate * np.eye(3)
+        self._qv = float(self.settings.q_velocity)
+        self._qw = float(self.settings.q_rate)
+        self._zero3 = np.zeros(3)
 
     def initialize(
         self,
@@ -950,25 +803,19 @@ class ZeroAccelEkf(LosEkf):
         self.set_state(t, x, P)
 
     def _jacobian(self, x: FloatArray) -> FloatArray:
-        F = np.zeros((12, 12))
-        F[0:3, 6:9] = _I3
-        F[3:6, 3:6] = mrp_rate_jacobian(x[3:6], x[9:12])
-        F[3:6, 9:12] = 0.25 * mrp_B(x[3:6])
-        return F
+        return k.zero_accel_jacobian(x)
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        x_new = x.copy()
-        x_new[0:3] = x[0:3] + x[6:9] * dt
-        x_new[3:6] = mrp_exp_step(x[3:6], x[9:12], dt)
-        # F held at the mid-step attitude, Φ and Q_d by Van Loan.
-        x_mid = x.copy()
-        x_mid[3:6] = mrp_exp_step(x[3:6], x[9:12], 0.5 * dt)
-        Phi, Qd = _van_loan(self._jacobian(x_mid), self._Qc, dt)
-        return x_new, Phi, Qd
+        # Exact state; F held at the mid-step attitude, Φ and Q_d by the Van Loan series.
+        return k.zero_accel_transition(
+            np.ascontiguousarray(x, dtype=np.float64), float(dt), self._qv, self._qw
+        )
 
-    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
-        p = x[0:3] + tau[:, None] * x[6:9]
-        return p, mrp_exp_steps(x[3:6], x[9:12], tau)
+    def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
+        k.zero_accel_propagate(x, P, dt, self._qv, self._qw)
+
+    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return x[9:12].copy(), self._zero3, self._zero3
 
     def output(self) -> tuple[FloatArray, FloatArray]:
         """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
@@ -977,10 +824,4 @@ class ZeroAccelEkf(LosEkf):
         mapped with the Jacobian of that change of frame.
         """
         x, P = self._state()
-        v_s, Jv = self.sensor_velocity()
-        J = np.eye(12)
-        J[6:9, 3:9] = Jv
-        out = x.copy()
-        out[6:9] = v_s
-        P_out = J @ P @ J.T
-        return out, 0.5 * (P_out + P_out.T)
+        return k.output_state(x, P, x[9:12].copy(), 9, 1.0, self._zero3)

@@ -58,26 +58,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from visnav_estimator.ekf import (
-    LosEkf,
-    _van_loan,
-    chi2_gate_2dof,
-    cross3,
-    dcm,
-    mrp_B,
-    mrp_exp_step,
-    mrp_exp_steps,
-    mrp_M,
-    mrp_rate_jacobian,
-    skew,
-)
+from visnav_estimator import ekf_kernels as k
+from visnav_estimator.ekf import LosEkf, chi2_gate_2dof
 from visnav_estimator.errors import EstimatorError, MeasurementError
 
 __all__ = ["ImuEkf", "ImuEkfSettings", "ImuSample", "rotation_integrals"]
 
 FloatArray = NDArray[np.float64]
-
-_I3 = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -140,10 +127,10 @@ class ImuSample:
     gyro: FloatArray
 
 
-def rotation_integrals(omega: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+def rotation_integrals(omega: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
     """``Γ₁ = ∫₀^dt e^{[ω×]s} ds`` and ``Γ₂ = ∫₀^dt ∫₀^s e^{[ω×]u} du ds`` (3, 3).
 
-    Closed forms (Rodrigues), with a Taylor series for small ``θ = |ω| dt``::
+    Closed forms (Rodrigues), with a Taylor series for small ``θ = |ω| dt`` (below 1e-2)::
 
         Γ₁ = dt I + (1 − cos θ)/|ω|² [ω×] + (θ − sin θ)/|ω|³ [ω×]²
         Γ₂ = dt²/2 I + (θ − sin θ)/|ω|³ [ω×] + (θ²/2 − 1 + cos θ)/|ω|⁴ [ω×]²
@@ -152,22 +139,7 @@ def rotation_integrals(omega: FloatArray, dt: float) -> tuple[FloatArray, FloatA
         omega: (3,) angular rate, rad/s.
         dt: interval, s.
     """
-    w = math.sqrt(float(omega @ omega))
-    th = w * dt
-    W = skew(omega)
-    W2 = W @ W
-    if abs(th) < 1e-2:
-        t2 = th * th
-        c1 = dt * dt * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
-        c2 = dt**3 * (1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
-        c3 = dt**4 * (1.0 / 24.0 - t2 / 720.0 + t2 * t2 / 40320.0)
-    else:
-        c1 = (1.0 - math.cos(th)) / w**2
-        c2 = (th - math.sin(th)) / w**3
-        c3 = (0.5 * th * th - 1.0 + math.cos(th)) / w**4
-    G1 = dt * np.eye(3) + c1 * W + c2 * W2
-    G2 = 0.5 * dt * dt * np.eye(3) + c2 * W + c3 * W2
-    return G1, G2
+    return k.rotation_integrals(np.ascontiguousarray(omega, dtype=np.float64).reshape(3), dt)
 
 
 class ImuEkf(LosEkf):
@@ -189,9 +161,9 @@ class ImuEkf(LosEkf):
         self._g = np.asarray(self.settings.gravity, dtype=np.float64)
         self._Na2 = np.asarray(self.settings.accel_noise, dtype=np.float64) ** 2
         self._Ng2 = np.asarray(self.settings.gyro_noise, dtype=np.float64) ** 2
-        self._Qc_bias = np.diag(
-            [self.settings.q_accel_bias] * 3 + [self.settings.q_gyro_bias] * 3
-        ).astype(np.float64)
+        self._q_ba = float(self.settings.q_accel_bias)
+        self._q_bg = float(self.settings.q_gyro_bias)
+        self._zero3 = np.zeros(3)
 
     @property
     def imu(self) -> ImuSample | None:
@@ -250,58 +222,33 @@ class ImuEkf(LosEkf):
             self.propagate_to(stamp)
         self._imu = ImuSample(float(stamp), a, g)
 
-    def _held(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Bias-corrected held sample ``(f̂, ω̂)``, sensor frame."""
+    def _held(self) -> ImuSample:
         if self._imu is None:
             raise EstimatorError("the IMU filter cannot propagate before its first IMU sample")
-        return self._imu.accel - x[9:12], self._imu.gyro - x[12:15]
+        return self._imu
 
     def _jacobian(self, x: FloatArray) -> FloatArray:
-        f, w = self._held(x)
-        s = x[3:6]
-        At = dcm(s).T
-        F = np.zeros((15, 15))
-        F[0:3, 6:9] = _I3
-        F[3:6, 3:6] = mrp_rate_jacobian(s, w)
-        F[3:6, 12:15] = -0.25 * mrp_B(s)
-        F[6:9, 3:6] = -At @ skew(f) @ mrp_M(s)
-        F[6:9, 9:12] = -At
-        return F
+        imu = self._held()
+        return k.imu_jacobian(x, imu.accel, imu.gyro)
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        f, w = self._held(x)
-        p, s, v = x[0:3], x[3:6], x[6:9]
-        At = dcm(s).T
-        G1, G2 = rotation_integrals(w, dt)
-        x_new = x.copy()
-        x_new[0:3] = p + v * dt + At @ (G2 @ f) + 0.5 * dt * dt * self._g
-        x_new[3:6] = mrp_exp_step(s, w, dt)
-        x_new[6:9] = v + At @ (G1 @ f) + dt * self._g
-        # Linearization at the mid-step attitude; Van Loan for Φ and Q_d.
-        x_mid = x.copy()
-        x_mid[3:6] = mrp_exp_step(s, w, 0.5 * dt)
-        F = self._jacobian(x_mid)
-        Am_t = -F[6:9, 9:12]
-        Bm = -F[3:6, 12:15]
-        Qc = np.zeros((15, 15))
-        Qc[3:6, 3:6] = (Bm * self._Ng2) @ Bm.T
-        Qc[6:9, 6:9] = (Am_t * self._Na2) @ Am_t.T
-        Qc[9:15, 9:15] = self._Qc_bias
-        Phi, Qd = _van_loan(F, Qc, dt)
-        return x_new, Phi, Qd
-
-    def _retrodict(self, x: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
-        f, w = self._held(x)
-        At = dcm(x[3:6]).T
-        acc = At @ f + self._g
-        jerk = At @ cross3(w, f)  # d/dt of Aᵀ f̂ for the held sample
-        p = (
-            x[0:3]
-            + tau[:, None] * x[6:9]
-            + (0.5 * tau * tau)[:, None] * acc
-            + (tau**3 / 6.0)[:, None] * jerk
+        # Exact state for the held sample; mid-step linearization, Van Loan series.
+        imu = self._held()
+        return k.imu_transition(
+            np.ascontiguousarray(x, dtype=np.float64), float(dt), imu.accel, imu.gyro,
+            self._g, self._Na2, self._Ng2, self._q_ba, self._q_bg,
         )
-        return p, mrp_exp_steps(x[3:6], w, tau)
+
+    def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
+        imu = self._held()
+        k.imu_propagate(
+            x, P, dt, imu.accel, imu.gyro, self._g, self._Na2, self._Ng2, self._q_ba,
+            self._q_bg,
+        )
+
+    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        imu = self._held()
+        return k.imu_retro_terms(x, imu.accel, imu.gyro, self._g)
 
     def biases(self) -> tuple[FloatArray, FloatArray]:
         """Bias estimates ``[b_a, b_g]`` (6,) and their covariance (6, 6)."""
@@ -312,20 +259,14 @@ class ImuEkf(LosEkf):
         """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
 
         ``v_s = A(σ) v`` (sensor frame), ``ω = ω̃ − b_g`` of the held gyro sample (zero
-        when none is held).
+        when none is held); the rate variance adds the gyro's per-sample white noise
+        ``N_g²/Δt_imu``.
         """
         x, P = self._state()
-        v_s, Jv = self.sensor_velocity()
-        J = np.zeros((12, 15))
-        J[0:6, 0:6] = np.eye(6)
-        J[6:9, 3:9] = Jv
-        J[9:12, 12:15] = -np.eye(3)
-        out = np.empty(12)
-        out[0:6] = x[0:6]
-        out[6:9] = v_s
         gyro: FloatArray = self._imu.gyro if self._imu is not None else x[12:15]
-        out[9:12] = gyro - x[12:15]
-        P_out = J @ P @ J.T
+        rate = gyro - x[12:15]
         if math.isfinite(self._imu_dt) and self._imu_dt > 0.0:
-            P_out[9:12, 9:12] += np.diag(self._Ng2 / self._imu_dt)
-        return out, 0.5 * (P_out + P_out.T)
+            rate_var = self._Ng2 / self._imu_dt
+        else:
+            rate_var = self._zero3
+        return k.output_state(x, P, rate, 12, -1.0, rate_var)

@@ -42,7 +42,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
+from scipy.special import chdtri
 from visnav_msgs_py.los import LosSet
 
 from visnav_estimator.config import MODES, EstimatorConfig
@@ -155,7 +155,7 @@ def _nis_threshold(dof: int, probability: float) -> float:
     """Chi-square quantile of ``dof`` degrees of freedom (``inf`` for probability 1)."""
     if probability >= 1.0:
         return math.inf
-    return float(chi2.ppf(probability, dof))
+    return float(chdtri(dof, 1.0 - probability))  # chi2.ppf without loading scipy.stats
 
 
 class Estimator:
