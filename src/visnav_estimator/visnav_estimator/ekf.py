@@ -507,6 +507,10 @@ class LosEkf(abc.ABC):
         """(n, n) current covariance (a copy)."""
         return self._state()[1].copy()
 
+    def covariance_view(self) -> FloatArray:
+        """The current covariance itself (not a copy): read it, do not keep or modify it."""
+        return self._state()[1]
+
     @property
     def gate(self) -> float:
         """Per-beacon 2-dof NIS threshold."""
@@ -618,11 +622,17 @@ class LosEkf(abc.ABC):
             EstimatorError: the innovation covariance is not positive definite.
         """
         n_b = b.shape[0]
-        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (n_b,))
-        self.propagate_to(float(times.max()))
+        times = np.asarray(t, dtype=np.float64)
+        if times.ndim == 0:
+            self.propagate_to(float(times))
+            tau = np.full(n_b, float(times) - self._t)
+        else:
+            if times.shape != (n_b,):
+                raise MeasurementError(f"sample times {times.shape!r} do not match ({n_b},)")
+            self.propagate_to(float(times.max()))
+            tau = times - self._t
         x, P = self._state()
         idx = np.arange(n_b) if index is None else index
-        tau = times - self._t
         if tau.any():
             F = self._jacobian(x)
             w, acc, jerk = self._retro_terms(x)

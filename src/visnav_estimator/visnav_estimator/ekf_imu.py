@@ -216,11 +216,15 @@ class ImuEkf(LosEkf):
             raise MeasurementError(f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g)) and math.isfinite(stamp)):
             raise MeasurementError(f"IMU sample at {stamp!r} is not finite: {a!r}, {g!r}")
+        self.take_imu(float(stamp), a, g)
+
+    def take_imu(self, stamp: float, accel: FloatArray, gyro: FloatArray) -> None:
+        """:meth:`on_imu` for a sample already checked: (3,) float64 arrays, finite."""
         if self._imu is not None and stamp > self._imu.stamp:
             self._imu_dt = stamp - self._imu.stamp
-        if self.initialized:
+        if self._x is not None:
             self.propagate_to(stamp)
-        self._imu = ImuSample(float(stamp), a, g)
+        self._imu = ImuSample(stamp, accel, gyro)
 
     def _held(self) -> ImuSample:
         if self._imu is None:

@@ -39,6 +39,8 @@ from numpy.typing import NDArray
 from visnav_estimator._jit import kernel
 
 __all__ = [
+    "all_finite",
+    "check_epoch",
     "imu_jacobian",
     "imu_propagate",
     "imu_retro_terms",
@@ -897,6 +899,43 @@ def los_update(
     return UPDATE_OK, accepted, beacon_nis, e, H, S, K, nis, x_new, P_new
 
 
+# ---------------------------------------------------------------------------- inputs
+#: Codes of :func:`check_epoch`.
+EPOCH_OK = 0
+EPOCH_NON_FINITE = 1
+EPOCH_BAD_SIGMA = 2
+EPOCH_NON_UNIT = 3
+
+
+@kernel
+def check_epoch(b: FloatArray, sig: FloatArray, off: FloatArray, unit_tolerance: float) -> int:
+    """Validate one epoch's arrays: finite vectors and offsets, finite ``sig > 0``, unit
+    vectors within ``unit_tolerance`` (``| |b| − 1 |``); returns an ``EPOCH_*`` code."""
+    for i in range(b.shape[0]):
+        b0, b1, b2 = b[i, 0], b[i, 1], b[i, 2]
+        if not (math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)):
+            return EPOCH_NON_FINITE
+        if not math.isfinite(off[i]):
+            return EPOCH_NON_FINITE
+    for i in range(b.shape[0]):
+        if not (math.isfinite(sig[i]) and sig[i] > 0.0):
+            return EPOCH_BAD_SIGMA
+    for i in range(b.shape[0]):
+        norm = math.sqrt(b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2])
+        if abs(norm - 1.0) > unit_tolerance:
+            return EPOCH_NON_UNIT
+    return EPOCH_OK
+
+
+@kernel
+def all_finite(a: FloatArray) -> bool:
+    """Whether every entry of the 1-D array ``a`` is finite."""
+    for v in a:  # noqa: SIM110 (a plain loop: numba compiles no generator into all())
+        if not math.isfinite(v):
+            return False
+    return True
+
+
 # ---------------------------------------------------------------------------- outputs
 @kernel
 def output_state(
@@ -971,3 +1010,5 @@ def warm_up() -> None:
             )
         output_state(x, P, np.zeros(3), 9, 1.0, np.zeros(3))
     shadow_switch(np.array([0.0, 0.0, 0.0, 2.0, 0.0, 0.0]), np.eye(6))
+    check_epoch(X / np.linalg.norm(X, axis=1)[:, None], np.full(4, 2e-3), np.zeros(4), 1e-6)
+    all_finite(np.zeros(3))

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import chdtri
 from visnav_msgs_py.los import LosSet
 
+from visnav_estimator import ekf_kernels as k
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.ekf import (
     EkfSettings,
@@ -70,6 +71,12 @@ FloatArray = NDArray[np.float64]
 
 #: Variance reported for states a mode does not estimate (GLSDC velocity and rate).
 UNKNOWN_VARIANCE = 1.0e6
+
+#: Largest ``| |b| − 1 |`` of an accepted line-of-sight vector.
+_UNIT_TOLERANCE = 1e-6
+
+#: Distinct beacon-id lists whose positions are kept.
+_BEACON_CACHE_SIZE = 256
 
 Health = Literal["ok", "initializing", "coasting", "degraded", "reinitialized", "no_pose"]
 
@@ -173,6 +180,7 @@ class Estimator:
         order = np.argsort(ids)
         self._sorted_ids = ids[order]
         self._sorted_beacons = config.beacons[order]
+        self._beacon_cache: dict[bytes, FloatArray] = {}
         self._glsdc_settings = GlsdcSettings(
             max_iterations=config.max_iterations,
             tolerance=config.tolerance,
@@ -253,7 +261,7 @@ class Estimator:
             raise RejectedMeasurement(
                 "bad_shape", f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected"
             )
-        if not (math.isfinite(stamp) and np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
+        if not (math.isfinite(stamp) and k.all_finite(a) and k.all_finite(g)):
             raise RejectedMeasurement(
                 "non_finite", f"IMU sample at {stamp!r} is not finite: {a!r}, {g!r}"
             )
@@ -262,14 +270,23 @@ class Estimator:
                 "stale_stamp",
                 f"IMU stamp {stamp!r} is not later than the last one {self._last_imu_stamp!r}",
             )
-        self._last_imu_stamp = float(stamp)
-        self._imu_held = (float(stamp), a, g)
+        stamp = float(stamp)
+        self._last_imu_stamp = stamp
+        self._imu_held = (stamp, a, g)
         if isinstance(self._filter, ImuEkf):
-            self._filter.on_imu(stamp, a, g)
+            self._filter.take_imu(stamp, a, g)
 
     def _lookup(self, los: LosSet) -> FloatArray:
-        """Beacon positions (N, 3) of the epoch's ids; rejects unknown or repeated ids."""
+        """Beacon positions (N, 3) of the epoch's ids; rejects unknown or repeated ids.
+
+        The positions of an id list seen before come from a cache (an epoch's ids change
+        only when a beacon enters or leaves the view).
+        """
         ids = np.asarray(los.beacon_ids, dtype=np.int64)
+        key = ids.tobytes()
+        cached = self._beacon_cache.get(key)
+        if cached is not None:
+            return cached
         if np.unique(ids).size != ids.size:
             raise RejectedMeasurement(
                 "duplicate_beacon", f"epoch at {los.stamp!r} repeats a beacon id: {ids!r}"
@@ -283,7 +300,10 @@ class Estimator:
                 f"epoch at {los.stamp!r} has beacon id(s) {ids[unknown].tolist()!r} not in "
                 f"beacon_ids",
             )
-        result: FloatArray = self._sorted_beacons[pos]
+        result: FloatArray = np.ascontiguousarray(self._sorted_beacons[pos])
+        if len(self._beacon_cache) >= _BEACON_CACHE_SIZE:
+            self._beacon_cache.clear()
+        self._beacon_cache[key] = result
         return result
 
     def _validate(self, los: LosSet) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -295,24 +315,25 @@ class Estimator:
                 "stale_stamp",
                 f"LOS stamp {stamp!r} is not later than the last one {self._last_los_stamp!r}",
             )
-        b = np.asarray(los.vectors, dtype=np.float64)
+        b = np.ascontiguousarray(los.vectors, dtype=np.float64)
         n = b.shape[0] if b.ndim == 2 else -1
-        sig = np.asarray(los.sigma, dtype=np.float64)
-        off = np.asarray(los.t_offset, dtype=np.float64)
+        sig = np.ascontiguousarray(los.sigma, dtype=np.float64)
+        off = np.ascontiguousarray(los.t_offset, dtype=np.float64)
         if b.shape != (n, 3) or sig.shape != (n,) or off.shape != (n,):
             raise RejectedMeasurement(
                 "bad_shape",
                 f"LOS arrays disagree: vectors {b.shape!r}, sigma {sig.shape!r}, "
                 f"t_offset {off.shape!r}",
             )
-        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(off))):
+        code = k.check_epoch(b, sig, off, _UNIT_TOLERANCE)
+        if code == k.EPOCH_NON_FINITE:
             raise RejectedMeasurement("non_finite", f"LOS epoch at {stamp!r} has NaN/inf values")
-        if np.any(~np.isfinite(sig) | (sig <= 0.0)):
+        if code == k.EPOCH_BAD_SIGMA:
             raise RejectedMeasurement(
                 "non_finite", f"LOS epoch at {stamp!r} has sigma {sig!r}; finite > 0 required"
             )
-        norms = np.sqrt(np.einsum("ij,ij->i", b, b))
-        if np.any(np.abs(norms - 1.0) > 1e-6):
+        if code == k.EPOCH_NON_UNIT:
+            norms = np.sqrt(np.einsum("ij,ij->i", b, b))
             raise RejectedMeasurement(
                 "bad_shape", f"LOS epoch at {stamp!r} has non-unit vectors (norms {norms!r})"
             )
@@ -337,7 +358,7 @@ class Estimator:
         self._last_los_stamp = stamp
         n = b.shape[0]
         glsdc = self._solve_glsdc(b, sig, beacons)
-        glsdc_stamp = stamp + (float(np.mean(off)) if n else 0.0)
+        glsdc_stamp = stamp + (float(off.sum()) / n if n else 0.0)
         mode = self._config.mode
         if mode == "glsdc":
             return self._glsdc_output(stamp, glsdc, glsdc_stamp, n)
@@ -393,7 +414,8 @@ class Estimator:
             or update.nis > _nis_threshold(update.dof, self._config.outlier_gate)
         )
         self._bad_epochs = self._bad_epochs + 1 if bad else 0
-        pos_std = math.sqrt(float(np.max(np.diag(filt.P)[:3])))
+        P = filt.covariance_view()
+        pos_std = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2]))
         if self._bad_epochs >= self._config.divergence_epochs or (
             pos_std > self._config.max_position_std
         ):
