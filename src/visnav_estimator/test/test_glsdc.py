@@ -1,6 +1,9 @@
-"""Tests of GLSDC: convergence, covariance, refusals, guards and settings."""
+"""Tests of GLSDC: convergence, covariance, refusals, guards, settings and its kernels."""
 
 from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -8,7 +11,15 @@ from scipy import stats
 from visnav_estimator.errors import ConfigError, GlsdcError, MeasurementError
 from visnav_estimator.glsdc import TABLE5_POSITION, GlsdcResult, GlsdcSettings, solve
 from visnav_estimator.initializer import dcm_to_mrp
-from visnav_estimator.model import attitude_matrix, los_prediction, los_weights, tangent_basis
+from visnav_estimator.model import (
+    attitude_matrix,
+    los_prediction,
+    los_weights,
+    mrp_sensitivity,
+    tangent_basis,
+)
+
+from visnav_estimator import glsdc_kernels as glk
 
 BEACONS = np.array(
     [
@@ -298,3 +309,447 @@ def test_result_refuses_inconsistent_construction() -> None:
     with pytest.raises(GlsdcError, match="if and only if it converged"):
         GlsdcResult(True, "converged", 1, 10.0, 1.0, 4, "warm")
     assert TABLE5_POSITION == (-1.0, 1.0, 1.0)
+
+
+# ------------------------------------------------------------------ compiled kernels
+EPS = float(np.finfo(np.float64).eps)
+
+
+class Reference(NamedTuple):
+    """Outcome of :func:`reference_attempt`."""
+
+    status: str
+    iterations: int
+    halvings: int
+    J: float
+    cond: float
+    p: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+
+def reference_attempt(
+    b: np.ndarray, sig: np.ndarray, X: np.ndarray, x0: np.ndarray, cfg: GlsdcSettings
+) -> Reference:
+    """One GLSDC attempt written plainly with the model's numpy functions.
+
+    Cost, Jacobian and weights from :mod:`visnav_estimator.model` in ``[p, σ]``
+    coordinates, the step by ``np.linalg.solve``, the retraction by composing attitude
+    matrices (``A' = A(αδθ/4) A``, MRPs back by Shepperd), eigenvalues and inverse by
+    LAPACK; the stopping rule, halving and guards as the module docstring states them.
+    """
+    n = X.shape[0]
+    W = los_weights(b, sig)
+    w_norm = 1.0 / float(sig.min()) ** 2
+    res_scale = 16.0 * EPS * np.sqrt(6.0 * n * w_norm)
+    abs_floor = n * (64.0 * EPS) ** 2 * w_norm
+
+    def evaluate(p: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        pred = los_prediction(p, s, X)
+        r = b - pred.h
+        J = 0.5 * float(np.einsum("ni,nij,nj->", r, W, r))
+        N = np.einsum("nki,nkl,nlj->ij", pred.H, W, pred.H)
+        g = np.einsum("nki,nkl,nl->i", pred.H, W, r)
+        return J, N, g, pred.h
+
+    centre = X.mean(axis=0)
+    p = x0[:3].copy()
+    s = dcm_to_mrp(attitude_matrix(x0[3:]))
+    J, N, g, h = evaluate(p, s)
+    iterations = halvings = 0
+    status = "max_iterations"
+    while iterations < cfg.max_iterations:
+        try:
+            np.linalg.cholesky(N)
+        except np.linalg.LinAlgError:
+            status = "singular"
+            break
+        dx = np.linalg.solve(N, g)
+        resolution = res_scale * np.sqrt(J) + abs_floor
+        threshold = cfg.tolerance / w_norm * J + resolution
+        if 0.5 * float(g @ dx) <= threshold:
+            status = "converged"
+            break
+        A = attitude_matrix(s)
+        dq = A @ dx[:3]
+        dth = mrp_sensitivity(s) @ dx[3:]
+        c = A @ (centre - p)
+        alpha = 1.0
+        for _ in range(cfg.max_halvings + 1):
+            s_new = dcm_to_mrp(attitude_matrix(alpha * dth / 4.0) @ A)
+            p_new = centre - attitude_matrix(s_new).T @ (c + np.cross(c, alpha * dth) - alpha * dq)
+            J_new, N_new, g_new, h_new = evaluate(p_new, s_new)
+            if J_new <= J + resolution:
+                break
+            alpha *= 0.5
+            halvings += 1
+        else:
+            status = "diverged"
+            break
+        iterations += 1
+        change = J - J_new
+        p, s, J, N, g, h = p_new, s_new, J_new, N_new, g_new, h_new
+        if abs(change) <= threshold:
+            status = "converged"
+            break
+    lam = np.linalg.eigvalsh(N)
+    cond = float(lam[-1] / lam[0]) if lam[0] > 0.0 else np.inf
+    if status == "converged":
+        if cond > cfg.max_condition:
+            status = "degenerate"
+        elif np.any(np.einsum("ij,ij->i", b, h) <= 0.0):
+            status = "mirror"
+        else:
+            return Reference(status, iterations, halvings, J, cond, p, s, np.linalg.inv(N))
+    return Reference(status, iterations, halvings, J, cond)
+
+
+def assert_matches_reference(res: GlsdcResult, ref: Reference) -> None:
+    """Same outcome, iteration and halving counts; values to rounding (LAPACK for cond).
+
+    A failed attempt ends on an ill-conditioned or diverging iterate that rounding moves
+    visibly, so its J is compared to 1e-6 only. An attempt that runs into a numerically
+    singular normal matrix (condition number 1e19 and more) is compared by its outcome
+    only: at which of those iterates a Cholesky pivot first rounds to <= 0 is chance.
+    """
+    assert res.converged == (ref.status == "converged"), (res.reason, ref.status)
+    if not res.converged:
+        expected = {
+            "max_iterations": "not converged after max_iterations",
+            "degenerate": "degenerate geometry",
+            "singular": "degenerate geometry",
+            "diverged": "J increased on every step",
+            "mirror": "mirror solution",
+        }[ref.status]
+        assert expected in res.reason, (res.reason, ref.status)
+        if ref.status == "singular":
+            return
+    assert (res.iterations, res.halvings) == (ref.iterations, ref.halvings)
+    np.testing.assert_allclose(res.J, ref.J, rtol=1e-9 if res.converged else 1e-6, atol=1e-20)
+    if res.converged:
+        # eigvalsh resolves λ_min only to eps·λ_max: about 1e-7 relative at cond 1e9.
+        np.testing.assert_allclose(res.condition_number, ref.cond,
+                                   rtol=max(1e-9, 4 * EPS * ref.cond))
+        assert ref.p is not None and ref.sigma is not None and ref.P is not None
+        scale = max(1.0, float(np.linalg.norm(ref.p)))
+        np.testing.assert_allclose(res.p, ref.p, rtol=0.0, atol=1e-9 * scale)
+        np.testing.assert_allclose(res.sigma, ref.sigma, rtol=0.0, atol=1e-9)
+        assert np.linalg.norm(res.P - ref.P) <= 1e-9 * np.linalg.norm(ref.P)
+
+
+@pytest.fixture(scope="module")
+def scenario_epochs() -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every 50th epoch of the simulated approach (seed 0) with at least 4 beacons."""
+    from visnav_sim.scenario import load_scenario
+    from visnav_sim.world import World
+
+    scenario = load_scenario("approach")
+    pos = {int(i): scenario.beacon_positions[k] for k, i in enumerate(scenario.beacon_ids)}
+    out = []
+    for k, ep in enumerate(World(scenario, 0).epochs()):
+        if k % 50 == 0 and ep.los.vectors.shape[0] >= 4:
+            X = np.array([pos[int(i)] for i in ep.los.beacon_ids])
+            out.append((np.array(ep.los.vectors), np.array(ep.los.sigma), X))
+    return out
+
+
+def test_kernel_matches_numpy_reference_on_scenario_epochs(
+    scenario_epochs: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+) -> None:
+    cfg = GlsdcSettings(fallback=False)
+    loose = GlsdcSettings(fallback=False, tolerance=2.5)
+    table5 = np.array([*TABLE5_POSITION, 0.0, 0.0, 0.0])
+    prev: tuple[np.ndarray, np.ndarray] | None = None
+    for b, sig, X in scenario_epochs:
+        cold = solve(b, sig, X, settings=cfg)
+        assert_matches_reference(cold, reference_attempt(b, sig, X, table5, cfg))
+        if prev is not None:
+            x0 = np.concatenate(prev)
+            for settings in (cfg, loose):
+                warm = solve(b, sig, X, x0=prev, settings=settings)
+                assert_matches_reference(warm, reference_attempt(b, sig, X, x0, settings))
+        prev = (cold.p, cold.sigma)
+    assert len(scenario_epochs) > 100
+
+
+def test_kernel_matches_numpy_reference_on_random_epochs() -> None:
+    rng = np.random.default_rng(17)
+    outcomes = set()
+    for _ in range(150):
+        p_true = BEACONS.mean(axis=0) - rng.uniform(3.0, 60.0) * np.array([1.0, 0.0, 0.0])
+        p_true += rng.normal(size=3) * np.array([0.0, 2.0, 2.0])
+        x = BEACONS.mean(axis=0) - p_true
+        x /= np.linalg.norm(x)
+        y = np.cross([0.0, 0.0, 1.0], x)
+        y /= np.linalg.norm(y)
+        A = _rot(0, rng.uniform(-np.pi, np.pi)) @ np.array([x, y, np.cross(x, y)])
+        A = _rot(1, rng.normal(0.0, 0.1)) @ _rot(2, rng.normal(0.0, 0.1)) @ A
+        b, sig, X = measure(p_true, A, rng, noise=rng.choice([0.0, NOISE, 5 * NOISE]))
+        if b.shape[0] < 4:
+            continue
+        s_true = dcm_to_mrp(A)
+        spread = rng.choice([0.01, 0.1, 0.5])
+        x0 = np.concatenate([
+            p_true + spread * np.linalg.norm(p_true) * rng.normal(size=3),
+            s_true + spread * rng.normal(size=3),
+        ])
+        cfg = GlsdcSettings(
+            fallback=False, max_halvings=int(rng.integers(0, 6)),
+            max_iterations=int(rng.integers(3, 21)),
+        )
+        res = solve(b, sig, X, x0=(x0[:3], x0[3:]), settings=cfg)
+        ref = reference_attempt(b, sig, X, x0, cfg)
+        assert_matches_reference(res, ref)
+        outcomes.add(ref.status)
+    assert {"converged", "diverged", "max_iterations"} <= outcomes, outcomes
+
+
+def test_kernel_attempt_statuses_for_each_failure_mode() -> None:
+    p, A = approach_truth(45.0)
+    b, sig, X = measure(p, A, np.random.default_rng(5))
+    x_true = np.concatenate([p, dcm_to_mrp(A)])
+    pose = np.empty(glk.POSE_SIZE)
+
+    def run(
+        b_: np.ndarray, s_: np.ndarray, X_: np.ndarray, x0: np.ndarray, **kw: float
+    ) -> tuple[int, int, int, int, float, float]:
+        args = {"max_iterations": 20, "max_halvings": 5, "tolerance": 1e-10,
+                "max_condition": 1e10, "min_beacons": 4} | kw
+        return glk.solve_attempt(
+            b_, s_, X_, x0, int(args["max_iterations"]), int(args["max_halvings"]),
+            float(args["tolerance"]), float(args["max_condition"]), int(args["min_beacons"]),
+            pose,
+        )
+
+    status, row, _, _, cost, cond = run(b, sig, X, x_true)
+    assert (status, row) == (glk.CONVERGED, -1)
+    assert 1.0 < cond < 1e10 and cost > 0.0
+    np.testing.assert_array_equal(pose[6:].reshape(6, 6), pose[6:].reshape(6, 6).T)
+    # Too few beacons: nothing evaluated.
+    assert run(b[:3], sig[:3], X[:3], x_true)[0] == glk.TOO_FEW_BEACONS
+    # Divergence: no halving allowed from twice the range.
+    far = x_true + np.array([-45.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    status, _, _, halvings, _, _ = run(b, sig, X, far, max_halvings=0)
+    assert status == glk.DIVERGED and halvings == 1
+    # Iteration limit.
+    assert run(b, sig, X, far, max_iterations=1)[0:3] == (glk.MAX_ITERATIONS, -1, 1)
+    # Degenerate geometry: a condition number above the limit.
+    status, _, _, _, _, cond = run(b, sig, X, x_true, max_condition=10.0)
+    assert status == glk.ILL_CONDITIONED and cond > 10.0
+    # Mirror: every measured LOS reversed. W is even in b, so the iterates are the same.
+    mirrored = run(-b, sig, X, x_true)
+    assert mirrored[0] == glk.MIRROR
+    assert mirrored[2:6] == run(b, sig, X, x_true)[2:6]
+    # A start on a beacon: the cost is not finite there.
+    on_beacon = np.concatenate([X[0], dcm_to_mrp(A)])
+    assert run(b, sig, X, on_beacon)[0:5] == (glk.COST_NOT_FINITE, -1, 0, 0, np.inf)
+    assert run(b, sig, X, np.full(6, np.nan))[0] == glk.START_NOT_FINITE
+    # Input errors, with the first bad row.
+    bad_b = b.copy()
+    bad_b[2, 1] = np.nan
+    assert run(bad_b, sig, X, x_true)[0:2] == (glk.LOS_NOT_FINITE, 2)
+    bad_s = sig.copy()
+    bad_s[3] = 0.0
+    assert run(b, bad_s, X, x_true)[0:2] == (glk.SIGMA_INVALID, 3)
+    assert run(1.01 * b, sig, X, x_true)[0:2] == (glk.LOS_NOT_UNIT, 0)
+    bad_X = X.copy()
+    bad_X[4, 0] = np.inf
+    assert run(b, sig, bad_X, x_true)[0:2] == (glk.BEACONS_NOT_FINITE, 4)
+
+
+def test_collinear_beacons_fail_in_the_kernel_like_the_reference() -> None:
+    line = np.array([[2.0, y, 0.5 * y] for y in (-1.5, -0.5, 0.5, 1.0, 1.5)])
+    p = np.array([-6.0, 0.5, 0.3])
+    s = dcm_to_mrp(_rot(2, 0.1))
+    h = los_prediction(p, s, line).h
+    cfg = GlsdcSettings(fallback=False)
+    x0 = np.concatenate([p + 0.1, s])
+    res = solve(h, np.full(5, NOISE), line, x0=(x0[:3], x0[3:]), settings=cfg)
+    ref = reference_attempt(h, np.full(5, NOISE), line, x0, cfg)
+    assert not res.converged and ref.status in ("degenerate", "singular")
+    assert "degenerate geometry" in res.reason
+
+
+def test_mirror_solution_is_refused() -> None:
+    p, A = approach_truth(50.0)
+    b, sig, X = measure(p, A, np.random.default_rng(6))
+    res = solve(-b, sig, X, x0=(p, dcm_to_mrp(A)), settings=GlsdcSettings(fallback=False))
+    assert not res.converged
+    assert res.reason == (
+        "warm start: mirror solution: a predicted line of sight points opposite to its "
+        "measurement"
+    )
+    with pytest.raises(GlsdcError, match="no position: warm start: mirror solution"):
+        _ = res.p
+
+
+def test_start_on_a_beacon_reports_a_non_finite_cost() -> None:
+    p, A = approach_truth(50.0)
+    b, sig, X = measure(p, A, np.random.default_rng(7))
+    res = solve(b, sig, X, x0=(X[0], dcm_to_mrp(A)), settings=GlsdcSettings(fallback=False))
+    assert not res.converged
+    assert res.reason.startswith("warm start: cost not finite at the start p=array(")
+    assert (res.J, res.condition_number, res.iterations) == (np.inf, np.inf, 0)
+    rescued = solve(b, sig, X, x0=(X[0], dcm_to_mrp(A)))  # closed-form fallback
+    assert rescued.converged and rescued.start == "closed_form"
+
+
+def test_symmetric_eigenvalues_match_lapack_and_resolve_small_ones() -> None:
+    rng = np.random.default_rng(9)
+    w = np.empty(6)
+    for n in (1, 2, 3, 6, 9):
+        for _ in range(20):
+            M = rng.normal(size=(n, n))
+            S = M + M.T  # indefinite in general
+            wn = np.empty(n)
+            glk.symmetric_eigenvalues(S, wn)
+            np.testing.assert_allclose(wn, np.linalg.eigvalsh(S), rtol=0.0,
+                                       atol=1e-13 * np.abs(S).max())
+    # Graded SPD matrix (scales 1 to 1e8, cond ~1e12): the small eigenvalue to ~1e-12
+    # relative, checked through the largest eigenvalue of the inverse.
+    for _ in range(20):
+        Qm, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        C = Qm @ np.diag(rng.uniform(0.5, 2.0, 6)) @ Qm.T
+        d = np.logspace(0, 4, 6)
+        S = d[:, None] * C * d[None, :]
+        glk.symmetric_eigenvalues(S, w)
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        lam_min = 1.0 / np.linalg.eigvalsh(Li.T @ Li)[-1]
+        assert w[0] == pytest.approx(lam_min, rel=1e-10)
+        assert w[-1] == pytest.approx(np.linalg.eigvalsh(S)[-1], rel=1e-13)
+    S = np.eye(6)
+    S[2, 3] = S[3, 2] = np.nan
+    glk.symmetric_eigenvalues(S, w)
+    assert np.all(np.isnan(w))
+
+
+def test_spd_inverse_is_exactly_symmetric_and_refuses_indefinite() -> None:
+    rng = np.random.default_rng(10)
+    P = np.empty((6, 6))
+    for _ in range(20):
+        M = rng.normal(size=(6, 6))
+        S = M @ M.T + 0.1 * np.eye(6)
+        assert glk.spd_inverse(S, P)
+        np.testing.assert_array_equal(P, P.T)
+        np.testing.assert_allclose(P @ S, np.eye(6), atol=1e-10 * np.linalg.cond(S))
+    assert not glk.spd_inverse(np.diag([1.0, 2.0, -1.0, 1.0, 1.0, 1.0]), P)
+    assert not glk.spd_inverse(np.zeros((6, 6)), P)
+
+
+def test_kernel_model_pieces_match_the_model() -> None:
+    rng = np.random.default_rng(12)
+    p, A_true = approach_truth(35.0)
+    b, sig, X = measure(p, A_true, rng)
+    s = dcm_to_mrp(A_true) + 0.01 * rng.normal(size=3)
+    A = np.empty((3, 3))
+    glk.dcm(s[0], s[1], s[2], A)
+    np.testing.assert_allclose(A, attitude_matrix(s), rtol=0.0, atol=1e-15)
+    n = X.shape[0]
+    Q = (np.eye(3) - b[:, :, None] * b[:, None, :]) / sig[:, None, None]
+    h = np.empty((n, 3))
+    inv_rho = np.empty(n)
+    qh = np.empty((n, 3))
+    q = p + rng.normal(size=3)
+    cost = glk.cost(X, Q, q, A, h, inv_rho, qh)
+    pred = los_prediction(q, s, X)
+    W = los_weights(b, sig)
+    r = b - pred.h
+    np.testing.assert_allclose(cost, 0.5 * np.einsum("ni,nij,nj->", r, W, r), rtol=1e-12)
+    np.testing.assert_allclose(h, pred.h, atol=1e-15)
+    np.testing.assert_allclose(inv_rho, 1.0 / pred.ranges, rtol=1e-15)
+    Np = np.empty((6, 6))
+    gp = np.empty(6)
+    glk.normal_equations(Q, h, inv_rho, qh, Np, gp, np.empty((3, 6)))
+    D = np.zeros((6, 6))
+    D[:3, :3] = attitude_matrix(s)
+    D[3:, 3:] = mrp_sensitivity(s)
+    N = np.einsum("nki,nkl,nlj->ij", pred.H, W, pred.H)
+    np.testing.assert_allclose(D.T @ Np @ D, N, rtol=1e-10, atol=1e-10 * np.abs(N).max())
+    g = np.einsum("nki,nkl,nl->i", pred.H, W, r)
+    np.testing.assert_allclose(D.T @ gp, g, rtol=1e-9, atol=1e-9 * np.abs(g).max())
+    np.testing.assert_array_equal(Np, Np.T)
+    code = glk.check_epoch(b, sig, X)
+    assert code == (0, -1)
+
+
+def test_inputs_of_any_layout_give_the_same_result_without_recompiling() -> None:
+    p, A = approach_truth(40.0)
+    b, sig, X = measure(p, A, np.random.default_rng(13))
+    reference = solve(b, sig, X)
+    before = len(glk.solve_attempt.signatures)
+    read_only = b.copy()
+    read_only.flags.writeable = False
+    variants = [
+        (read_only, sig, np.asfortranarray(X)),
+        (b.tolist(), list(sig), X.tolist()),
+        (np.concatenate([b, b], axis=1)[:, :3], sig[::-1][::-1], X.astype(np.longdouble)),
+    ]
+    for bv, sv, Xv in variants:
+        res = solve(bv, sv, Xv)
+        np.testing.assert_array_equal(res.p, reference.p)
+        np.testing.assert_array_equal(res.P, reference.P)
+    warm = solve(b, sig, X, x0=(tuple(reference.p), reference.sigma.astype(np.float32)),
+                 settings=GlsdcSettings(tolerance=1, max_condition=10**11))
+    assert warm.converged
+    assert len(glk.solve_attempt.signatures) == before
+
+
+def test_settings_store_the_kernel_argument_types() -> None:
+    cfg = GlsdcSettings(tolerance=1, max_condition=10**11, max_iterations=True)
+    assert type(cfg.tolerance) is float and cfg.tolerance == 1.0
+    assert type(cfg.max_condition) is float
+    assert type(cfg.max_iterations) is int and cfg.max_iterations == 1
+
+
+def test_converged_result_is_a_regular_result() -> None:
+    p, A = approach_truth(20.0)
+    b, sig, X = measure(p, A, np.random.default_rng(14))
+    res = solve(b, sig, X)
+    assert res.converged and res.reason == "converged"
+    same = GlsdcResult(
+        res.converged, res.reason, res.iterations, res.condition_number, res.J,
+        res.n_beacons, res.start, res.halvings, res.p, res.sigma, res.P,
+    )
+    assert repr(same) == repr(res)
+    assert res.p.shape == (3,) and res.sigma.shape == (3,) and res.P.shape == (6, 6)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.J = 0.0  # type: ignore[misc]
+
+
+def test_malformed_values_raise_before_a_malformed_start() -> None:
+    b = np.tile([1.0, 0.0, 0.0], (4, 1))
+    bad = b.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(MeasurementError, match="b must be finite"):
+        solve(bad, np.ones(4), BEACONS[:4], x0=(np.zeros(2), np.zeros(3)))
+    with pytest.raises(MeasurementError, match=r"b must have shape \(N, 3\)"):
+        solve(np.ones(3), np.ones(1), BEACONS[:1])
+    with pytest.raises(MeasurementError, match=r"unit length, got norms array\(\[1\.1\]\) at rows"):
+        solve(np.vstack([b[:3], [1.1, 0.0, 0.0]]), np.ones(4), BEACONS[:4])
+    with pytest.raises(MeasurementError, match="sigma must be finite and > 0 rad"):
+        solve(b, np.array([1.0, np.nan, 1.0, 1.0]), BEACONS[:4],
+              settings=GlsdcSettings(cold_start="closed_form"))
+
+
+def test_warm_up_compiles_every_kernel() -> None:
+    glk.warm_up()
+    for name in ("check_epoch", "cost", "dcm", "normal_equations", "solve_attempt",
+                 "spd_inverse", "symmetric_eigenvalues"):
+        assert getattr(glk, name).signatures, name
+
+
+def test_retraction_through_a_full_turn_gives_the_identity() -> None:
+    # σ = 0.5 x̂ (106.3°) composed with δ = δθ/4 = 2 x̂ (253.7°): a rotation by 2π, where
+    # eq. 4.24's denominator 1 + |σ|²|δ|² − 2σ·δ is zero.
+    p = np.array([-5.0, 0.0, 0.0])
+    s = np.array([0.5, 0.0, 0.0])
+    A = np.empty((3, 3))
+    glk.dcm(0.5, 0.0, 0.0, A)
+    p_new, s_new, A_new = np.empty(3), np.empty(3), np.empty((3, 3))
+    step = np.array([0.0, 0.0, 0.0, 8.0, 0.0, 0.0])
+    glk._retract(p, s, A, step, 1.0, np.zeros(3), p_new, s_new, A_new)
+    np.testing.assert_array_equal(s_new, np.zeros(3))
+    np.testing.assert_array_equal(A_new, np.eye(3))
+    # A turn about the line of sight to the centroid leaves the position: c × δθ = 0.
+    np.testing.assert_allclose(p_new, p, rtol=0.0, atol=1e-14)
