@@ -6,7 +6,10 @@ load. Printed, side by side from this one run:
 
 * median time per epoch (µs) of GLSDC warm-started from the previous epoch's solution
   (default settings, eq. 4.40 with ε = 1e-10, and with a looser ε), of ``solvePnP`` with
-  ``SOLVEPNP_SQPNP`` and with ``SOLVEPNP_ITERATIVE`` (no guess), and their ratios;
+  ``SOLVEPNP_SQPNP`` and with ``SOLVEPNP_ITERATIVE`` (no guess), and their ratios. The
+  GLSDC time is the whole :func:`visnav_estimator.glsdc.solve` call (input checks, the
+  compiled kernel, the result), after :func:`visnav_estimator.glsdc_kernels.warm_up`;
+  the ``solvePnP`` time includes the conversion to image points and back to a pose;
 * RMS position (m) and attitude (deg) errors against the truth, overall and by range
   band (60, 30, 10, 5 m ±10 %, dock = last 2 s);
 * GLSDC convergence from the seed's Table 5 guess (no fallback): fraction of epochs
@@ -26,9 +29,11 @@ import time
 from typing import NamedTuple
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from visnav_estimator.glsdc import TABLE5_POSITION, GlsdcSettings, solve
+from visnav_estimator.glsdc_kernels import warm_up
 from visnav_estimator.initializer import dcm_to_mrp
 from visnav_estimator.model import attitude_matrix
 from visnav_sim.scenario import load_scenario
@@ -227,12 +232,13 @@ def main() -> int:
     args = parser.parse_args()
     epochs = load_epochs(args.seed, max(1, args.stride))
     loose = GlsdcSettings(tolerance=2.5)
+    warm_up()  # compile or load the GLSDC kernels
     # One untimed pass warms caches and imports; the timed pass follows.
     run_methods(epochs[:50], loose)
     methods = run_methods(epochs, loose)
     sq_median = float(np.median(methods[2].times_us))
     print(f"approach scenario, seed {args.seed}: {len(epochs)} epochs with >= 4 beacons "
-          f"(numpy {np.__version__}, OpenCV {cv2.__version__})")
+          f"(numpy {np.__version__}, numba {numba.__version__}, OpenCV {cv2.__version__})")
     print()
     print(f"{'method':<28} {'median us':>10} {'x SQPNP':>8} {'ok %':>6} "
           f"{'RMS pos m':>10} {'RMS att deg':>12}")
