@@ -16,3 +16,15 @@ else:
     os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
 os.environ.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def pytest_sessionstart(session: object) -> None:
+    """Compile (or load) the estimator's kernels once, before any test starts a node.
+
+    Node tests start ``estimator_node`` processes; on a cold kernel cache each would
+    otherwise compile the kernels itself, at the same time, for tens of seconds.
+    """
+    from visnav_estimator.estimator import warm_up
+
+    warm_up()

@@ -208,6 +208,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     sim_time = "use_sim_time:=true"
     print(f"visnav demo: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (localhost only), "
           f"rate {args.rate:g}x, {'hardware (serial) path' if args.hardware else 'simulator'}")
+    from visnav_estimator.estimator import warm_up  # numba loads only when the demo runs
+
+    started = time.monotonic()
+    warm_up()  # the node processes then load the compiled kernels instead of compiling them
+    print(f"estimator kernels ready ({time.monotonic() - started:.1f} s; compiled once, then "
+          "cached)", flush=True)
 
     topics = "[" + ",".join(RECORDED_TOPICS) + "]"
     procs: list[Proc] = []

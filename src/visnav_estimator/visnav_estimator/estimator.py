@@ -65,6 +65,7 @@ __all__ = [
     "Health",
     "RejectedMeasurement",
     "StateEstimate",
+    "warm_up",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -163,6 +164,19 @@ def _nis_threshold(dof: int, probability: float) -> float:
     if probability >= 1.0:
         return math.inf
     return float(chdtri(dof, 1.0 - probability))  # chi2.ppf without loading scipy.stats
+
+
+def warm_up() -> None:
+    """Compile, or load from the on-disk cache, every numerical kernel of the pipeline.
+
+    A kernel is otherwise compiled at its first call, which would make the first epoch of
+    a live node late by the compilation time (seconds on a cold cache, about half a
+    second to load a warm one); the node calls this before it subscribes.
+    """
+    from visnav_estimator import ekf_kernels, glsdc_kernels
+
+    ekf_kernels.warm_up()
+    glsdc_kernels.warm_up()
 
 
 class Estimator:

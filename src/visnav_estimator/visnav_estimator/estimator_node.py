@@ -63,7 +63,12 @@ from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.errors import ConfigError
-from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.estimator import (
+    Estimator,
+    EstimatorOutput,
+    RejectedMeasurement,
+    warm_up,
+)
 from visnav_estimator.outputs import render_epoch
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
 from visnav_msgs_py import builders
@@ -159,6 +164,7 @@ class EstimatorNode(Node):
         if not (math.isfinite(self._sync_wait) and self._sync_wait > 0.0):
             raise ConfigError(f"{SYNC_WAIT_PARAM} {self._sync_wait!r} must be finite and > 0")
         self._max_hold = max(MAX_SYNC_HOLD, 20.0 * self._sync_wait)
+        warm_up()  # compiled kernels ready before the first epoch arrives
         self._estimator = Estimator(self._config)
         self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
             order_imu=self._config.mode == "ekf_imu", max_wait=self._sync_wait
