@@ -350,3 +350,152 @@ def test_reader_state(tmp_path: Path) -> None:
         with pytest.raises(BagError, match="is open already"):
             reader.open()
     assert not reader.is_open
+
+
+# ------------------------------------------------------------------- writer's own layout
+
+
+def _chunked_bag(path: Path) -> list[BagMessage]:
+    """Three chunks and more: los at 100 Hz with imu, in time order, written in one go."""
+    rng = np.random.default_rng(5)
+    written: list[BagMessage] = []
+    with BagWriter(path) as bag:
+        bag.add_topic("/visnav/los", POINTCLOUD2)
+        bag.add_topic("/visnav/imu", IMU)
+        bag.add_topic("/clock", CLOCK)  # added, never written: a channel without messages
+        for i in range(2500):
+            t_ns = 10_000_000 * i
+            imu = serialize(_imu(i), IMU)
+            los = los_to_cdr(_los(rng, i))
+            bag.write("/visnav/imu", t_ns, imu)
+            bag.write("/visnav/los", t_ns, los)
+            written += [
+                BagMessage("/visnav/imu", IMU, t_ns, imu),
+                BagMessage("/visnav/los", POINTCLOUD2, t_ns, los),
+            ]
+    return written
+
+
+def test_writer_layout_is_read_alike_by_every_reader(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    written = _chunked_bag(tmp_path / "bag")
+    mcap_file = tmp_path / "bag" / "bag.mcap"
+    with mcap_file.open("rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert len(summary.chunk_indexes) >= 3  # chunks of about 1 MiB
+        assert summary.statistics.message_count == len(written)
+        assert summary.statistics.channel_message_counts == {1: 2500, 2: 2500, 3: 0}
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert {c.metadata["offered_qos_profiles"] for c in summary.channels.values()} == {""}
+        assert reader.get_header().profile == "ros2"
+        rows = [(c.topic, m.log_time, m.data) for _s, c, m in reader.iter_messages()]
+    expected = [(m.topic, m.t_ns, m.data) for m in written]
+    assert rows == expected
+    # mcap's CRC-checking stream reader: chunk, data section and summary CRCs all hold.
+    from mcap.stream_reader import StreamReader
+
+    with mcap_file.open("rb") as stream:
+        records = list(StreamReader(stream, validate_crcs=True).records)
+    assert type(records[-1]).__name__ == "Footer" and records[-1].summary_crc != 0
+    with Reader(tmp_path / "bag") as bag:
+        assert {c.topic: c.msgtype for c in bag.connections} == {
+            "/visnav/los": POINTCLOUD2, "/visnav/imu": IMU, "/clock": CLOCK}
+        assert [(c.topic, t, bytes(d)) for c, t, d in bag.messages()] == expected
+    decoded = list(read_ros2_messages(str(mcap_file), topics=["/visnav/imu"]))
+    imu_only = [m for m in written if m.topic == "/visnav/imu"]
+    assert [d.log_time_ns for d in decoded] == [m.t_ns for m in imu_only]
+    assert decoded[7].ros_msg.linear_acceleration.y == pytest.approx(0.2 * 7)
+    with BagReader(tmp_path / "bag") as bag:
+        assert list(bag.messages()) == written
+        assert list(bag.messages(["/visnav/imu"])) == imu_only
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"
+    ]
+    assert info["message_count"] == 5000
+    assert info["duration"]["nanoseconds"] == 2499 * 10_000_000
+    assert {e["topic_metadata"]["name"]: e["message_count"]
+            for e in info["topics_with_message_count"]} == {
+        "/visnav/los": 2500, "/visnav/imu": 2500, "/clock": 0}
+    assert {e["topic_metadata"]["type_description_hash"][:7]
+            for e in info["topics_with_message_count"]} == {"RIHS01_"}
+
+
+def test_writer_matches_the_rosbags_layout_record_for_record(tmp_path: Path) -> None:
+    """Same records as rosbags' MCAP writer: only the library name and the CRCs differ."""
+    from mcap.stream_reader import StreamReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from visnav_msgs_py.types import TYPESTORE
+
+    written = _write_sample(tmp_path / "bag", count=300)
+    ref = Writer(tmp_path / "ref", version=8, storage_plugin=StoragePlugin.MCAP)
+    ref.open()
+    connections = {t: ref.add_connection(t, ty, typestore=TYPESTORE) for t, ty in TOPICS.items()}
+    for m in written:
+        ref.write(connections[m.topic], m.t_ns, m.data)
+    ref.close()
+
+    def records(path: Path, name: str) -> list[dict[str, Any]]:
+        out = []
+        with path.open("rb") as stream:
+            for record in StreamReader(stream).records:
+                fields = dict(vars(record))
+                for crc_or_name in ("library", "uncompressed_crc", "data_section_crc",
+                                    "summary_crc"):
+                    fields.pop(crc_or_name, None)
+                if "metadata" in fields and "serialized_metadata" in fields["metadata"]:
+                    fields["metadata"] = fields["metadata"]["serialized_metadata"].replace(
+                        f"{name}.mcap", "NAME")
+                out.append({"type": type(record).__name__, **fields})
+        return out
+
+    assert records(tmp_path / "bag" / "bag.mcap", "bag") == records(
+        tmp_path / "ref" / "ref.mcap", "ref"
+    )
+    assert (tmp_path / "bag" / "metadata.yaml").read_text().replace("bag.mcap", "X") == (
+        tmp_path / "ref" / "metadata.yaml"
+    ).read_text().replace("ref.mcap", "X")
+
+
+def test_chunk_reader_sorts_a_chunk_and_falls_back_for_overlapping_chunks(
+    tmp_path: Path,
+) -> None:
+    # Out of order inside a chunk: read through the chunk reader, sorted, ties in file order.
+    with BagWriter(tmp_path / "a") as bag:
+        bag.add_topic("/x", CLOCK)
+        for t_ns, sec in ((5, 1), (3, 2), (5, 3), (4, 4)):
+            bag.write_msg("/x", t_ns, msg_class(CLOCK)(clock=Time(sec=sec, nanosec=0)))
+    with BagReader(tmp_path / "a") as bag:
+        read = [(m.t_ns, deserialize(m.data, CLOCK).clock.sec) for m in bag.messages()]
+    assert read == [(3, 2), (4, 4), (5, 1), (5, 3)]
+    # Chunks overlapping in time (a big message at a late time, then earlier ones): the
+    # general reader's merge gives the same order.
+    big = b"\x00\x01\x00\x00" + bytes(2**20)
+    with BagWriter(tmp_path / "b") as bag:
+        bag.add_topic("/x", "std_msgs/msg/ByteMultiArray")
+        bag.write("/x", 100, big)
+        bag.write("/x", 50, big[:64])
+        bag.write("/x", 10, big[:32])
+    with BagReader(tmp_path / "b") as bag:
+        assert [(m.t_ns, len(m.data)) for m in bag.messages()] == [
+            (10, 32), (50, 64), (100, len(big))]
+
+
+def test_writer_rejects_bad_data_and_times(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/a", IMU)
+        with pytest.raises(BagError, match="not bytes-like"):
+            bag.write("/a", 1, "text")  # type: ignore[arg-type]
+        with pytest.raises(BagError, match="got True"):
+            bag.write("/a", True, b"")
+        with pytest.raises(BagError, match=r"got 18446744073709551616"):
+            bag.write("/a", 2**64, b"")
+        bag.write("/a", 2, bytearray(serialize(_imu(2), IMU)))
+        bag.write("/a", 3, memoryview(serialize(_imu(3), IMU)))
+        assert bag.message_counts == {"/a": 2}
+    with BagReader(tmp_path / "bag") as reader:
+        assert [deserialize(m.data, IMU).header.stamp.sec for m in reader.messages()] == [2, 3]

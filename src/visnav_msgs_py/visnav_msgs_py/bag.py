@@ -4,13 +4,16 @@ A bag is a directory holding ``metadata.yaml`` and one or more ``*.mcap`` files;
 are CDR bytes and each topic's schema is the ``ros2msg`` text of its type, so
 ``ros2 bag info/play``, Foxglove, :mod:`rosbags` and :mod:`mcap` read it.
 
-:class:`BagWriter` wraps :class:`rosbags.rosbag2.Writer` (MCAP storage, rosbag2 format
-version 8). :class:`BagReader` reads a whole file through its summary section, and a
-file that ends early (a recorder killed, a disk filled: no summary, no footer, a record
-cut short) record by record with the :mod:`mcap` record readers, yielding every whole
-message before the cut and emitting one :class:`BagTruncatedWarning` per file. A
-missing or garbled ``metadata.yaml`` is replaced by the channels and schemas of the
-MCAP files themselves.
+:class:`BagWriter` packs the MCAP records itself, in the layout of rosbags' MCAP
+storage plugin (rosbag2 format version 8) and with the same ``metadata.yaml``, at a
+cost of a few microseconds per message. :class:`BagReader` reads a whole file through
+its summary section: chunk by chunk when the chunks are in time order (the common
+case), through the :mod:`mcap` reader's merge otherwise. A file that ends early (a
+recorder killed, a disk filled: no summary, no footer, a record cut short) is read
+record by record with the :mod:`mcap` record readers, yielding every whole message
+before the cut and emitting one :class:`BagTruncatedWarning` per file. A missing or
+garbled ``metadata.yaml`` is replaced by the channels and schemas of the MCAP files
+themselves.
 """
 
 from __future__ import annotations
@@ -20,18 +23,20 @@ import io
 import mmap
 import struct
 import warnings
+import zlib
 from collections.abc import Iterable, Iterator
+from functools import cache
 from pathlib import Path
 from types import TracebackType
-from typing import Any, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import breakup_chunk
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+from ruamel.yaml import YAML
 
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import BagError, BagTruncatedWarning
@@ -54,6 +59,9 @@ _RECORD_PREFIX = struct.Struct("<BQ")  # opcode, record length
 _CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, len(compression)
 _FOOTER_SIZE = 1 + 8 + 20
 
+#: The writing library named in the MCAP header record.
+_LIBRARY = "visnav_msgs_py"
+
 
 class BagMessage(NamedTuple):
     """One message of a bag.
@@ -72,6 +80,77 @@ class BagMessage(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- writer
+#
+# The MCAP records a bag is made of, as rosbags' storage plugin lays them out (MCAP
+# specification, https://mcap.dev/spec): the file magic, a Header (profile "ros2"),
+# then Chunks of at most about 1 MiB holding the Schema and Channel records of the
+# topics added so far and the Message records, each Chunk followed by one MessageIndex
+# per channel it holds. Closing adds a Metadata record "rosbag2" (the bag's metadata,
+# as rosbag2 stores it), DataEnd, and the summary: Schemas, Channels, ChunkIndexes, a
+# MetadataIndex, Statistics, SummaryOffsets and the Footer. Every record is
+# ``opcode u8, length u64, body``; integers little-endian; a string is ``u32 length,
+# UTF-8 bytes``; a map is ``u32 byte length, entries``.
+
+_OP_MESSAGE_INDEX = 0x07
+_OP_CHUNK_INDEX = 0x08
+_OP_STATISTICS = 0x0B
+_OP_METADATA = 0x0C
+_OP_METADATA_INDEX = 0x0D
+_OP_SUMMARY_OFFSET = 0x0E
+
+#: A chunk is closed once its records exceed this many bytes (rosbags' threshold).
+CHUNK_SIZE = 2**20
+
+#: Message record prefix: opcode, record length, channel id, sequence, log and publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 2 + 4 + 8 + 8  # body bytes before the payload
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_NO_MESSAGE_TIME = 2**63 - 1  # start time of a bag or chunk without messages (as rosbags)
+
+
+def _string(text: str) -> bytes:
+    raw = text.encode()
+    return _U32.pack(len(raw)) + raw
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return _RECORD_PREFIX.pack(opcode, len(body)) + body
+
+
+def _string_map(entries: dict[str, str]) -> bytes:
+    body = b"".join(_string(key) + _string(value) for key, value in entries.items())
+    return _U32.pack(len(body)) + body
+
+
+@cache
+def _type_info(msgtype: str) -> tuple[str, str]:
+    """``(ros2msg schema text, RIHS01 type hash)`` of a message type, as rosbag2 records them."""
+    text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+    return str(text), str(TYPESTORE.hash_rihs01(msgtype))
+
+
+def _yaml(data: Any) -> str:
+    """YAML text as rosbags writes ``metadata.yaml`` (ruamel, block style, keys sorted)."""
+    dumper = YAML(typ="safe")
+    dumper.default_flow_style = False
+    stream = io.StringIO()
+    dumper.dump(data, stream)
+    return stream.getvalue()
+
+
+class _Topic:
+    """One channel of the bag being written: its id and this chunk's message index."""
+
+    __slots__ = ("channel_id", "count", "index", "msgtype", "topic")
+
+    def __init__(self, channel_id: int, topic: str, msgtype: str) -> None:
+        self.channel_id = channel_id
+        self.topic = topic
+        self.msgtype = msgtype
+        self.count = 0  # messages in chunks already written
+        self.index: list[int] = []  # this chunk: log time, offset, log time, offset, ...
 
 
 class BagWriter:
@@ -81,6 +160,15 @@ class BagWriter:
     :meth:`open` and :meth:`close`. Closing writes the MCAP summary and
     ``metadata.yaml`` (per-topic message counts); an exception inside the ``with``
     block still closes the bag, keeping what was written.
+
+    The MCAP file has the layout rosbags' writer gives it (rosbag2 format version 8,
+    profile ``ros2``, uncompressed chunks of about 1 MiB with message indexes, a chunk
+    index, statistics and summary offsets, the ``rosbag2`` metadata record) and the
+    same ``metadata.yaml``; the records are packed here with :mod:`struct` instead
+    (a message costs one ``pack`` and two list appends), and carry CRC-32s of each chunk,
+    of the data section and of the summary. A chunk is written to the file when it is
+    full, so a process that dies leaves every closed chunk readable
+    (:class:`BagReader` reads such a truncated file as far as it is whole).
 
     Args:
         path: the bag directory to create; it must not exist yet.
@@ -92,27 +180,36 @@ class BagWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         if self.path.exists():
-            raise BagError(f"bag output {str(self.path)!r} exists already, not overwriting")
-        self._writer: Writer | None = None
+            raise BagError(f"bag {str(self.path)!r} exists already, not overwriting")
+        self._file: BinaryIO | None = None
         self._closed = False
-        self._connections: dict[str, Any] = {}
-        self._types: dict[str, str] = {}
-        self._counts: dict[str, int] = {}
+        self._topics: dict[str, _Topic] = {}
+        self._order: list[_Topic] = []
+        self._held: list[_Topic] = []  # topics with messages in the pending chunk
+        self._schemas: dict[str, int] = {}  # msgtype -> schema id
+        self._schema_records: list[bytes] = []
+        self._channel_records: list[bytes] = []
+        self._chunk = bytearray()
+        self._chunk_indexes: list[bytes] = []
+        self._offset = 0  # bytes written to the file so far
+        self._crc = 0  # CRC-32 of the bytes written so far (the data section's)
+        self._start = _NO_MESSAGE_TIME
+        self._end = 0
 
     @property
     def is_open(self) -> bool:
         """Whether the bag is open for writing."""
-        return self._writer is not None
+        return self._file is not None
 
     @property
     def topics(self) -> dict[str, str]:
         """Topics added so far, ``{topic: msgtype}``."""
-        return dict(self._types)
+        return {t.topic: t.msgtype for t in self._order}
 
     @property
     def message_counts(self) -> dict[str, int]:
         """Messages written so far per topic, ``{topic: count}``."""
-        return dict(self._counts)
+        return {t.topic: t.count + len(t.index) // 2 for t in self._order}
 
     def open(self) -> BagWriter:
         """Create the bag directory and its MCAP file.
@@ -123,27 +220,40 @@ class BagWriter:
         Raises:
             BagError: the bag was opened before, or the directory cannot be created.
         """
-        if self._writer is not None or self._closed:
+        if self._file is not None or self._closed:
             raise BagError(f"bag {str(self.path)!r} was opened already")
-        writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
         try:
-            writer.open()
-        except (WriterError, OSError) as err:
+            self.path.mkdir(mode=0o755, parents=True)
+            stream = (self.path / f"{self.path.name}.mcap").open("xb")
+        except OSError as err:
             raise BagError(f"cannot create bag {str(self.path)!r}: {err}") from err
-        self._writer = writer
+        self._file = stream
+        self._emit(_MAGIC + _record(_OP_HEADER, _string("ros2") + _string(_LIBRARY)))
         return self
+
+    def _emit(self, data: bytes | bytearray) -> None:
+        """Append ``data`` to the file, keeping its offset and running CRC."""
+        assert self._file is not None
+        try:
+            self._file.write(data)
+        except OSError as err:
+            raise BagError(f"cannot write bag {str(self.path)!r}: {err}") from err
+        self._offset += len(data)
+        self._crc = zlib.crc32(data, self._crc)
 
     def close(self) -> None:
         """Write the MCAP summary and ``metadata.yaml`` and close; a no-op when closed."""
-        writer = self._writer
-        if writer is None:
+        stream = self._file
+        if stream is None:
             return
-        self._writer = None
         self._closed = True
         try:
-            writer.close()
-        except (WriterError, OSError) as err:
-            raise BagError(f"cannot close bag {str(self.path)!r}: {err}") from err
+            if self._chunk:
+                self._close_chunk()
+            self._finish(self._metadata())
+        finally:
+            self._file = None
+            stream.close()
 
     def __enter__(self) -> BagWriter:
         return self.open()
@@ -156,11 +266,6 @@ class BagWriter:
     ) -> None:
         self.close()
 
-    def _require_open(self) -> Writer:
-        if self._writer is None:
-            raise BagError(f"bag {str(self.path)!r} is not open")
-        return self._writer
-
     def add_topic(self, topic: str, msgtype: str) -> None:
         """Register a topic and its message type.
 
@@ -172,43 +277,79 @@ class BagWriter:
         Raises:
             BagError: the bag is not open, the topic was added before, or the type is unknown.
         """
-        writer = self._require_open()
-        if not topic:
+        if self._file is None:
+            raise BagError(f"bag {str(self.path)!r} is not open")
+        if not isinstance(topic, str) or not topic:
             raise BagError(f"topic name must not be empty, got {topic!r}")
-        if topic in self._connections:
-            raise BagError(f"topic {topic!r} was added already as {self._types[topic]!r}")
+        known = self._topics.get(topic)
+        if known is not None:
+            raise BagError(f"topic {topic!r} was added already as {known.msgtype!r}")
         if msgtype not in TYPESTORE.types:
             raise BagError(f"unknown message type {msgtype!r} for topic {topic!r}")
-        try:
-            connection = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
-        except WriterError as err:
-            raise BagError(f"cannot add topic {topic!r} ({msgtype!r}): {err}") from err
-        self._connections[topic] = connection
-        self._types[topic] = msgtype
-        self._counts[topic] = 0
+        schema_id = self._schemas.get(msgtype)
+        if schema_id is None:
+            schema_id = len(self._schemas) + 1
+            text, _ = _type_info(msgtype)
+            record = _record(
+                _OP_SCHEMA,
+                _U16.pack(schema_id) + _string(msgtype) + _string("ros2msg") + _string(text),
+            )
+            self._schemas[msgtype] = schema_id
+            self._schema_records.append(record)
+            self._chunk += record
+        entry = _Topic(len(self._order) + 1, topic, msgtype)
+        record = _record(
+            _OP_CHANNEL,
+            _U16.pack(entry.channel_id)
+            + _U16.pack(schema_id)
+            + _string(topic)
+            + _string("cdr")
+            + _string_map({"offered_qos_profiles": ""}),
+        )
+        self._channel_records.append(record)
+        self._chunk += record
+        self._topics[topic] = entry
+        self._order.append(entry)
 
     def write(self, topic: str, t_ns: int, data: bytes | bytearray | memoryview) -> None:
         """Write one CDR-serialized message.
 
         Args:
             topic: a topic added with :meth:`add_topic`.
-            t_ns: log time, non-negative integer nanoseconds of ROS time.
+            t_ns: log time, non-negative integer nanoseconds of ROS time (also the
+                publish time of the record).
             data: the message's little-endian CDR bytes.
 
         Raises:
-            BagError: the bag is not open, the topic is unknown, or ``t_ns`` is invalid.
+            BagError: the bag is not open, the topic is unknown, ``t_ns`` is invalid, or
+                the file cannot be written.
         """
-        writer = self._require_open()
-        connection = self._connections.get(topic)
-        if connection is None:
+        if self._file is None:
+            raise BagError(f"bag {str(self.path)!r} is not open")
+        entry = self._topics.get(topic)
+        if entry is None:
             raise BagError(f"topic {topic!r} was not added to bag {str(self.path)!r}")
-        if isinstance(t_ns, bool) or not isinstance(t_ns, int) or t_ns < 0:
+        if (
+            t_ns.__class__ is not int and (isinstance(t_ns, bool) or not isinstance(t_ns, int))
+        ) or not 0 <= t_ns < 2**64:
             raise BagError(f"t_ns must be a non-negative integer of nanoseconds, got {t_ns!r}")
-        try:
-            writer.write(connection, t_ns, bytes(data))
-        except (WriterError, OSError) as err:
-            raise BagError(f"cannot write to topic {topic!r}: {err}") from err
-        self._counts[topic] += 1
+        if data.__class__ is not bytes:
+            try:
+                data = bytes(data)
+            except (TypeError, ValueError, BufferError) as err:
+                raise BagError(f"data for topic {topic!r} is not bytes-like: {err}") from err
+        chunk = self._chunk
+        index = entry.index
+        if not index:
+            self._held.append(entry)
+        index.append(t_ns)
+        index.append(len(chunk))
+        chunk += _MESSAGE_HEAD.pack(
+            _OP_MESSAGE, _MESSAGE_FIXED + len(data), entry.channel_id, 0, t_ns, t_ns
+        )
+        chunk += data
+        if len(chunk) > CHUNK_SIZE:
+            self._close_chunk()
 
     def write_msg(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize a typestore message of the topic's type and write it.
@@ -221,16 +362,177 @@ class BagWriter:
         Raises:
             BagError: as :meth:`write`, or the message does not serialize as that type.
         """
-        msgtype = self._types.get(topic)
-        if msgtype is None:
+        entry = self._topics.get(topic)
+        if entry is None:
             raise BagError(f"topic {topic!r} was not added to bag {str(self.path)!r}")
         try:
-            data = serialize(msg, msgtype)
+            data = serialize(msg, entry.msgtype)
         except Exception as err:  # rosbags raises assorted errors on a mismatched message
             raise BagError(
-                f"message {type(msg).__name__!r} does not serialize as {msgtype!r}: {err}"
+                f"message {type(msg).__name__!r} does not serialize as {entry.msgtype!r}: {err}"
             ) from err
         self.write(topic, t_ns, data)
+
+    def _close_chunk(self) -> None:
+        """Write the pending chunk, its message indexes, and remember its chunk index."""
+        records = self._chunk
+        self._chunk = bytearray()
+        times: list[int] = []
+        held, self._held = self._held, []  # in the order of their first message in the chunk
+        for entry in held:
+            times += entry.index[::2]
+        start, end = (min(times), max(times)) if times else (_NO_MESSAGE_TIME, 0)
+        self._start = min(self._start, start)
+        self._end = max(self._end, end)
+        fixed = _CHUNK_FIXED.pack(start, end, len(records), zlib.crc32(records), 0)
+        body_head = fixed + _U64.pack(len(records))  # no compression: "" then the size
+        chunk_start = self._offset
+        self._emit(_RECORD_PREFIX.pack(_OP_CHUNK, len(body_head) + len(records)) + body_head)
+        self._emit(records)
+        chunk_end = self._offset
+        offsets = []
+        for entry in held:
+            offsets.append(_U16.pack(entry.channel_id) + _U64.pack(self._offset))
+            pairs = entry.index
+            body = (
+                _U16.pack(entry.channel_id)
+                + _U32.pack(8 * len(pairs))
+                + struct.pack(f"<{len(pairs)}Q", *pairs)
+            )
+            self._emit(_record(_OP_MESSAGE_INDEX, body))
+            entry.count += len(pairs) // 2
+            entry.index = []
+        offset_map = b"".join(offsets)
+        self._chunk_indexes.append(
+            _record(
+                _OP_CHUNK_INDEX,
+                _U64.pack(start)
+                + _U64.pack(end)
+                + _U64.pack(chunk_start)
+                + _U64.pack(chunk_end - chunk_start)
+                + _U32.pack(len(offset_map))
+                + offset_map
+                + _U64.pack(self._offset - chunk_end)
+                + _string("")
+                + _U64.pack(len(records))
+                + _U64.pack(len(records)),
+            )
+        )
+
+    def _metadata(self) -> dict[str, Any]:
+        """The ``rosbag2_bagfile_information`` of the bag, as rosbags' writer makes it."""
+        count = sum(t.count for t in self._order)
+        start = self._start
+        duration = max(0, self._end - start)
+        name = f"{self.path.name}.mcap"
+        return {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": t.topic,
+                        "type": t.msgtype,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": "",
+                        "type_description_hash": _type_info(t.msgtype)[1],
+                    },
+                    "message_count": t.count,
+                }
+                for t in self._order
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
+            "custom_data": None,
+            "ros_distro": "rosbags",
+        }
+
+    def _finish(self, info: dict[str, Any]) -> None:
+        """Write the metadata record, data end, summary and footer, then ``metadata.yaml``."""
+        metadata_start = self._offset
+        self._emit(
+            _record(
+                _OP_METADATA,
+                _string("rosbag2")
+                + _string_map({"serialized_metadata": _yaml(info).strip()}),
+            )
+        )
+        metadata_end = self._offset
+        data_crc = self._crc
+        self._emit(_RECORD_PREFIX.pack(_OP_DATA_END, 4) + _U32.pack(data_crc))
+        summary_start = self._offset
+        summary_crc = 0
+        groups: list[tuple[int, int, int]] = []
+        for opcode, records in (
+            (_OP_SCHEMA, self._schema_records),
+            (_OP_CHANNEL, self._channel_records),
+            (_OP_CHUNK_INDEX, self._chunk_indexes),
+            (
+                _OP_METADATA_INDEX,
+                [
+                    _record(
+                        _OP_METADATA_INDEX,
+                        _U64.pack(metadata_start)
+                        + _U64.pack(metadata_end - metadata_start)
+                        + _string("rosbag2"),
+                    )
+                ],
+            ),
+            (_OP_STATISTICS, [self._statistics()]),
+        ):
+            begin = self._offset
+            for record in records:
+                summary_crc = zlib.crc32(record, summary_crc)
+                self._emit(record)
+            if records:
+                groups.append((opcode, begin, self._offset - begin))
+        summary_offset_start = self._offset
+        for opcode, begin, length in groups:
+            record = _record(
+                _OP_SUMMARY_OFFSET, bytes((opcode,)) + _U64.pack(begin) + _U64.pack(length)
+            )
+            summary_crc = zlib.crc32(record, summary_crc)
+            self._emit(record)
+        footer = _RECORD_PREFIX.pack(_OP_FOOTER, 20) + _U64.pack(summary_start) + _U64.pack(
+            summary_offset_start
+        )
+        self._emit(footer + _U32.pack(zlib.crc32(footer, summary_crc)) + _MAGIC)
+        text = _yaml({"rosbag2_bagfile_information": info})
+        meta = self.path / "metadata.yaml"
+        tmp = meta.with_suffix(".yaml.tmp")
+        try:
+            tmp.write_text(text, "utf8")
+            tmp.replace(meta)
+        except OSError as err:
+            raise BagError(f"cannot write {str(meta)!r}: {err}") from err
+
+    def _statistics(self) -> bytes:
+        counts = b"".join(_U16.pack(t.channel_id) + _U64.pack(t.count) for t in self._order)
+        return _record(
+            _OP_STATISTICS,
+            _U64.pack(sum(t.count for t in self._order))
+            + _U16.pack(len(self._schema_records))
+            + _U32.pack(len(self._channel_records))
+            + _U32.pack(0)  # attachments
+            + _U32.pack(1)  # metadata records
+            + _U32.pack(len(self._chunk_indexes))
+            + _U64.pack(self._start)
+            + _U64.pack(self._end)
+            + _U32.pack(len(counts))
+            + counts,
+        )
 
 
 # ----------------------------------------------------------------------------- reader
@@ -359,6 +661,141 @@ def _has_footer(buf: memoryview) -> bool:
         return False
     opcode, length = _RECORD_PREFIX.unpack_from(buf, size - len(_MAGIC) - _FOOTER_SIZE)
     return bool(opcode == _OP_FOOTER and length == 20)
+
+
+# ----------------------------------------------------------------------------- chunk reader
+#
+# The common bag (one writer, messages appended in time order) has its chunks in
+# log-time order: each chunk's messages end no later than the next chunk's begin. Such a
+# file is read chunk by chunk, record by record, straight from the memory map: no
+# per-message heap. A chunk whose own records are out of time order is sorted (stably,
+# so ties keep file order); that gives the order the heap merge over (log time, chunk
+# offset, record offset) of a general reader gives. Any other file (overlapping
+# chunks, messages outside chunks, no statistics) is left to the general reader.
+
+_CHUNK_MESSAGE = struct.Struct("<HIQ")  # channel id, sequence, log time
+_UNDECLARED = ("", "")  # marks a channel id the summary does not declare
+
+
+class _ChunkPlan(NamedTuple):
+    """The chunks of a file to read in order, and the channels wanted."""
+
+    offsets: list[int]  # file offsets of the chunk records, in file (= time) order
+    channels: dict[int, tuple[str, str] | None]  # channel id -> (topic, msgtype), None: skip
+
+
+def _index_count(buf: memoryview, offset: int) -> int:
+    """Messages listed by the message index record at ``offset``."""
+    opcode, _length = _RECORD_PREFIX.unpack_from(buf, offset)
+    if opcode != _OP_MESSAGE_INDEX:
+        raise BagError(f"no message index record at byte {offset}")
+    size: int = _U32.unpack_from(buf, offset + _RECORD_PREFIX.size + 2)[0]
+    return size // 16
+
+
+def _chunk_plan(
+    buf: memoryview, summary: Any, wanted: frozenset[str] | None
+) -> _ChunkPlan | None:
+    """The in-order chunk plan of a file, or ``None`` when the file needs the general reader."""
+    stats = summary.statistics
+    if stats is None:
+        return None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    listed = 0
+    last_end = -1
+    for chunk in chunks:
+        if not chunk.message_index_offsets:
+            continue  # a chunk of schema and channel records only
+        if chunk.message_start_time < last_end:
+            return None
+        last_end = chunk.message_end_time
+        listed += sum(_index_count(buf, at) for at in chunk.message_index_offsets.values())
+    if listed != stats.message_count:
+        return None  # some messages are outside chunks, or the indexes are partial
+    schemas = summary.schemas
+    channels: dict[int, tuple[str, str] | None] = {
+        cid: (ch.topic, schemas[ch.schema_id].name if ch.schema_id in schemas else "")
+        if wanted is None or ch.topic in wanted
+        else None
+        for cid, ch in summary.channels.items()
+    }
+    read = {cid for cid, channel in channels.items() if channel is not None}
+    offsets = [
+        c.chunk_start_offset
+        for c in chunks
+        if c.message_index_offsets and not read.isdisjoint(c.message_index_offsets)
+    ]
+    return _ChunkPlan(offsets, channels)
+
+
+def _chunk_records(buf: memoryview, offset: int) -> memoryview | bytes:
+    """The uncompressed records of the chunk record at ``offset`` (CRC checked when set)."""
+    opcode, length = _RECORD_PREFIX.unpack_from(buf, offset)
+    if opcode != _OP_CHUNK:
+        raise BagError(f"no chunk record at byte {offset}")
+    body = offset + _RECORD_PREFIX.size
+    _start, _end, size, crc, compression_length = _CHUNK_FIXED.unpack_from(buf, body)
+    at = body + _CHUNK_FIXED.size
+    compression = bytes(buf[at : at + compression_length])
+    at += compression_length
+    (stored,) = _U64.unpack_from(buf, at)
+    at += 8
+    if at + stored > body + length:
+        raise BagError(f"chunk at byte {offset} holds more bytes than its record")
+    if compression:
+        chunk: Chunk = _parse(buf[body : body + length], Chunk.read)
+        stream, stream_length = get_chunk_data_stream(chunk, validate_crc=True)
+        return bytes(stream.read(stream_length))
+    records = buf[at : at + stored]
+    if stored != size:
+        raise BagError(f"chunk at byte {offset}: {stored} bytes stored, {size} declared")
+    if crc and zlib.crc32(records) != crc:
+        raise BagError(f"chunk at byte {offset} fails its CRC check")
+    return records
+
+
+def _plan_messages(buf: memoryview, plan: _ChunkPlan) -> Iterator[BagMessage]:
+    """The messages of the planned chunks, in log-time order."""
+    channels = plan.channels
+    unpack_prefix = _RECORD_PREFIX.unpack_from
+    unpack_message = _CHUNK_MESSAGE.unpack_from
+    new = tuple.__new__
+    for offset in plan.offsets:
+        records = _chunk_records(buf, offset)
+        end = len(records)
+        found: list[BagMessage] = []
+        latest = -1
+        ordered = True
+        pos = 0
+        while pos < end:
+            opcode, length = unpack_prefix(records, pos)
+            body = pos + 9
+            pos = body + length
+            if opcode != _OP_MESSAGE:
+                continue
+            if length < _MESSAGE_FIXED or pos > end:
+                raise BagError(f"chunk at byte {offset} has a garbled message record")
+            cid, _sequence, t_ns = unpack_message(records, body)
+            channel = channels.get(cid, _UNDECLARED)
+            if channel is None:
+                continue
+            if channel is _UNDECLARED:
+                raise BagError(f"message on undeclared MCAP channel {cid!r}")
+            if t_ns < latest:
+                ordered = False
+            latest = t_ns
+            found.append(
+                new(BagMessage, (channel[0], channel[1], t_ns, bytes(records[body + 22 : pos])))
+            )
+        if pos != end:
+            raise BagError(f"chunk at byte {offset} ends inside a record")
+        if not ordered:
+            found.sort(key=_log_time)
+        yield from found
+
+
+def _log_time(message: BagMessage) -> int:
+    return message.t_ns
 
 
 class BagReader:
@@ -540,6 +977,20 @@ class BagReader:
         self, file: Path, buf: memoryview, wanted: frozenset[str] | None
     ) -> Iterator[BagMessage]:
         if _has_footer(buf):
+            try:
+                with file.open("rb") as stream:
+                    summary = SeekingReader(stream).get_summary()
+                plan = None if summary is None else _chunk_plan(buf, summary, wanted)
+            except (OSError, McapError, struct.error, ValueError, UnicodeDecodeError) as err:
+                raise BagError(f"cannot read {str(file)!r}: {err}") from err
+            if plan is not None:
+                try:
+                    yield from _plan_messages(buf, plan)
+                except (McapError, struct.error, ValueError) as err:
+                    raise BagError(f"cannot read {str(file)!r}: {err}") from err
+                except BagError as err:
+                    raise BagError(f"cannot read {str(file)!r}: {err}") from err
+                return
             try:
                 with file.open("rb") as stream:
                     reader = SeekingReader(stream)
