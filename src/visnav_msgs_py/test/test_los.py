@@ -13,6 +13,7 @@ from visnav_msgs_py.los import (
     LOS_DTYPE,
     LOS_FIELDS,
     POINT_STEP,
+    UNIT_TOLERANCE,
     LosSet,
     los_from_cdr,
     los_from_pointcloud,
@@ -499,3 +500,71 @@ def test_huge_point_step_is_a_format_error_not_a_crash(point_step: int) -> None:
     bad = dataclasses.replace(msg, point_step=point_step, row_step=2 * point_step)
     with pytest.raises(LosFormatError, match="point_step"):
         los_from_pointcloud(bad)
+
+
+# ------------------------------------------------------------- the decoder's fast path
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: _with_point_value("x", 1, np.nan), "vector of beacon 16909060 is not finite"),
+        (lambda: _with_point_value("y", 0, -np.inf), "vector of beacon 7 is not finite"),
+        (lambda: _with_point_value("x", 0, 1.0 + 2e-6),
+         r"beacon 7 is not a unit vector: \|b\| = 1.000002"),
+        (lambda: _with_point_value("x", 0, 1e200), r"beacon 7 is not a unit vector: \|b\| = inf"),
+        (lambda: _with_point_value("sigma", 1, -1e-3),
+         "sigma of beacon 16909060 must be non-negative, got -0.001"),
+        (lambda: _with_point_value("sigma", 0, np.nan),
+         "sigma of beacon 7 must be non-negative, got nan"),
+        (lambda: _with_point_value("t_offset", 1, np.inf),
+         "t_offset of beacon 16909060 is not finite: inf"),
+        (lambda: _with_point_value("t_offset", 0, -np.inf), "t_offset of beacon 7 is not finite"),
+        (lambda: _with_point_value("beacon_id", 1, 7), "duplicate beacon_id 7"),
+    ],
+)
+def test_malformed_values_through_cdr_raise_as_from_a_message(make: Any, match: str) -> None:
+    msg = make()
+    with pytest.raises(LosFormatError, match=match):
+        los_from_pointcloud(msg)
+    with pytest.raises(LosFormatError, match=match):
+        los_from_cdr(serialize(msg, POINTCLOUD2))
+
+
+def test_offsets_whose_sum_overflows_are_accepted() -> None:
+    msg = _good()
+    points = np.frombuffer(msg.data.tobytes(), dtype=LOS_DTYPE).copy()
+    points["t_offset"] = [1e308, 1e308]
+    msg = dataclasses.replace(msg, data=points.view(np.uint8).reshape(-1))
+    los = los_from_cdr(serialize(msg, POINTCLOUD2))
+    assert los.t_offset.tolist() == [1e308, 1e308]
+
+
+def test_fast_path_decodes_as_the_general_decoder() -> None:
+    rng = np.random.default_rng(17)
+    for n in (1, 2, 5, 8, 40):
+        los = _random_set(rng, n)
+        data = los_to_cdr(los)
+        fast = los_from_cdr(data)
+        general = los_from_pointcloud(los_to_pointcloud(los))
+        _assert_same(fast, general)
+        assert fast.stamp == general.stamp
+        for name in ("beacon_ids", "vectors", "sigma", "v_y", "v_z", "intensity", "t_offset"):
+            arr = getattr(fast, name)
+            assert arr.flags.c_contiguous and arr.flags.writeable, name
+            assert arr.dtype == getattr(general, name).dtype, name
+        assert not np.shares_memory(fast.vectors, fast.sigma)
+
+
+def test_unit_test_bounds_are_the_tolerance_exactly() -> None:
+    from visnav_msgs_py import los as codec
+
+    lo, hi = codec._UNIT_SQ_LO, codec._UNIT_SQ_HI
+    for edge in (lo, hi):
+        u = edge
+        for _ in range(40):
+            u = np.nextafter(u, 0.0)
+        for _ in range(80):
+            inside = lo <= u <= hi
+            assert inside == (abs(float(np.sqrt(u)) - 1.0) <= UNIT_TOLERANCE), u
+            u = np.nextafter(u, 4.0)

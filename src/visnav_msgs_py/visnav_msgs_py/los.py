@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable, Sequence
+from fractions import Fraction
 from functools import lru_cache
 from typing import Any, NamedTuple
 
@@ -170,6 +171,69 @@ def _check_values(
         same = ordered[1:] == ordered[:-1]
         if same.any():
             raise LosFormatError(f"duplicate beacon_id {int(ordered[1:][same][0])!r}")
+
+
+def _unit_bounds(tolerance: float) -> tuple[float, float]:
+    """Doubles ``ulo``, ``uhi``: ``ulo <= u <= uhi`` exactly when ``|sqrt(u) − 1| <= tolerance``.
+
+    ``u`` is a squared norm and ``sqrt`` the correctly rounded square root (numpy's and
+    :func:`math.sqrt` are). For a double ``n = sqrt(u)`` in ``[0.5, 2]`` the difference
+    ``n − 1`` is exact (Sterbenz), so the unit test is the real interval
+    ``[1 − tolerance, 1 + tolerance]`` for ``n``, i.e. the doubles ``lo..hi`` just inside
+    it; every ``n`` outside ``[0.5, 2]`` fails it. As the rounded square root is
+    monotone, the ``u`` whose root lies in ``lo..hi`` form the interval ``ulo..uhi``,
+    found here by stepping from ``lo²`` and ``hi²`` one double at a time.
+    """
+    tol = Fraction(tolerance)
+    hi = 1.0 + tolerance
+    while Fraction(hi) - 1 > tol:
+        hi = math.nextafter(hi, 0.0)
+    while Fraction(math.nextafter(hi, 2.0)) - 1 <= tol:
+        hi = math.nextafter(hi, 2.0)
+    lo = 1.0 - tolerance
+    while 1 - Fraction(lo) > tol:
+        lo = math.nextafter(lo, 2.0)
+    while 1 - Fraction(math.nextafter(lo, 0.0)) <= tol:
+        lo = math.nextafter(lo, 0.0)
+    uhi = hi * hi
+    while math.sqrt(uhi) > hi:
+        uhi = math.nextafter(uhi, 0.0)
+    while math.sqrt(math.nextafter(uhi, 4.0)) <= hi:
+        uhi = math.nextafter(uhi, 4.0)
+    ulo = lo * lo
+    while math.sqrt(ulo) < lo:
+        ulo = math.nextafter(ulo, 4.0)
+    while math.sqrt(math.nextafter(ulo, 0.0)) >= lo:
+        ulo = math.nextafter(ulo, 0.0)
+    return ulo, uhi
+
+
+_UNIT_SQ_LO, _UNIT_SQ_HI = _unit_bounds(UNIT_TOLERANCE)
+_min = np.minimum.reduce
+_max = np.maximum.reduce
+_sum = np.add.reduce
+
+
+def _values_ok(
+    ids: IdArray, vectors: FloatArray, sigma: FloatArray, t_offset: FloatArray
+) -> bool:
+    """Whether :func:`_check_values` passes, tested with a few whole-array reductions.
+
+    The squared norms are the ones :func:`_check_values` takes the root of (the same
+    ``einsum``) and are compared with :func:`_unit_bounds`, which is its unit test
+    exactly. A NaN makes a minimum, maximum or sum NaN and its comparison false, and a
+    non-finite vector has no finite squared norm, so every set :func:`_check_values`
+    rejects fails here; a sum of finite offsets that overflows fails here too and is
+    left to :func:`_check_values`, which then passes it. ``ids`` has ``N >= 1`` entries.
+    """
+    squares = np.einsum("ij,ij->i", vectors, vectors)
+    return bool(
+        _min(squares) >= _UNIT_SQ_LO
+        and _max(squares) <= _UNIT_SQ_HI
+        and _min(sigma) >= 0.0
+        and math.isfinite(_sum(t_offset))
+        and len(set(ids.tolist())) == ids.shape[0]
+    )
 
 
 def _check_default_sigma(default_sigma: float | None) -> float | None:
@@ -421,6 +485,18 @@ def _decode_cloud(cloud: _Cloud, default_sigma: float | None) -> LosSet:
     if width > 0 and height != 1:
         raise LosFormatError(f"height must be 1 for an unordered cloud, got {height!r}")
     rows = 1 if width > 0 else height
+    if (
+        key == _CANONICAL_KEY
+        and point_step == POINT_STEP
+        and row_step == width * POINT_STEP
+        and width > 0
+        and raw.__class__ is memoryview
+        and raw.nbytes == row_step
+    ):
+        fast = _decode_canonical(raw, width, stamp, frame_id)
+        if fast is not None:
+            _check_default_sigma(default_sigma)
+            return fast
     layout = _layout(key, point_step)
     if row_step != width * point_step:
         raise LosFormatError(
@@ -469,6 +545,32 @@ def _decode_cloud(cloud: _Cloud, default_sigma: float | None) -> LosSet:
         t_offset=t_offset,
         frame_id=frame_id,
     )
+
+
+#: The field list the encoder writes, as :func:`_field_key` reads it.
+_CANONICAL_KEY: tuple[tuple[str, int, int, int], ...] = tuple(
+    (name, 8 * i, _DATATYPES[name], 1) for i, name in enumerate(LOS_FIELDS)
+)
+
+_F8: np.dtype[np.float64] = np.dtype("<f8")
+_U4: np.dtype[np.uint32] = np.dtype("<u4")
+
+
+def _decode_canonical(raw: Any, width: int, stamp: float, frame_id: str) -> LosSet | None:
+    """Decode ``width >= 1`` points of the encoder's own layout by three strided copies.
+
+    ``raw`` holds exactly ``68 width`` bytes. The vectors are one ``(N, 3)`` copy, the
+    five other float columns one ``(5, N)`` copy whose rows are the returned arrays
+    (each contiguous), the ids one copy. Returns ``None`` when a value fails
+    :func:`_values_ok`; the general decoder then reports it.
+    """
+    vectors: FloatArray = np.ndarray((width, 3), _F8, raw, 0, (POINT_STEP, 8)).copy()
+    columns: FloatArray = np.ndarray((5, width), _F8, raw, 24, (8, POINT_STEP)).copy()
+    ids: IdArray = np.ndarray((width,), _U4, raw, 64, (POINT_STEP,)).copy()
+    sigma, v_y, v_z, intensity, t_offset = columns
+    if not _values_ok(ids, vectors, sigma, t_offset):
+        return None
+    return LosSet(stamp, ids, vectors, sigma, v_y, v_z, intensity, t_offset, frame_id)
 
 
 def los_from_cdr(
@@ -574,11 +676,14 @@ def _field_block(buf: bytes, pos: int) -> tuple[tuple[tuple[str, int, int, int],
 def _parse_cdr(data: bytes | bytearray | memoryview) -> _Cloud:
     """Read the decoder's PointCloud2 attributes from little-endian CDR bytes.
 
+    CDR aligns relative to the body, which starts after the 4-byte encapsulation header;
+    positions below are body offsets and read ``raw`` at ``4 + pos``.
+
     Raises:
         _NotFastPathError: not plain little-endian CDR of a PointCloud2 read exactly.
     """
-    raw = bytes(data)
-    if raw[:2] != b"\x00\x01" or len(raw) < 4:
+    raw = data if data.__class__ is bytes else bytes(data)
+    if len(raw) < 4 or raw[0] != 0 or raw[1] != 1:
         raise _NotFastPathError
     buf = raw[4:]
     try:
@@ -601,6 +706,6 @@ def _parse_cdr(data: bytes | bytearray | memoryview) -> _Cloud:
     if pos + 3 < len(buf):
         raise _NotFastPathError
     return _Cloud(
-        height, width, point_step, row_step, big_endian, tuple(fields),
+        height, width, point_step, row_step, big_endian, fields,
         sec + nanosec * 1e-9, frame_id, memoryview(buf)[start : start + n_data],
     )
