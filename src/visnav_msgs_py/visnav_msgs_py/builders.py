@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from enum import IntEnum
-from fractions import Fraction
 from functools import lru_cache
+from itertools import chain
+from operator import itemgetter
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
@@ -40,6 +41,7 @@ from visnav_msgs_py.attitude import mrp_to_quat, ros_orientation_jacobian
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import AttitudeError, MessageBuildError
 from visnav_msgs_py.types import (
+    DIAGNOSTIC_ARRAY,
     ODOMETRY,
     POSE_COV_STAMPED,
     POSE_STAMPED,
@@ -55,8 +57,10 @@ __all__ = [
     "beacon_markers",
     "clock",
     "diagnostic_array",
+    "diagnostic_array_cdr",
     "diagnostics",
     "filter_messages_cdr",
+    "filter_messages_cdr_many",
     "header",
     "imu",
     "ns_to_time",
@@ -64,6 +68,7 @@ __all__ = [
     "pose_stamped",
     "pose_with_covariance",
     "pose_with_covariance_cdr",
+    "pose_with_covariance_cdr_many",
     "stamp_to_ns",
     "stamp_to_time",
     "state_cov_to_ros",
@@ -135,10 +140,25 @@ def stamp_to_ns(stamp: float) -> int:
     value = float(stamp)
     if not math.isfinite(value) or value < 0.0:
         raise MessageBuildError(f"stamp must be finite and non-negative, got {stamp!r}")
-    t_ns = round(Fraction(value) * _NS_PER_S)
+    t_ns = _exact_ns(value)
     if t_ns > _MAX_NS:
         raise MessageBuildError(f"stamp does not fit builtin_interfaces/Time, got {stamp!r}")
-    return int(t_ns)
+    return t_ns
+
+
+def _exact_ns(value: float) -> int:
+    """``round(value · 10⁹)`` in exact arithmetic, ties to even, for a finite ``value >= 0``.
+
+    The float is the fraction ``n / d`` (``d`` a power of two); ``n·10⁹ = q d + r`` and
+    ``q`` goes up when ``2r > d`` or, on a tie, when ``q`` is odd. This is
+    ``round(Fraction(value) * 10**9)`` without building fractions.
+    """
+    n, d = value.as_integer_ratio()
+    q, r = divmod(n * _NS_PER_S, d)
+    twice = 2 * r
+    if twice > d or (twice == d and q & 1):
+        q += 1
+    return q
 
 
 def ns_to_time(t_ns: int) -> Any:
@@ -720,19 +740,30 @@ def beacon_markers(
 
 # --------------------------------------------------------------------------- CDR fast path
 #
-# The live estimator publishes four filter messages and a GLSDC pose per epoch. Building
-# typestore dataclasses and running the generic serializer on them costs more than the
-# filter update, so these functions write the CDR bytes directly: a cached byte template
-# per frame (encapsulation, header frame string, alignment padding) around the stamp and
-# the packed float64 values. The numbers are computed by the same numpy operations as
-# the builders above (one attitude Jacobian and one quaternion shared by the messages of
-# an epoch), so the bytes equal ``serialize(builder(...), msgtype)`` exactly. Any input
-# the fast path does not accept as valid is handed to the builders, which raise the
-# usual :class:`MessageBuildError`.
+# The estimator publishes four filter messages, a GLSDC pose and a DiagnosticArray per
+# epoch. Building typestore dataclasses and running the generic serializer on them
+# costs far more than the filter update, so the functions below write the CDR bytes
+# directly: a cached byte template per frame (encapsulation, header frame string,
+# alignment padding) around the stamp and the packed float64 values, and for the
+# diagnostics a cached layout of the key/value list.
+#
+# The numbers are computed by the same numpy operations, on the same array layouts, as
+# the builders above (``_quat_jacobian`` is the operation sequence of
+# :func:`~visnav_msgs_py.attitude.mrp_to_quat` and
+# :func:`~visnav_msgs_py.attitude.ros_orientation_jacobian` without their input checks),
+# so the bytes equal ``serialize(builder(...), msgtype)`` exactly. They work on a stack
+# of K epochs at once: an elementwise operation gives each epoch what it gives alone,
+# and a stacked ``matmul`` multiplies each (3, 3), (6, 6) or (12, 12) slice by the same
+# BLAS call as a single product, so K = 1 (the live node) and K = 64 (the offline tool)
+# give identical bytes, at a numpy-call overhead shared by the K epochs. Any input the
+# fast path does not accept as valid is handed to the builders, which raise the usual
+# :class:`MessageBuildError` (or serialize what they accept).
 
 #: CDR encapsulation header of little-endian plain CDR (as rosbags and rmw write it).
 _CDR_LE = b"\x00\x01\x00\x00"
 _TIME = struct.Struct("<iI")
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 
 
 class _SlowPathError(Exception):
@@ -776,49 +807,208 @@ def _frames_tail(frame_id: str, child_frame_id: str | None) -> bytes:
     return chunk + b"\x00" * (-pos % 8)
 
 
-def _stamp_bytes(stamp: float) -> bytes:
-    sec, nanosec = divmod(stamp_to_ns(stamp), _NS_PER_S)
-    return _TIME.pack(sec, nanosec)
-
-
-def _finite_vector(value: Any, size: int) -> FloatArray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (size,) or not np.isfinite(arr).all():
-        raise _SlowPathError
-    return arr
-
-
-def _checked_cov(value: Any, size: int) -> FloatArray:
-    """``0.5 (P + Pᵀ)`` as :func:`_covariance` makes it, for a finite, valid ``P``."""
-    p = np.asarray(value, dtype=np.float64)
-    if p.shape != (size, size) or not np.isfinite(p).all() or (np.diagonal(p) < 0.0).any():
-        raise _SlowPathError
-    out: FloatArray = 0.5 * (p + p.T)
-    return out
-
-
 def _frame_ok(frame_id: object) -> str:
     if not isinstance(frame_id, str) or not frame_id:
         raise _SlowPathError
     return frame_id
 
 
-def _stamp_ok(stamp: object) -> float:
+def _stamp_head(stamp: object) -> bytes:
+    """Encapsulation and ``header.stamp`` bytes of a valid stamp (s)."""
     if isinstance(stamp, bool) or not isinstance(stamp, int | float | np.floating | np.integer):
         raise _SlowPathError
     value = float(stamp)
-    if not math.isfinite(value) or value < 0.0 or value >= _INT32_MAX + 1.0:
+    if not math.isfinite(value) or value < 0.0:
         raise _SlowPathError
-    return value
+    t_ns = _exact_ns(value)
+    if t_ns > _MAX_NS:
+        raise _SlowPathError
+    return _CDR_LE + _TIME.pack(*divmod(t_ns, _NS_PER_S))
 
 
-def _pose_values(p: FloatArray, s: FloatArray) -> bytes:
-    """Packed Pose (position, quaternion of ``Aᵀ``), as :func:`_pose` computes it."""
+def _sq(v: FloatArray) -> FloatArray:
+    """``np.sum(v * v, axis=-1, keepdims=True)``, as :mod:`visnav_msgs_py.attitude` sums."""
+    out: FloatArray = np.add.reduce(v * v, axis=-1, keepdims=True)
+    return out
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    """Cross-product matrices ``(K, 3, 3)`` of ``(K, 3)`` vectors (attitude's ``_skew``)."""
+    out = np.zeros((*v.shape[:-1], 3, 3), dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out[..., 0, 1] = -z
+    out[..., 0, 2] = y
+    out[..., 1, 0] = z
+    out[..., 1, 2] = -x
+    out[..., 2, 0] = -y
+    out[..., 2, 1] = x
+    return out
+
+
+def _quat_jacobian(s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Quaternions ``(K, 4)`` and orientation Jacobians ``J`` ``(K, 3, 3)`` of finite MRPs.
+
+    Operation for operation :func:`~visnav_msgs_py.attitude.mrp_to_quat` (canonical set
+    ``c``: ``q = [2c, 1 − cᵀc] / (1 + cᵀc)``) and
+    :func:`~visnav_msgs_py.attitude.ros_orientation_jacobian`
+    (``J = 4 Aᵀ(σ) Bᵀ(σ) / (1 + σᵀσ)²``, ``A`` from the canonical set, ``B`` from ``σ``
+    itself), sharing the canonical set and the squared norms between the two.
+
+    Args:
+        s: MRPs ``σ`` of ``A`` (target → sensor), ``(K, 3)``, finite.
+    """
+    s2 = _sq(s)
+    outside = s2 > 1.0
+    safe = np.where(outside, s2, 1.0)
+    c = np.where(outside, -s / safe, s)
+    c2 = _sq(c)
+    quat = np.concatenate((2.0 * c, 1.0 - c2), axis=-1) / (1.0 + c2)
+    k = _skew(c)
+    c2m = c2[..., None]
+    a = _EYE3 + (8.0 * (k @ k) - 4.0 * (1.0 - c2m) * k) / (1.0 + c2m) ** 2
+    s2m = s2[..., None]
+    b = (1.0 - s2m) * _EYE3 + 2.0 * _skew(s) + 2.0 * (s[..., :, None] * s[..., None, :])
+    jac = 4.0 * np.swapaxes(a, -1, -2) @ np.swapaxes(b, -1, -2) / (1.0 + s2m) ** 2
+    return quat, jac
+
+
+def _map_cov_stack(J: FloatArray, p: FloatArray) -> FloatArray:
+    """:func:`_map_cov` of each epoch: ``T p Tᵀ`` symmetrized, ``T = blockdiag(I₃, J, I)``.
+
+    Args:
+        J: orientation Jacobians, ``(K, 3, 3)``.
+        p: symmetric covariances, ``(K, n, n)``, ``n`` 6 or 12.
+    """
+    count, n = p.shape[0], p.shape[-1]
+    t = np.zeros((count, n, n))
+    idx = np.arange(n)
+    t[:, idx, idx] = 1.0
+    t[:, 3:6, 3:6] = J
+    out = t @ p @ np.swapaxes(t, -1, -2)
+    result: FloatArray = 0.5 * (out + np.swapaxes(out, -1, -2))
+    return result
+
+
+def _floored_stack(p: FloatArray) -> FloatArray:
+    """:func:`_floored` of each ``(n, n)`` slice: the diagonal at least ``COVARIANCE_FLOOR``."""
+    out = p.copy()
+    idx = np.arange(p.shape[-1])
+    out[:, idx, idx] = np.maximum(out[:, idx, idx], COVARIANCE_FLOOR)
+    return out
+
+
+def _filter_stack(
+    heads: list[bytes],
+    frame: str,
+    child: str,
+    p: FloatArray,
+    s: FloatArray,
+    v: FloatArray,
+    w: FloatArray,
+    P: FloatArray,
+) -> list[FilterMessagesCdr]:
+    """The four filter messages of K validated epochs (see :func:`filter_messages_cdr`)."""
+    count = p.shape[0]
+    quat, jac = _quat_jacobian(s)
+    cov12 = 0.5 * (P + np.swapaxes(P, -1, -2))
+    # 0.5 (P + Pᵀ) is elementwise, so its [p, σ] block is what _covariance makes of
+    # P[:6, :6]; a contiguous copy, as that one is.
+    cov6 = np.ascontiguousarray(cov12[:, :6, :6])
+    m12 = _map_cov_stack(jac, cov12)
+    values = np.concatenate(
+        (
+            p,  # 0: pose (position, quaternion): 7
+            quat,
+            _floored_stack(m12[:, :6, :6]).reshape(count, 36),  # 7: odom pose covariance
+            v,  # 43: twist (v, ω): 6
+            w,
+            _floored_stack(m12[:, 6:, 6:]).reshape(count, 36),  # 49: odom twist covariance
+            _floored_stack(_map_cov_stack(jac, cov6)).reshape(count, 36),  # 85: pose_cov
+        ),
+        axis=1,
+    )
+    raw = values.astype("<f8", copy=False).tobytes()
+    pose_tail = _frames_tail(frame, None)
+    odom_tail = _frames_tail(frame, child)
+    out: list[FilterMessagesCdr] = []
+    row = 8 * 121
+    new = tuple.__new__
+    for i, head in enumerate(heads):
+        at = i * row
+        pose = raw[at : at + 56]
+        out.append(
+            new(
+                FilterMessagesCdr,
+                (
+                    head + pose_tail + pose,
+                    _CDR_LE + raw[at + 344 : at + 392],
+                    head + odom_tail + raw[at : at + 680],
+                    head + pose_tail + pose + raw[at + 680 : at + row],
+                ),
+            )
+        )
+    return out
+
+
+def _filter_slow(
+    stamp: Any,
+    frame_id: Any,
+    child_frame_id: Any,
+    position: Any,
+    sigma: Any,
+    velocity: Any,
+    omega: Any,
+    P12: Any,
+) -> FilterMessagesCdr:
+    """The four filter messages through the builders and the generic serializer."""
+    # The builders in the order the messages were always built, so the first invalid
+    # value is reported as before.
+    pose_b = serialize(pose_stamped(stamp, frame_id, position, sigma), POSE_STAMPED)
+    odom_b = serialize(
+        odometry(stamp, frame_id, child_frame_id, position, sigma, velocity, omega, P12),
+        ODOMETRY,
+    )
+    pose_cov_b = serialize(
+        pose_with_covariance(stamp, frame_id, position, sigma, np.asarray(P12)[:6, :6]),
+        POSE_COV_STAMPED,
+    )
+    return FilterMessagesCdr(pose_b, serialize(twist(velocity, omega), TWIST), odom_b, pose_cov_b)
+
+
+def _row(value: Any, shape: tuple[int, ...]) -> FloatArray:
+    """One epoch's ``value`` as a float64 ``(1, *shape)`` stack (a wrong shape: slow path)."""
     try:
-        q = mrp_to_quat(s)
-    except AttitudeError as err:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
         raise _SlowPathError from err
-    return p.tobytes() + np.asarray(q, dtype="<f8").tobytes()
+    if arr.shape != shape:
+        raise _SlowPathError
+    return arr.reshape(1, *shape)
+
+
+def _stack(value: Any, count: int, shape: tuple[int, ...]) -> FloatArray:
+    """``value`` as a float64 ``(count, *shape)`` stack (a wrong shape: slow path)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise _SlowPathError from err
+    if arr.shape != (count, *shape):
+        raise _SlowPathError
+    return arr
+
+
+def _valid_rows(cov: FloatArray, *arrays: FloatArray) -> npt.NDArray[np.bool_]:
+    """Epochs whose values are all finite and whose covariance diagonal is non-negative.
+
+    Finiteness is read off the sum of each epoch's values (NaN and inf propagate); a sum
+    of finite values that overflows marks the epoch invalid too, and the builders then
+    serialize it.
+    """
+    count = cov.shape[0]
+    flat = np.concatenate([cov.reshape(count, -1), *arrays], axis=1)
+    ok: npt.NDArray[np.bool_] = np.isfinite(np.add.reduce(flat, axis=1))
+    ok &= ~(np.diagonal(cov, axis1=-2, axis2=-1) < 0.0).any(axis=-1)
+    return ok
 
 
 def filter_messages_cdr(
@@ -856,46 +1046,105 @@ def filter_messages_cdr(
             negative variance, invalid MRP).
     """
     try:
-        t = _stamp_ok(stamp)
+        head = _stamp_head(stamp)
         frame, child = _frame_ok(frame_id), _frame_ok(child_frame_id)
-        p = _finite_vector(position, 3)
-        s = _finite_vector(sigma, 3)
-        v = _finite_vector(velocity, 3)
-        w = _finite_vector(omega, 3)
-        cov12 = _checked_cov(P12, 12)
-        # 0.5 (P + Pᵀ) is elementwise, so its [p, σ] block is what _covariance makes of
-        # P[:6, :6]; a contiguous copy, as that one is.
-        cov6 = np.ascontiguousarray(cov12[:6, :6])
-        pose = _pose_values(p, s)
-        J = ros_orientation_jacobian(s)
-        stamp_b = _stamp_bytes(t)
-    except (_SlowPathError, MessageBuildError, AttitudeError):
-        # The builders in the order the messages were always built, so the first
-        # invalid value is reported as before.
-        pose_b = serialize(pose_stamped(stamp, frame_id, position, sigma), POSE_STAMPED)
-        odom_b = serialize(
-            odometry(stamp, frame_id, child_frame_id, position, sigma, velocity, omega, P12),
-            ODOMETRY,
+        p, s = _row(position, (3,)), _row(sigma, (3,))
+        v, w = _row(velocity, (3,)), _row(omega, (3,))
+        P = _row(P12, (12, 12))
+        if not _valid_rows(P, p, s, v, w)[0]:
+            raise _SlowPathError
+    except _SlowPathError:
+        return _filter_slow(stamp, frame_id, child_frame_id, position, sigma, velocity, omega, P12)
+    return _filter_stack([head], frame, child, p, s, v, w, P)[0]
+
+
+def filter_messages_cdr_many(
+    stamps: Sequence[float],
+    frame_id: str,
+    child_frame_id: str,
+    positions: Any,
+    sigmas: Any,
+    velocities: Any,
+    omegas: Any,
+    P12s: Any,
+) -> list[FilterMessagesCdr]:
+    """:func:`filter_messages_cdr` of K epochs at once: the same bytes, epoch by epoch.
+
+    Args:
+        stamps: ROS times, s, one per epoch.
+        frame_id: Parent (target) frame.
+        child_frame_id: Child (sensor) frame of the odometry.
+        positions: ``(K, 3)`` sensor positions, target frame, m.
+        sigmas: ``(K, 3)`` MRPs of ``A``.
+        velocities: ``(K, 3)`` sensor-frame velocities, m/s.
+        omegas: ``(K, 3)`` sensor-frame angular rates, rad/s.
+        P12s: ``(K, 12, 12)`` covariances of ``[p, σ, v, ω]``.
+
+    Returns:
+        Each epoch's four messages, in order.
+
+    Raises:
+        MessageBuildError: an epoch is invalid (the first one, as
+            :func:`filter_messages_cdr` reports it).
+    """
+    count = len(stamps)
+    try:
+        frame, child = _frame_ok(frame_id), _frame_ok(child_frame_id)
+        p, s = _stack(positions, count, (3,)), _stack(sigmas, count, (3,))
+        v, w = _stack(velocities, count, (3,)), _stack(omegas, count, (3,))
+        P = _stack(P12s, count, (12, 12))
+    except _SlowPathError:
+        return [
+            filter_messages_cdr(
+                stamps[i], frame_id, child_frame_id, positions[i], sigmas[i], velocities[i],
+                omegas[i], P12s[i],
+            )
+            for i in range(count)
+        ]
+    if count == 0:
+        return []
+    heads: list[bytes | None] = []
+    for stamp in stamps:
+        try:
+            heads.append(_stamp_head(stamp))
+        except _SlowPathError:
+            heads.append(None)
+    ok = _valid_rows(P, p, s, v, w).tolist()
+    rows = [i for i in range(count) if ok[i] and heads[i] is not None]
+    good = [h for h in heads if h is not None]
+    if len(rows) == count:
+        return _filter_stack(good, frame, child, p, s, v, w, P)
+    fast = dict(
+        zip(
+            rows,
+            _filter_stack(
+                [heads[i] or b"" for i in rows], frame, child, p[rows], s[rows], v[rows],
+                w[rows], P[rows],
+            ) if rows else [],
+            strict=True,
         )
-        pose_cov_b = serialize(
-            pose_with_covariance(stamp, frame_id, position, sigma, np.asarray(P12)[:6, :6]),
-            POSE_COV_STAMPED,
-        )
-        return FilterMessagesCdr(
-            pose_b, serialize(twist(velocity, omega), TWIST), odom_b, pose_cov_b
-        )
-    m12 = _map_cov(J, cov12)
-    twist_b = v.tobytes() + w.tobytes()
-    head = _CDR_LE + stamp_b
-    return FilterMessagesCdr(
-        pose=head + _frames_tail(frame, None) + pose,
-        twist=_CDR_LE + twist_b,
-        odom=(
-            head + _frames_tail(frame, child) + pose + _floored(m12[:6, :6]).tobytes()
-            + twist_b + _floored(m12[6:, 6:]).tobytes()
-        ),
-        pose_cov=head + _frames_tail(frame, None) + pose + _floored(_map_cov(J, cov6)).tobytes(),
     )
+    return [
+        fast[i] if i in fast
+        else _filter_slow(stamps[i], frame_id, child_frame_id, p[i], s[i], v[i], w[i], P[i])
+        for i in range(count)
+    ]
+
+
+def _pose_cov_stack(
+    heads: list[bytes], frame: str, p: FloatArray, s: FloatArray, P: FloatArray
+) -> list[bytes]:
+    """``PoseWithCovarianceStamped`` bytes of K validated epochs."""
+    count = p.shape[0]
+    quat, jac = _quat_jacobian(s)
+    cov6 = 0.5 * (P + np.swapaxes(P, -1, -2))
+    values = np.concatenate(
+        (p, quat, _floored_stack(_map_cov_stack(jac, cov6)).reshape(count, 36)), axis=1
+    )
+    raw = values.astype("<f8", copy=False).tobytes()
+    tail = _frames_tail(frame, None)
+    row = 8 * 43
+    return [head + tail + raw[i * row : (i + 1) * row] for i, head in enumerate(heads)]
 
 
 def pose_with_covariance_cdr(
@@ -917,19 +1166,244 @@ def pose_with_covariance_cdr(
         MessageBuildError: as :func:`pose_with_covariance`.
     """
     try:
-        t = _stamp_ok(stamp)
+        head = _stamp_head(stamp)
         frame = _frame_ok(frame_id)
-        p = _finite_vector(position, 3)
-        s = _finite_vector(sigma, 3)
-        cov6 = _checked_cov(P6, 6)
-        pose = _pose_values(p, s)
-        J = ros_orientation_jacobian(s)
-        stamp_b = _stamp_bytes(t)
-    except (_SlowPathError, MessageBuildError, AttitudeError):
+        p, s, P = _row(position, (3,)), _row(sigma, (3,)), _row(P6, (6, 6))
+        if not _valid_rows(P, p, s)[0]:
+            raise _SlowPathError
+    except _SlowPathError:
         return serialize(
             pose_with_covariance(stamp, frame_id, position, sigma, P6), POSE_COV_STAMPED
         )
-    return (
-        _CDR_LE + stamp_b + _frames_tail(frame, None) + pose
-        + _floored(_map_cov(J, cov6)).tobytes()
+    return _pose_cov_stack([head], frame, p, s, P)[0]
+
+
+def pose_with_covariance_cdr_many(
+    stamps: Sequence[float], frame_id: str, positions: Any, sigmas: Any, P6s: Any
+) -> list[bytes]:
+    """:func:`pose_with_covariance_cdr` of K epochs at once: the same bytes, epoch by epoch.
+
+    Args:
+        stamps: ROS times, s, one per epoch.
+        frame_id: Parent (target) frame.
+        positions: ``(K, 3)`` sensor positions in ``frame_id``, m.
+        sigmas: ``(K, 3)`` MRPs of ``A``.
+        P6s: ``(K, 6, 6)`` covariances of ``[p (m), σ (additive MRP)]``.
+
+    Returns:
+        Each epoch's message bytes, in order.
+
+    Raises:
+        MessageBuildError: an epoch is invalid (the first one, as
+            :func:`pose_with_covariance_cdr` reports it).
+    """
+    count = len(stamps)
+    try:
+        frame = _frame_ok(frame_id)
+        p, s = _stack(positions, count, (3,)), _stack(sigmas, count, (3,))
+        P = _stack(P6s, count, (6, 6))
+    except _SlowPathError:
+        return [
+            pose_with_covariance_cdr(stamps[i], frame_id, positions[i], sigmas[i], P6s[i])
+            for i in range(count)
+        ]
+    if count == 0:
+        return []
+    heads: list[bytes | None] = []
+    for stamp in stamps:
+        try:
+            heads.append(_stamp_head(stamp))
+        except _SlowPathError:
+            heads.append(None)
+    ok = _valid_rows(P, p, s).tolist()
+    rows = [i for i in range(count) if ok[i] and heads[i] is not None]
+    if len(rows) == count:
+        return _pose_cov_stack([h or b"" for h in heads], frame, p, s, P)
+    fast = dict(
+        zip(
+            rows,
+            _pose_cov_stack([heads[i] or b"" for i in rows], frame, p[rows], s[rows], P[rows])
+            if rows else [],
+            strict=True,
+        )
     )
+    return [
+        fast[i] if i in fast
+        else serialize(
+            pose_with_covariance(stamps[i], frame_id, p[i], s[i], P[i]), POSE_COV_STAMPED
+        )
+        for i in range(count)
+    ]
+
+
+# --------------------------------------------------------------------------- diagnostics
+#
+# A DiagnosticArray is header.stamp, header.frame_id, then per status: level (uint8),
+# name, message, hardware_id, and the key/value list (a uint32 count, then key and
+# value strings). Every item but the level byte is 4-aligned, so within a status each
+# string can carry its own padding to 4; the level byte follows the previous status's
+# last string directly and the message ends without padding.
+#
+# The text is built as one ``str`` whose characters are the message's bytes (Latin-1:
+# one character per byte), and encoded once. Strings enter as their UTF-8 bytes read as
+# Latin-1 (ASCII unchanged). The list of keys, and which values are strings and which
+# numbers, is fixed per estimator mode, so its layout (a %-template holding the key
+# strings, and where each value goes) is cached. Numbers are formatted by one ``repr``
+# of a list: ``str`` of an int or bool and ``repr`` of a float, as :func:`_diag_value`
+# formats them; a non-finite float (``inf``, ``nan``, the only reprs with an ``n``)
+# leaves the fast path, and the builders raise.
+
+_TEXT_U32 = struct.Struct("<I")
+#: Length prefix (``n + 1``) and NUL plus padding to 4 of a string of ``n < 256`` bytes.
+_LEN_TEXT = [_TEXT_U32.pack(n + 1).decode("latin-1") for n in range(256)]
+_END_TEXT = ["\x00" * (1 + (-(n + 1)) % 4) for n in range(256)]
+_NUMBER_TYPES = frozenset((int, bool, float))
+
+
+def _latin(text: str) -> str:
+    """``text``'s UTF-8 bytes as a Latin-1 ``str`` (one character per byte)."""
+    return text if text.isascii() else text.encode().decode("latin-1")
+
+
+def _string_text(text: str) -> str:
+    """A CDR string (4-aligned) with its padding to 4, as Latin-1 text."""
+    raw = _latin(text)
+    n = len(raw)
+    return _TEXT_U32.pack(n + 1).decode("latin-1") + raw + "\x00" * (1 + (-(n + 1)) % 4)
+
+
+class _DiagLayout(NamedTuple):
+    """How the values of one key list with one pattern of value types are written."""
+
+    template: str  # the key/value list with three %s per value (length, text, end)
+    order: Callable[[Sequence[str]], Any]  # (string texts + number texts) -> value order
+    strings: Callable[[Sequence[Any]], Any]  # values -> the string values
+    numbers: Callable[[Sequence[Any]], Any]  # values -> the numeric values
+    n_strings: int
+    n_numbers: int
+
+
+_DIAG_LAYOUTS: dict[tuple[tuple[str, ...], tuple[type, ...]], _DiagLayout] = {}
+_DIAG_LAYOUTS_MAX = 64
+
+
+def _getter(indexes: list[int]) -> Callable[[Sequence[Any]], Any]:
+    """``seq -> tuple(seq[i] for i in indexes)`` (a C-level :func:`operator.itemgetter`)."""
+    if not indexes:
+        return lambda _seq: ()
+    if len(indexes) == 1:
+        only = indexes[0]
+        return lambda seq: (seq[only],)
+    return itemgetter(*indexes)
+
+
+def _diag_layout(keys: tuple[str, ...], types: tuple[type, ...]) -> _DiagLayout:
+    """The cached :class:`_DiagLayout` of a key list and value types (slow path if invalid)."""
+    layout = _DIAG_LAYOUTS.get((keys, types))
+    if layout is not None:
+        return layout
+    if any(not isinstance(k, str) or not k for k in keys):
+        raise _SlowPathError
+    if any(t is not str and t not in _NUMBER_TYPES for t in types):
+        raise _SlowPathError
+    strings = [i for i, t in enumerate(types) if t is str]
+    numbers = [i for i, t in enumerate(types) if t is not str]
+    where = {i: j for j, i in enumerate(strings + numbers)}
+    template = "".join(_string_text(k).replace("%", "%%") + "%s%s%s" for k in keys)
+    layout = _DiagLayout(
+        template,
+        _getter([where[i] for i in range(len(keys))]),
+        _getter(strings),
+        _getter(numbers),
+        len(strings),
+        len(numbers),
+    )
+    if len(_DIAG_LAYOUTS) >= _DIAG_LAYOUTS_MAX:
+        _DIAG_LAYOUTS.pop(next(iter(_DIAG_LAYOUTS)))
+    _DIAG_LAYOUTS[(keys, types)] = layout
+    return layout
+
+
+def _status_text(status: object) -> tuple[int, str, int]:
+    """One status as ``(level, text from name on, trailing padding)``, or slow path."""
+    if status.__class__ is not DiagStatus:
+        raise _SlowPathError
+    name, level, message, hardware_id, values = status
+    if (
+        name.__class__ is not str
+        or not name
+        or message.__class__ is not str
+        or hardware_id.__class__ is not str
+        or not isinstance(level, int)
+        or isinstance(level, bool)
+        or not 0 <= level <= 3
+    ):
+        raise _SlowPathError
+    vals = tuple(values.values())
+    layout = _diag_layout(tuple(values), tuple(map(type, vals)))
+    strings = layout.strings(vals)
+    if layout.n_strings and not "".join(strings).isascii():
+        strings = tuple(map(_latin, strings))
+    if layout.n_numbers:
+        listed = repr(list(layout.numbers(vals)))
+        if "n" in listed:
+            raise _SlowPathError  # inf or nan: the builders reject it
+        texts = layout.order((*strings, *listed[1:-1].split(", ")))
+    else:
+        texts = layout.order(strings)
+    lengths = list(map(len, texts))
+    body = layout.template % tuple(
+        chain.from_iterable(
+            zip(
+                map(_LEN_TEXT.__getitem__, lengths),
+                texts,
+                map(_END_TEXT.__getitem__, lengths),
+                strict=True,
+            )
+        )
+    )
+    head = (
+        _string_text(name)
+        + _string_text(message)
+        + _string_text(hardware_id)
+        + _TEXT_U32.pack(len(vals)).decode("latin-1")
+    )
+    trailing = len(_END_TEXT[lengths[-1]]) - 1 if lengths else 0
+    return int(level), head + body, trailing
+
+
+def diagnostic_array_cdr(
+    stamp: float, statuses: Sequence[DiagStatus], frame_id: str = ""
+) -> bytes:
+    """CDR bytes of :func:`diagnostic_array` (``diagnostic_msgs/msg/DiagnosticArray``).
+
+    Args:
+        stamp: ROS time, s.
+        statuses: One record per component, published in this order.
+        frame_id: Header frame; empty by convention for diagnostics.
+
+    Returns:
+        Bytes equal to ``serialize(diagnostic_array(stamp, statuses, frame_id),
+        DIAGNOSTIC_ARRAY)``.
+
+    Raises:
+        MessageBuildError: as :func:`diagnostic_array`.
+    """
+    try:
+        if frame_id.__class__ is not str:
+            raise _SlowPathError
+        head = _stamp_head(stamp)
+        text = _string_text(frame_id) + _TEXT_U32.pack(len(statuses)).decode("latin-1")
+        trailing = 0
+        for status in statuses:
+            level, body, after = _status_text(status)
+            if trailing:
+                text = text[:-trailing]
+            text += chr(level) + "\x00" * ((trailing - 1) % 4) + body
+            trailing = after
+        if trailing:
+            text = text[:-trailing]
+        return head + text.encode("latin-1")
+    except (_SlowPathError, IndexError, UnicodeError, TypeError, AttributeError, ValueError):
+        pass
+    return serialize(diagnostic_array(stamp, statuses, frame_id), DIAGNOSTIC_ARRAY)
