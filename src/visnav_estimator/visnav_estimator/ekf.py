@@ -483,8 +483,6 @@ class LosEkf(abc.ABC):
         self._P: FloatArray | None = None
         self._t = math.nan
         self._updates = 0
-        z3 = np.zeros(3)
-        self._no_retro = (np.zeros((self.n, self.n)), z3, z3, z3)
 
     # -- state access
     @property
@@ -569,9 +567,22 @@ class LosEkf(abc.ABC):
         """Propagate ``x``, ``P`` in place by ``dt > 0`` (then the shadow-set switch)."""
 
     @abc.abstractmethod
-    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Rate (sensor frame), acceleration and its rate (target frame) carrying the pose
-        back over short ``τ <= 0``: ``p + τv + τ²/2 a + τ³/6 ȧ``, ``σ ⊗ exp(ω τ)``."""
+    def _epoch(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        times: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> tuple[
+        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+        float, FloatArray, FloatArray, float,
+    ]:
+        """Propagate ``x``, ``P`` in place to the latest of ``times`` and run the update
+        (:func:`visnav_estimator.ekf_kernels.los_update`, each beacon carried back to its
+        time through the deterministic transition); its results and the new time."""
 
     def propagate_to(self, t: float) -> None:
         """Propagate state and covariance to time ``t`` (no-op if ``t`` is not later).
@@ -624,39 +635,24 @@ class LosEkf(abc.ABC):
         n_b = b.shape[0]
         times = np.asarray(t, dtype=np.float64)
         if times.ndim == 0:
-            self.propagate_to(float(times))
-            tau = np.full(n_b, float(times) - self._t)
-        else:
-            if times.shape != (n_b,):
-                raise MeasurementError(f"sample times {times.shape!r} do not match ({n_b},)")
-            self.propagate_to(float(times.max()))
-            tau = times - self._t
+            times = np.full(n_b, float(times))
+        elif times.shape != (n_b,):
+            raise MeasurementError(f"sample times {times.shape!r} do not match ({n_b},)")
         x, P = self._state()
         idx = np.arange(n_b) if index is None else index
-        if tau.any():
-            F = self._jacobian(x)
-            w, acc, jerk = self._retro_terms(x)
-        else:
-            F, w, acc, jerk = self._no_retro
         use_gate = self._updates >= GATE_WARMUP_UPDATES
         self._updates += 1
-        status, accepted, beacon_nis, e, H, S, K, nis, x_new, P_new = k.los_update(
+        # Propagation to the latest sample time (x, P in place) and the update, one call.
+        status, accepted, beacon_nis, e, H, S, K, nis, x_new, P_new, t_new = self._epoch(
             x,
             P,
+            times,
             np.ascontiguousarray(b, dtype=np.float64),
             np.ascontiguousarray(sigma, dtype=np.float64),
             np.ascontiguousarray(beacons, dtype=np.float64),
-            tau,
-            F,
-            w,
-            acc,
-            jerk,
-            self._gate,
             use_gate,
-            SECOND_ORDER_THRESHOLD,
-            SECOND_ORDER_MAX_RELATIVE,
-            SECOND_ORDER_STEP,
         )
+        self._t = float(t_new)
         t_out = float(self._t)
         if status == k.UPDATE_ZERO_RANGE:
             raise MeasurementError(f"sensor position {x[0:3]!r} coincides with a beacon")
@@ -824,8 +820,23 @@ class ZeroAccelEkf(LosEkf):
     def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
         k.zero_accel_propagate(x, P, dt, self._qv, self._qw)
 
-    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        return x[9:12].copy(), self._zero3, self._zero3
+    def _epoch(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        times: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> tuple[
+        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+        float, FloatArray, FloatArray, float,
+    ]:
+        return k.zero_accel_epoch(
+            x, P, self._t, times, b, sigma, beacons, self._qv, self._qw, self._gate, use_gate,
+            SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+        )
 
     def output(self) -> tuple[FloatArray, FloatArray]:
         """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).

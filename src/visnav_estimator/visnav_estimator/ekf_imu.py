@@ -59,7 +59,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from visnav_estimator import ekf_kernels as k
-from visnav_estimator.ekf import LosEkf, chi2_gate_2dof
+from visnav_estimator.ekf import (
+    SECOND_ORDER_MAX_RELATIVE,
+    SECOND_ORDER_STEP,
+    SECOND_ORDER_THRESHOLD,
+    LosEkf,
+    chi2_gate_2dof,
+)
 from visnav_estimator.errors import EstimatorError, MeasurementError
 
 __all__ = ["ImuEkf", "ImuEkfSettings", "ImuSample", "rotation_integrals"]
@@ -250,9 +256,25 @@ class ImuEkf(LosEkf):
             self._q_bg,
         )
 
-    def _retro_terms(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _epoch(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        times: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> tuple[
+        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+        float, FloatArray, FloatArray, float,
+    ]:
         imu = self._held()
-        return k.imu_retro_terms(x, imu.accel, imu.gyro, self._g)
+        return k.imu_epoch(
+            x, P, self._t, times, b, sigma, beacons, imu.accel, imu.gyro, self._g, self._Na2,
+            self._Ng2, self._q_ba, self._q_bg, self._gate, use_gate, SECOND_ORDER_THRESHOLD,
+            SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+        )
 
     def biases(self) -> tuple[FloatArray, FloatArray]:
         """Bias estimates ``[b_a, b_g]`` (6,) and their covariance (6, 6)."""

@@ -22,8 +22,9 @@ consists of, at a quarter of the cost and with the same accuracy::
 which is what the Van Loan block computes). ``Δt`` is first halved ``s`` times until
 ``‖FΔt‖₁ <= ½`` (scaling and squaring: ``Φ(2h) = Φ(h)²``, ``Q_d(2h) = Q_d(h) + Φ(h) Q_d(h)
 Φ(h)ᵀ``); after that each term is at most ``½/k`` (``Φ``) or ``1/k`` (``Q_d``) of the one
-before, so the series stop at the first term whose 1-norm is below ``1e-17`` of the sum's,
-with a remainder of the same order. The filters' ``F`` is sparse (the rows of the biases,
+before, so each series stops at the first term whose largest entry is below the resolution of
+double precision (``2⁻⁵²``) relative to the sum's largest entry, with a remainder of the
+same order. The filters' ``F`` is sparse (the rows of the biases,
 the columns of the position are zero); the series' products run over its nonzero
 entries only. The remainder argument holds in the 1- and ∞-norms, so the scaling uses
 the larger of the two and the stopping test compares largest entries.
@@ -41,6 +42,7 @@ from visnav_estimator._jit import kernel
 __all__ = [
     "all_finite",
     "check_epoch",
+    "imu_epoch",
     "imu_jacobian",
     "imu_propagate",
     "imu_retro_terms",
@@ -56,6 +58,7 @@ __all__ = [
     "shadow_switch",
     "tangent_frames",
     "warm_up",
+    "zero_accel_epoch",
     "zero_accel_jacobian",
     "zero_accel_propagate",
     "zero_accel_transition",
@@ -64,8 +67,9 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Series terms below this fraction of the sum end the series (see module docstring).
-_SERIES_TOLERANCE = 1e-17
+#: Series terms below this fraction of the sum's largest entry end the series (the
+#: double-precision resolution; see the module docstring).
+_SERIES_TOLERANCE = 2.0**-52
 
 #: Status codes of :func:`los_update`.
 UPDATE_OK = 0
@@ -286,44 +290,59 @@ def phi_qd(F: FloatArray, Qc: FloatArray, dt: float) -> tuple[FloatArray, FloatA
                 nnz += 1
                 T[i, j] = v * h
                 Phi[i, j] += v * h
-    Y = Qc * h
+    Y = (0.5 * h) * (Qc + Qc.T)
     Qd = Y.copy()
-    phi_max = np.max(np.abs(Phi))
-    qd_max = np.max(np.abs(Qd))
+    phi_max = 0.0
+    qd_max = 0.0
+    for i in range(n):
+        for j in range(n):
+            phi_max = max(phi_max, abs(Phi[i, j]))
+            qd_max = max(qd_max, abs(Qd[i, j]))
     Tn = np.empty((n, n))
     Z = np.empty((n, n))
+    t_done = False
     for k in range(2, 60):
-        Tn[:, :] = 0.0
+        inv_k = 1.0 / k
+        if not t_done:
+            Tn[:, :] = 0.0
+            for e in range(nnz):
+                i, j, v = nz_i[e], nz_j[e], nz_v[e]
+                for c in range(n):
+                    Tn[i, c] += v * T[j, c]
+            t_max = 0.0
+            for i in range(n):
+                for j in range(n):
+                    tv = Tn[i, j] * inv_k
+                    T[i, j] = tv
+                    Phi[i, j] += tv
+                    t_max = max(t_max, abs(tv))
+            t_done = t_max <= _SERIES_TOLERANCE * phi_max
         Z[:, :] = 0.0
         for e in range(nnz):
             i, j, v = nz_i[e], nz_j[e], nz_v[e]
             for c in range(n):
-                Tn[i, c] += v * T[j, c]
                 Z[i, c] += v * Y[j, c]
-        inv_k = 1.0 / k
-        t_max = 0.0
         y_max = 0.0
-        for i in range(n):
-            for j in range(n):
-                tv = Tn[i, j] * inv_k
+        for i in range(n):  # Y and Qd stay exactly symmetric: fill both triangles at once
+            for j in range(i, n):
                 yv = (Z[i, j] + Z[j, i]) * inv_k
-                T[i, j] = tv
                 Y[i, j] = yv
-                Phi[i, j] += tv
+                Y[j, i] = yv
                 Qd[i, j] += yv
-                t_max = max(t_max, abs(tv))
+                if j != i:
+                    Qd[j, i] += yv
                 y_max = max(y_max, abs(yv))
-        if t_max <= _SERIES_TOLERANCE * phi_max and y_max <= _SERIES_TOLERANCE * qd_max:
+        if t_done and y_max <= _SERIES_TOLERANCE * qd_max:
             break
     for _ in range(s):
         W = Phi @ Qd
         Qd = Qd + W @ Phi.T
         Phi = Phi @ Phi
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (Qd[i, j] + Qd[j, i])
-            Qd[i, j] = v
-            Qd[j, i] = v
+        for i in range(n):
+            for j in range(i + 1, n):
+                v = 0.5 * (Qd[i, j] + Qd[j, i])
+                Qd[i, j] = v
+                Qd[j, i] = v
     return Phi, Qd
 
 
@@ -899,6 +918,92 @@ def los_update(
     return UPDATE_OK, accepted, beacon_nis, e, H, S, K, nis, x_new, P_new
 
 
+# ---------------------------------------------------------------------------- epochs
+@kernel
+def zero_accel_epoch(
+    x: FloatArray,
+    P: FloatArray,
+    t: float,
+    times: FloatArray,
+    b: FloatArray,
+    sig: FloatArray,
+    X: FloatArray,
+    q_velocity: float,
+    q_rate: float,
+    gate: float,
+    use_gate: bool,
+    so_threshold: float,
+    so_max_relative: float,
+    so_step: float,
+) -> tuple[
+    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
+    FloatArray, FloatArray, float,
+]:
+    """One zero-acceleration epoch: propagate ``x``, ``P`` (in place) from ``t`` to the
+    latest sample time, then :func:`los_update`; its results and the new filter time."""
+    t_max = np.max(times)
+    if t_max > t:
+        zero_accel_propagate(x, P, t_max - t, q_velocity, q_rate)
+        t = t_max
+    tau = times - t
+    z3 = np.zeros(3)
+    F = zero_accel_jacobian(x) if np.any(tau != 0.0) else np.zeros((12, 12))
+    r = los_update(
+        x, P, b, sig, X, tau, F, x[9:12].copy(), z3, z3, gate, use_gate, so_threshold,
+        so_max_relative, so_step,
+    )
+    return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], t
+
+
+@kernel
+def imu_epoch(
+    x: FloatArray,
+    P: FloatArray,
+    t: float,
+    times: FloatArray,
+    b: FloatArray,
+    sig: FloatArray,
+    X: FloatArray,
+    accel: FloatArray,
+    gyro: FloatArray,
+    gravity: FloatArray,
+    accel_var: FloatArray,
+    gyro_var: FloatArray,
+    q_accel_bias: float,
+    q_gyro_bias: float,
+    gate: float,
+    use_gate: bool,
+    so_threshold: float,
+    so_max_relative: float,
+    so_step: float,
+) -> tuple[
+    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
+    FloatArray, FloatArray, float,
+]:
+    """One VisNav/IMU epoch with the held sample: propagate ``x``, ``P`` (in place) from
+    ``t`` to the latest sample time, then :func:`los_update`; its results and the new
+    filter time."""
+    t_max = np.max(times)
+    if t_max > t:
+        imu_propagate(
+            x, P, t_max - t, accel, gyro, gravity, accel_var, gyro_var, q_accel_bias,
+            q_gyro_bias,
+        )
+        t = t_max
+    tau = times - t
+    if np.any(tau != 0.0):
+        F = imu_jacobian(x, accel, gyro)
+        w, acc, jerk = imu_retro_terms(x, accel, gyro, gravity)
+    else:
+        F = np.zeros((15, 15))
+        w, acc, jerk = np.zeros(3), np.zeros(3), np.zeros(3)
+    r = los_update(
+        x, P, b, sig, X, tau, F, w, acc, jerk, gate, use_gate, so_threshold, so_max_relative,
+        so_step,
+    )
+    return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], t
+
+
 # ---------------------------------------------------------------------------- inputs
 #: Codes of :func:`check_epoch`.
 EPOCH_OK = 0
@@ -1009,6 +1114,14 @@ def warm_up() -> None:
                 20.0, True, 0.1, 0.25, 1e-3,
             )
         output_state(x, P, np.zeros(3), 9, 1.0, np.zeros(3))
+        times = np.array([0.02, 0.019, 0.018, 0.017])
+        if n == 12:
+            zero_accel_epoch(x, P, 0.01, times, b, sig, X, 1e-2, 1e-4, 20.0, True, 0.1, 0.25, 1e-3)
+        else:
+            imu_epoch(
+                x, P, 0.01, times, b, sig, X, zeros3, zeros3, zeros3, var3, var3, 1e-8, 1e-8,
+                20.0, True, 0.1, 0.25, 1e-3,
+            )
     shadow_switch(np.array([0.0, 0.0, 0.0, 2.0, 0.0, 0.0]), np.eye(6))
     check_epoch(X / np.linalg.norm(X, axis=1)[:, None], np.full(4, 2e-3), np.zeros(4), 1e-6)
     all_finite(np.zeros(3))
