@@ -54,7 +54,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Imu, PointCloud2
 from std_srvs.srv import Trigger
 from visnav_msgs_py.bag import BagWriter
-from visnav_msgs_py.cdr import deserialize, serialize
+from visnav_msgs_py.cdr import imu_from_cdr, serialize
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import los_from_cdr
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
@@ -286,10 +286,9 @@ class EstimatorNode(Node):
     def _on_imu_raw(self, data: bytes) -> None:
         self._counts["imu"] += 1
         try:
-            imu = deserialize(data, "sensor_msgs/msg/Imu")
-            a, w = imu.linear_acceleration, imu.angular_velocity
-            sample = (builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
-            key = builders.time_to_ns(imu.header.stamp)
+            imu = imu_from_cdr(data)
+            sample = (imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+            key = imu.t_ns
         except Exception as err:  # any decoding failure is a bad message, never a crash
             self._reject("malformed", f"imu message does not decode: {err}")
             return
