@@ -142,3 +142,63 @@ def test_console_script_help() -> None:
     assert res.returncode == 0 and "--params" in res.stdout and "--mode" in res.stdout
     res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "required" in res.stderr
+
+
+def _reference_run(bag: Path, mode: str) -> list[tuple[str, int, bytes]]:
+    """Each epoch rendered right after the estimator returned it, with the generic decoder."""
+    from visnav_estimator.estimator import Estimator, RejectedMeasurement
+    from visnav_estimator.outputs import render_epoch
+    from visnav_msgs_py.los import los_from_cdr
+
+    from visnav_estimator.config import EstimatorConfig
+
+    config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
+    est = Estimator(config)
+    out_msgs: list[tuple[str, int, bytes]] = []
+    rejected = 0
+    with BagReader(bag) as reader:
+        for m in reader.messages(["/visnav/los", "/visnav/imu"]):
+            try:
+                if m.topic == "/visnav/imu":
+                    imu = deserialize(m.data, "sensor_msgs/msg/Imu")
+                    a, w = imu.linear_acceleration, imu.angular_velocity
+                    est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z),
+                               (w.x, w.y, w.z))
+                    continue
+                out = est.on_los(los_from_cdr(m.data, default_sigma=config.default_sigma))
+            except RejectedMeasurement:
+                rejected += 1
+                continue
+            for r in render_epoch(out, config, rejected):
+                topic = r.topic if r.topic.startswith("/") else f"/visnav/{r.topic}"
+                out_msgs.append((topic, m.t_ns, r.data))
+    return out_msgs
+
+
+@pytest.mark.parametrize("mode", ["glsdc", "ekf_imu"])
+def test_output_is_the_epoch_by_epoch_rendering_whatever_the_block(
+    bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    expected = _reference_run(bag_in, mode)
+    assert len(expected) >= 5 * N_EPOCHS
+    for block in (1, 7, 64):
+        monkeypatch.setattr(estimate_cli, "RENDER_BLOCK", block)
+        out = tmp_path / f"{mode}{block}"
+        assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
+                                  str(PARAMS), "--mode", mode, "--quiet"]) == 0
+        assert _messages(out) == expected  # same bytes, topics, log times and order
+
+
+def test_malformed_imu_is_counted_and_skipped(bag_in: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad_in"
+    with BagReader(bag_in) as reader, BagWriter(bad) as writer:
+        for topic, msgtype in reader.topics.items():
+            writer.add_topic(topic, msgtype)
+        for i, m in enumerate(reader.messages()):
+            data = m.data[:20] if (m.topic == "/visnav/imu" and i == 9) else m.data
+            writer.write(m.topic, m.t_ns, data)
+    from visnav_estimator.config import EstimatorConfig
+
+    summary = estimate_cli.run(bad, tmp_path / "out", EstimatorConfig.from_ros_yaml(PARAMS))
+    assert summary["rejected"] == {"malformed": 1}
+    assert summary["los"] == N_EPOCHS and summary["poses"] == N_EPOCHS

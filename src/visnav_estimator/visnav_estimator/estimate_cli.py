@@ -39,17 +39,21 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from visnav_msgs_py.bag import BagReader, BagWriter
-from visnav_msgs_py.cdr import deserialize
+from visnav_msgs_py.cdr import imu_from_cdr
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import los_from_cdr
 
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.estimator import Estimator, RejectedMeasurement
-from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch
-from visnav_msgs_py import builders
+from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 
-__all__ = ["OUTPUT_TOPICS", "RunSummary", "diagnostic_status", "main", "run"]
+__all__ = ["OUTPUT_TOPICS", "RENDER_BLOCK", "RunSummary", "diagnostic_status", "main", "run"]
+
+#: Epochs rendered together (:func:`visnav_estimator.outputs.render_epochs`): the output
+#: bytes do not depend on it; larger blocks share the numpy overhead among more epochs.
+RENDER_BLOCK = 64
+
 
 class RunSummary(dict[str, Any]):
     """Counts of one run: epochs, imu, outputs, rejected (by reason), wall time, ratio."""
@@ -59,6 +63,49 @@ def _topic(namespace: str, rel: str) -> str:
     return rel if rel.startswith("/") else f"{namespace.rstrip('/')}/{rel}"
 
 
+class _Outputs:
+    """Writes the epochs' messages to the output bag, rendered a block at a time."""
+
+    def __init__(self, writer: BagWriter, config: EstimatorConfig, names: dict[str, str]) -> None:
+        self.writer = writer
+        self.config = config
+        self.names = names
+        self.log_times: list[int] = []
+        self.outs: list[EstimatorOutput] = []
+        self.rejected: list[int] = []
+
+    def add(self, t_ns: int, out: EstimatorOutput, rejected: int) -> None:
+        """Queue one epoch (log time of its input, output, rejected inputs so far)."""
+        self.log_times.append(t_ns)
+        self.outs.append(out)
+        self.rejected.append(rejected)
+        if len(self.outs) >= RENDER_BLOCK:
+            self.flush()
+
+    def flush(self) -> None:
+        """Render and write the queued epochs, in order.
+
+        If an epoch of the block cannot be rendered, the block is written epoch by
+        epoch instead, so every epoch before the bad one is in the bag and the error is
+        the bad epoch's, as when each epoch is rendered on its own.
+        """
+        log_times, outs, rejected = self.log_times, self.outs, self.rejected
+        self.log_times, self.outs, self.rejected = [], [], []
+        if not outs:
+            return
+        write, names = self.writer.write, self.names
+        try:
+            blocks = render_epochs(outs, self.config, rejected)
+        except VisnavMsgsError:
+            for t_ns, out, count in zip(log_times, outs, rejected, strict=True):
+                for msg in render_epoch(out, self.config, count):
+                    write(names[msg.topic], t_ns, msg.data)
+            raise
+        for t_ns, msgs in zip(log_times, blocks, strict=True):
+            for msg in msgs:
+                write(names[msg.topic], t_ns, msg.data)
+
+
 def run(
     bag_in: Path,
     bag_out: Path,
@@ -66,6 +113,12 @@ def run(
     namespace: str = "/visnav",
 ) -> RunSummary:
     """Estimate over ``bag_in`` and write the outputs to the new bag ``bag_out``.
+
+    Each message is dispatched by topic: an IMU sample is decoded from its CDR bytes
+    (:func:`visnav_msgs_py.cdr.imu_from_cdr`) into :meth:`Estimator.on_imu`, a
+    line-of-sight set (:func:`visnav_msgs_py.los.los_from_cdr`) into
+    :meth:`Estimator.on_los`; the epochs' outputs are rendered :data:`RENDER_BLOCK` at a
+    time and written with the log time of their input message.
 
     Args:
         bag_in: input rosbag2 directory with the ``los`` (and ``imu``) topics.
@@ -83,8 +136,10 @@ def run(
     los_topic = _topic(namespace, config.los_topic)
     imu_topic = _topic(namespace, config.imu_topic)
     est = Estimator(config)
+    on_imu, on_los = est.on_imu, est.on_los
+    default_sigma = config.default_sigma
     rejected: dict[str, int] = {}
-    n_los = n_imu = n_pose = n_glsdc = 0
+    n_rejected = n_los = n_imu = n_pose = n_glsdc = 0
     first_ns = last_ns = None
     start = time.perf_counter()
     with BagReader(bag_in) as reader:
@@ -97,38 +152,41 @@ def run(
             names = {rel: _topic(namespace, rel) for rel in OUTPUT_TOPICS}
             for rel, msgtype in OUTPUT_TOPICS.items():
                 writer.add_topic(names[rel], msgtype)
-            for msg in reader.messages([los_topic, imu_topic]):
-                first_ns = msg.t_ns if first_ns is None else first_ns
-                last_ns = msg.t_ns
-                if msg.topic == imu_topic:
-                    n_imu += 1
+            outputs = _Outputs(writer, config, names)
+            try:
+                for msg in reader.messages([los_topic, imu_topic]):
+                    t_ns = msg.t_ns
+                    if first_ns is None:
+                        first_ns = t_ns
+                    last_ns = t_ns
+                    if msg.topic == imu_topic:
+                        n_imu += 1
+                        try:
+                            imu = imu_from_cdr(msg.data)
+                            on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                        except RejectedMeasurement as err:
+                            rejected[err.reason] = rejected.get(err.reason, 0) + 1
+                            n_rejected += 1
+                        except VisnavMsgsError:
+                            rejected["malformed"] = rejected.get("malformed", 0) + 1
+                            n_rejected += 1
+                        continue
+                    n_los += 1
                     try:
-                        imu = deserialize(msg.data, "sensor_msgs/msg/Imu")
-                        a, w = imu.linear_acceleration, imu.angular_velocity
-                        est.on_imu(
-                            builders.time_to_stamp(imu.header.stamp),
-                            (a.x, a.y, a.z),
-                            (w.x, w.y, w.z),
-                        )
+                        out = on_los(los_from_cdr(msg.data, default_sigma=default_sigma))
                     except RejectedMeasurement as err:
                         rejected[err.reason] = rejected.get(err.reason, 0) + 1
+                        n_rejected += 1
+                        continue
                     except VisnavMsgsError:
                         rejected["malformed"] = rejected.get("malformed", 0) + 1
-                    continue
-                n_los += 1
-                try:
-                    los = los_from_cdr(msg.data, default_sigma=config.default_sigma)
-                    out = est.on_los(los)
-                except RejectedMeasurement as err:
-                    rejected[err.reason] = rejected.get(err.reason, 0) + 1
-                    continue
-                except VisnavMsgsError:
-                    rejected["malformed"] = rejected.get("malformed", 0) + 1
-                    continue
-                for rendered in render_epoch(out, config, sum(rejected.values())):
-                    writer.write(names[rendered.topic], msg.t_ns, rendered.data)
-                n_pose += out.estimate is not None
-                n_glsdc += out.glsdc.converged
+                        n_rejected += 1
+                        continue
+                    outputs.add(t_ns, out, n_rejected)
+                    n_pose += out.estimate is not None
+                    n_glsdc += out.glsdc.converged
+            finally:
+                outputs.flush()
     wall = time.perf_counter() - start
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0
     summary = RunSummary(
