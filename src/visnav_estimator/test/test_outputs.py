@@ -103,3 +103,32 @@ def test_an_unpublishable_epoch_raises_for_the_block() -> None:
     assert len(render_epoch(outs[2], config)) == 6
     with pytest.raises(ValueError, match="5 rejected counts for 6 epochs"):
         render_epochs(outs, config, [0] * 5)
+
+
+def test_float_reprs_are_pythons_repr() -> None:
+    from visnav_estimator.reprs import float_reprs
+
+    rng = np.random.default_rng(23)
+    values = np.concatenate(
+        (
+            rng.integers(0, 2**64 - 1, 20000, dtype=np.uint64).view(np.float64),  # any double
+            rng.normal(size=5000) * 10.0 ** rng.integers(-30, 30, 5000),
+            [0.0, -0.0, 1.0, 0.1, 1e16, 1e15, 9999999999999998.0, 1e-4, 1e-5, 1e22, 5e-324,
+             2.2250738585072014e-308, 1.7976931348623157e308, np.inf, -np.inf, np.nan,
+             2.0**63, 2.0**64, 100.0, 123456789012345678.0],
+        )
+    )
+    assert float_reprs(values) == [repr(v) for v in values.tolist()]
+    assert float_reprs([]) == []
+    assert float_reprs(np.array([[1.5, 2.0], [3.0, -4.25]])) == ["1.5", "2.0", "3.0", "-4.25"]
+
+
+def test_non_finite_bias_is_refused_as_by_the_builders() -> None:
+    config, outs = _outputs("ekf_imu", n=4)
+    e = outs[2].estimate
+    assert e is not None and e.gyro_bias is not None
+    e.gyro_bias[1] = np.inf
+    with pytest.raises(MessageBuildError, match=r"diagnostic value 'gyro_bias_y' .* is inf"):
+        render_epochs(outs, config, [0] * 4)
+    with pytest.raises(MessageBuildError, match=r"diagnostic value 'gyro_bias_y' .* is inf"):
+        builders.diagnostic_array(0.0, [diagnostic_status(outs[2])])

@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import EstimatorOutput
+from visnav_estimator.reprs import float_reprs
 from visnav_msgs_py import builders
 
 __all__ = [
@@ -69,6 +70,38 @@ def _finite(value: float) -> float | str:
     return float(value) if math.isfinite(value) else repr(float(value))
 
 
+#: The bias keys of the ``ekf_imu`` diagnostics, in order (values from :func:`_numbers`).
+_BIAS_KEYS = tuple(
+    f"{sensor}_bias_{axis}{std}"
+    for sensor in ("accel", "gyro")
+    for axis in "xyz"
+    for std in ("", "_std")
+)
+
+
+def _numbers(out: EstimatorOutput) -> tuple[list[float], list[float]]:
+    """The float values of an epoch's diagnostics, in key order.
+
+    Returns:
+        ``[glsdc_condition_number, glsdc_J, nis, time_since_update]`` and the twelve
+        bias values and 1-sigma of :data:`_BIAS_KEYS` (empty without biases).
+    """
+    g = out.glsdc
+    head = [float(g.condition_number), float(g.J), float(out.nis), float(out.time_since_update)]
+    est = out.estimate
+    if est is None or est.accel_bias is None or est.gyro_bias is None:
+        return head, []
+    if est.P_bias is None:
+        raise ValueError("an estimate with biases must carry P_bias")
+    std = [math.sqrt(max(v, 0.0)) for v in est.P_bias.diagonal().tolist()]
+    bias = [*est.accel_bias.tolist(), *est.gyro_bias.tolist()]
+    return head, [float(x) for i in range(6) for x in (bias[i], std[i])]
+
+
+def _message(out: EstimatorOutput) -> str:
+    return out.health if not out.message else f"{out.health}: {out.message}"
+
+
 def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagStatus:
     """The estimator's ``DiagnosticStatus`` for one epoch.
 
@@ -83,6 +116,7 @@ def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagS
         rejected: inputs rejected so far.
     """
     g = out.glsdc
+    (cond, cost, nis, since), bias = _numbers(out)
     values: dict[str, str | int | float | bool] = {
         "mode": out.mode,
         "health": out.health,
@@ -90,31 +124,64 @@ def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagS
         "beacons_used": out.n_used,
         "glsdc_converged": g.converged,
         "glsdc_iterations": g.iterations,
-        "glsdc_condition_number": _finite(g.condition_number),
-        "glsdc_J": _finite(g.J),
+        "glsdc_condition_number": _finite(cond),
+        "glsdc_J": _finite(cost),
         "glsdc_reason": g.reason,
-        "nis": _finite(out.nis),
+        "nis": _finite(nis),
         "nis_dof": out.nis_dof,
-        "time_since_update": _finite(out.time_since_update),
+        "time_since_update": _finite(since),
         "rejected_inputs": rejected,
     }
-    est = out.estimate
-    if est is not None and est.accel_bias is not None and est.gyro_bias is not None:
-        if est.P_bias is None:
-            raise ValueError("an estimate with biases must carry P_bias")
-        std = [math.sqrt(max(v, 0.0)) for v in est.P_bias.diagonal().tolist()]
-        accel = est.accel_bias.tolist()
-        gyro = est.gyro_bias.tolist()
-        for i, axis in enumerate("xyz"):
-            values[f"accel_bias_{axis}"] = float(accel[i])
-            values[f"accel_bias_{axis}_std"] = std[i]
-        for i, axis in enumerate("xyz"):
-            values[f"gyro_bias_{axis}"] = float(gyro[i])
-            values[f"gyro_bias_{axis}_std"] = std[3 + i]
-    message = out.health if not out.message else f"{out.health}: {out.message}"
+    values.update(zip(_BIAS_KEYS, bias, strict=False))
     return builders.DiagStatus(
-        name=DIAG_NAME, level=int(_LEVELS[out.health]), message=message, values=values
+        name=DIAG_NAME, level=int(_LEVELS[out.health]), message=_message(out), values=values
     )
+
+
+def _text_statuses(
+    outs: Sequence[EstimatorOutput], rejected: Sequence[int]
+) -> list[builders.DiagStatus]:
+    """:func:`diagnostic_status` of each epoch with every value already as its text.
+
+    The text is what :func:`visnav_msgs_py.builders.diagnostic_array` writes: ``str`` of
+    the strings, ints and bools, ``repr`` of the floats, all the floats of the epochs
+    formatted by one :func:`visnav_estimator.reprs.float_reprs` call. An epoch with a
+    non-finite bias value (which the builders refuse) keeps its numbers, so the builders
+    raise as for :func:`diagnostic_status`.
+    """
+    numbers = [_numbers(out) for out in outs]
+    texts = iter(float_reprs([x for head, bias in numbers for x in (*head, *bias)]))
+    statuses = []
+    for out, count, (_, bias) in zip(outs, rejected, numbers, strict=True):
+        g = out.glsdc
+        cond, cost, nis, since = next(texts), next(texts), next(texts), next(texts)
+        bias_texts = [next(texts) for _ in bias]
+        if any(t in _NON_FINITE for t in bias_texts):
+            statuses.append(diagnostic_status(out, count))
+            continue
+        values: dict[str, str | int | float | bool] = {
+            "mode": str(out.mode),
+            "health": str(out.health),
+            "beacons_seen": str(out.n_beacons),
+            "beacons_used": str(out.n_used),
+            "glsdc_converged": str(g.converged),
+            "glsdc_iterations": str(g.iterations),
+            "glsdc_condition_number": cond,
+            "glsdc_J": cost,
+            "glsdc_reason": str(g.reason),
+            "nis": nis,
+            "nis_dof": str(out.nis_dof),
+            "time_since_update": since,
+            "rejected_inputs": str(count),
+        }
+        values.update(zip(_BIAS_KEYS, bias_texts, strict=False))
+        statuses.append(
+            builders.DiagStatus(DIAG_NAME, int(_LEVELS[out.health]), _message(out), "", values)
+        )
+    return statuses
+
+
+_NON_FINITE = frozenset(("inf", "-inf", "nan"))
 
 
 def render_epoch(
@@ -159,7 +226,8 @@ def render_epochs(
     :func:`~visnav_msgs_py.builders.filter_messages_cdr_many` call, the GLSDC poses of
     the converged epochs from one
     :func:`~visnav_msgs_py.builders.pose_with_covariance_cdr_many` call; the diagnostics
-    are written per epoch (:func:`~visnav_msgs_py.builders.diagnostic_array_cdr`).
+    are written per epoch (:func:`~visnav_msgs_py.builders.diagnostic_array_cdr`), their
+    floats formatted together (:func:`visnav_estimator.reprs.float_reprs`).
 
     Args:
         outs: the epochs' estimator outputs, in order; their arrays are read here, so they
@@ -212,6 +280,7 @@ def render_epochs(
             strict=True,
         )
     )
+    statuses = _text_statuses(outs, rejected) if diagnostics else []
     new = tuple.__new__
     rendered: list[list[OutputMessage]] = []
     for i, out in enumerate(outs):
@@ -228,9 +297,7 @@ def render_epochs(
         if g is not None:
             msgs.append(new(OutputMessage, (*_GLSDC, g)))
         if diagnostics:
-            status = diagnostic_status(out, rejected[i])
-            msgs.append(
-                new(OutputMessage, (*_DIAG, builders.diagnostic_array_cdr(out.stamp, [status])))
-            )
+            array = builders.diagnostic_array_cdr(out.stamp, [statuses[i]])
+            msgs.append(new(OutputMessage, (*_DIAG, array)))
         rendered.append(msgs)
     return rendered

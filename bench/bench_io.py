@@ -1,0 +1,254 @@
+"""The offline tool's I/O path per epoch: read, decode, render, write (issue 4 budget).
+
+``visnav-sim`` writes the 60 s ``approach`` bag (seed 1: 6001 line-of-sight epochs and
+6001 IMU samples at 100 Hz, plus the truth odometry). The estimator runs over it once in
+``ekf_imu`` mode and its outputs are kept; then the tool's loop is timed with those
+outputs standing in for the estimator calls, part by part, per line-of-sight epoch:
+
+* read: :meth:`BagReader.messages` of ``los`` and ``imu`` (two messages an epoch; the
+  truth topic is skipped inside the chunks);
+* decode los: :func:`~visnav_msgs_py.los.los_from_cdr`;
+* decode imu: :func:`~visnav_msgs_py.cdr.imu_from_cdr`;
+* render: the six output messages to CDR, :func:`~visnav_estimator.outputs.render_epochs`
+  over blocks of :data:`~visnav_estimator.estimate_cli.RENDER_BLOCK` epochs (the offline
+  tool) and :func:`~visnav_estimator.outputs.render_epoch` one epoch at a time (the
+  live node);
+* write: :meth:`BagWriter.write` of the rendered messages (35806 of them).
+
+Beside each part the generic path it replaces, on the same data in the same run: the
+mcap reader's log-time merge, rosbags' deserializer (and the general ``los`` decoder of
+a typestore message), the builders with rosbags' serializer, and rosbags' MCAP writer.
+Each figure is the median over ``--repeats`` passes of the pass's mean per epoch, µs.
+Finally the real end-to-end run of ``visnav_estimator.estimate_cli.run`` (the tool's own time,
+opening the input bag to closing the output bag) with the per-epoch total and the
+real-time factor (target >= 100x).
+
+Usage: ``python bench/bench_io.py [--repeats N]``; exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+from mcap.reader import make_reader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from visnav_estimator.estimate_cli import RENDER_BLOCK, run
+from visnav_estimator.estimator import Estimator, EstimatorOutput
+from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
+from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
+from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
+from visnav_msgs_py.los import los_from_cdr, los_from_pointcloud
+from visnav_msgs_py.types import IMU, POINTCLOUD2, TYPESTORE
+
+from visnav_estimator.config import EstimatorConfig
+from visnav_msgs_py import builders
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = ROOT / "src" / "visnav_estimator" / "config" / "approach.yaml"
+BIN = Path(sys.executable).parent
+LOS, IMU_TOPIC = "/visnav/los", "/visnav/imu"
+#: Epochs the slow generic renderer and deserializers are timed on (a prefix of the bag).
+GENERIC_EPOCHS = 1000
+
+
+def _median_pass(repeats: int, per_pass: Callable[[], float]) -> float:
+    """Median over ``repeats`` passes of ``per_pass()`` (seconds per epoch) in µs."""
+    return float(np.median([per_pass() for _ in range(repeats)])) * 1e6
+
+
+def _timed(fn: Callable[[], Any], epochs: int) -> Callable[[], float]:
+    def one() -> float:
+        start = time.perf_counter()
+        fn()
+        return (time.perf_counter() - start) / epochs
+
+    return one
+
+
+def _sim_bag(tmp: Path) -> Path:
+    bag = tmp / "approach"
+    exe = BIN / "visnav-sim"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "visnav_sim.cli"]
+    subprocess.run(
+        [*cmd, "--scenario", "approach", "--seed", "1", "--out", str(bag)],
+        check=True,
+        capture_output=True,
+    )
+    return bag
+
+
+def _estimate(bag: Path, config: EstimatorConfig) -> tuple[list[BagMessage], list[EstimatorOutput]]:
+    """The input messages in log-time order and the estimator's output of each epoch."""
+    with BagReader(bag) as reader:
+        messages = list(reader.messages([LOS, IMU_TOPIC]))
+    est = Estimator(config)
+    outs: list[EstimatorOutput] = []
+    for m in messages:
+        if m.topic == IMU_TOPIC:
+            imu = imu_from_cdr(m.data)
+            est.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+        else:
+            outs.append(est.on_los(los_from_cdr(m.data, default_sigma=config.default_sigma)))
+    return messages, outs
+
+
+def _generic_render(out: EstimatorOutput, config: EstimatorConfig) -> list[bytes]:
+    """The six messages through the builders and rosbags' serializer."""
+    target, sensor = config.target_frame, config.sensor_frame
+    e, g = out.estimate, out.glsdc
+    data: list[bytes] = []
+    if e is not None:
+        data += [
+            serialize(builders.pose_stamped(e.stamp, target, e.position, e.sigma),
+                      OUTPUT_TOPICS["pose"]),
+            serialize(builders.twist(e.velocity, e.omega), OUTPUT_TOPICS["twist"]),
+            serialize(builders.odometry(e.stamp, target, sensor, e.position, e.sigma,
+                                        e.velocity, e.omega, e.P), OUTPUT_TOPICS["odom"]),
+            serialize(builders.pose_with_covariance(e.stamp, target, e.position, e.sigma,
+                                                    e.P[:6, :6]), OUTPUT_TOPICS["pose_cov"]),
+        ]
+    if g.converged:
+        data.append(serialize(builders.pose_with_covariance(out.glsdc_stamp, target, g.p,
+                                                            g.sigma, g.P),
+                              OUTPUT_TOPICS["glsdc/pose"]))
+    data.append(serialize(builders.diagnostic_array(out.stamp, [diagnostic_status(out)]),
+                          OUTPUT_TOPICS["/diagnostics"]))
+    return data
+
+
+def parts(bag: Path, tmp: Path, repeats: int) -> None:
+    """Per-epoch µs of each part of the I/O path, fast beside generic, one run."""
+    config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
+    messages, outs = _estimate(bag, config)
+    n = len(outs)
+    los_data = [m.data for m in messages if m.topic == LOS]
+    imu_data = [m.data for m in messages if m.topic == IMU_TOPIC]
+    rendered = [render_epoch(out, config) for out in outs]
+    names = {rel: rel if rel.startswith("/") else f"/visnav/{rel}" for rel in OUTPUT_TOPICS}
+    k = min(GENERIC_EPOCHS, n)
+
+    def read_fast() -> None:
+        with BagReader(bag) as reader:
+            for _ in reader.messages([LOS, IMU_TOPIC]):
+                pass
+
+    def read_generic() -> None:
+        with (bag / "approach.mcap").open("rb") as stream:
+            for _ in make_reader(stream).iter_messages(topics=[LOS, IMU_TOPIC],
+                                                       log_time_order=True):
+                pass
+
+    def los_fast() -> None:
+        for data in los_data:
+            los_from_cdr(data, default_sigma=config.default_sigma)
+
+    def los_generic() -> None:
+        for data in los_data[:k]:
+            los_from_pointcloud(deserialize(data, POINTCLOUD2), config.default_sigma)
+
+    def imu_fast() -> None:
+        for data in imu_data:
+            imu_from_cdr(data)
+
+    def imu_generic() -> None:
+        for data in imu_data[:k]:
+            deserialize(data, IMU)
+
+    def render_block() -> None:
+        for i in range(0, n, RENDER_BLOCK):
+            render_epochs(outs[i : i + RENDER_BLOCK], config, [0] * len(outs[i : i + RENDER_BLOCK]))
+
+    def render_single() -> None:
+        for out in outs[:k]:
+            render_epoch(out, config)
+
+    def render_generic() -> None:
+        for out in outs[:k]:
+            _generic_render(out, config)
+
+    counter = iter(range(10**9))
+
+    def write_fast() -> None:
+        path = tmp / f"w{next(counter)}"
+        with BagWriter(path) as writer:
+            for rel, msgtype in OUTPUT_TOPICS.items():
+                writer.add_topic(names[rel], msgtype)
+            for t, msgs in zip(range(n), rendered, strict=True):
+                for m in msgs:
+                    writer.write(names[m.topic], t, m.data)
+        shutil.rmtree(path)
+
+    def write_generic() -> None:
+        path = tmp / f"w{next(counter)}"
+        writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        conns = {rel: writer.add_connection(names[rel], msgtype, typestore=TYPESTORE)
+                 for rel, msgtype in OUTPUT_TOPICS.items()}
+        for t, msgs in zip(range(n), rendered, strict=True):
+            for m in msgs:
+                writer.write(conns[m.topic], t, m.data)
+        writer.close()
+        shutil.rmtree(path)
+
+    rows = [
+        ("read (los + imu)", _timed(read_fast, n), _timed(read_generic, n)),
+        ("decode los", _timed(los_fast, n), _timed(los_generic, k)),
+        ("decode imu", _timed(imu_fast, n), _timed(imu_generic, k)),
+        (f"render (blocks of {RENDER_BLOCK})", _timed(render_block, n),
+         _timed(render_generic, k)),
+        ("render (one epoch, live node)", _timed(render_single, k), _timed(render_generic, k)),
+        ("write (6 messages)", _timed(write_fast, n), _timed(write_generic, n)),
+    ]
+    print(f"I/O path per line-of-sight epoch, ekf_imu outputs of approach seed 1 ({n} epochs, "
+          f"{sum(len(r) for r in rendered)} output messages); median of {repeats} passes, µs")
+    print(f"{'part':>32} | {'this path':>9} {'generic':>9} {'speed-up':>8}")
+    total_fast = total_generic = 0.0
+    for name, fast, generic in rows:
+        f = _median_pass(repeats, fast)
+        g = _median_pass(max(1, repeats // 2), generic)
+        if "live node" not in name:
+            total_fast += f
+            total_generic += g
+        print(f"{name:>32} | {f:>9.1f} {g:>9.1f} {g / f:>7.1f}x")
+    print(f"{'I/O total (offline tool)':>32} | {total_fast:>9.1f} {total_generic:>9.1f} "
+          f"{total_generic / total_fast:>7.1f}x   target <= ~30 us")
+
+
+def end_to_end(bag: Path, tmp: Path) -> None:
+    """The real tool over the bag in ekf_imu mode: its own time and the real-time factor."""
+    config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
+    out = tmp / "est"
+    summary = run(bag, out, config)
+    per_epoch = summary["wall_s"] / max(summary["los"], 1) * 1e6
+    print(f"\nend to end, visnav-estimate --mode ekf_imu (in-process run(), estimator "
+          f"included): {summary['wall_s']:.2f} s for {summary['bag_s']:.1f} s of data, "
+          f"{per_epoch:.1f} us per epoch, {summary['realtime_ratio']:.0f}x real time "
+          f"(target >= 100x)")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timed passes per part")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_io_") as name:
+        tmp = Path(name)
+        bag = _sim_bag(tmp)
+        parts(bag, tmp, max(1, args.repeats))
+        end_to_end(bag, tmp)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
