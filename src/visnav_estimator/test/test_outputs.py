@@ -132,3 +132,65 @@ def test_non_finite_bias_is_refused_as_by_the_builders() -> None:
         render_epochs(outs, config, [0] * 4)
     with pytest.raises(MessageBuildError, match=r"diagnostic value 'gyro_bias_y' .* is inf"):
         builders.diagnostic_array(0.0, [diagnostic_status(outs[2])])
+
+
+def test_key_value_lists_are_the_builders_bytes() -> None:
+    from visnav_estimator import diagnostics_cdr as dc
+
+    rng = np.random.default_rng(31)
+    words = ["", "ok", "converged", "héllo wörld", "x" * 70, "日本"]
+    for trial in range(200):
+        n = int(rng.integers(1, 20))
+        kinds = tuple(int(k) for k in rng.integers(0, 3, n))
+        keys = tuple(f"key{j}" + "é" * (trial % 3) + "k" * int(rng.integers(0, 5))
+                     for j in range(n))
+        count = int(rng.integers(1, 6))
+        n_f, n_i, n_s = (kinds.count(k) for k in (dc.FLOAT, dc.INT, dc.STRING))
+        floats = rng.normal(size=(count, n_f)) * 10.0 ** rng.integers(-20, 20, (count, n_f))
+        if floats.size:
+            floats.flat[0] = np.inf
+        ints = rng.integers(-10**12, 10**12, (count, n_i))
+        if ints.size:
+            ints.flat[-1] = 0
+        ids = rng.integers(0, len(words), (count, n_s))
+        blocks = dc.kv_blocks(dc.kv_layout(keys, kinds), floats, ints, ids,
+                              [w.encode() for w in words])
+        for e in range(count):
+            cols = {dc.FLOAT: iter(floats[e].tolist()), dc.INT: iter(ints[e].tolist()),
+                    dc.STRING: iter(words[i] for i in ids[e])}
+            values = {k: next(cols[kind]) for k, kind in zip(keys, kinds, strict=True)}
+            ref = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus("n", 0, "", "",
+                {k: repr(v) if isinstance(v, float) else v for k, v in values.items()})])
+            empty = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus("n", 0, "")])
+            assert ref == empty[:-4] + n.to_bytes(4, "little") + blocks[e]
+
+
+def test_key_value_layout_errors() -> None:
+    from visnav_estimator import diagnostics_cdr as dc
+
+    with pytest.raises(ValueError, match="2 keys for 1 kinds"):
+        dc.kv_layout(("a", "b"), (dc.FLOAT,))
+    with pytest.raises(ValueError, match="non-empty string"):
+        dc.kv_layout(("",), (dc.FLOAT,))
+    with pytest.raises(ValueError, match="unknown value kind 7"):
+        dc.kv_layout(("a",), (7,))
+    layout = dc.kv_layout(("a", "b"), (dc.FLOAT, dc.STRING))
+    with pytest.raises(ValueError, match=r"floats must have shape \(1, 1\)"):
+        dc.kv_blocks(layout, np.zeros((1, 2)), np.zeros((1, 0), np.int64),
+                     np.zeros((1, 1), np.int64), [b"x"])
+    with pytest.raises(ValueError, match=r"string ids must be within 0\.\.0"):
+        dc.kv_blocks(layout, np.zeros((1, 1)), np.zeros((1, 0), np.int64),
+                     np.ones((1, 1), np.int64), [b"x"])
+
+
+def test_bias_rows_are_the_numbers_of_each_epoch() -> None:
+    from visnav_estimator import outputs
+
+    _, outs = _outputs("ekf_imu", n=5)
+    e = outs[4].estimate
+    assert e is not None and e.P_bias is not None
+    e.P_bias[0, 0], e.P_bias[1, 1], e.P_bias[2, 2] = -0.0, -1e-9, 0.0
+    rows = outputs._float_rows(outs[1:], True)
+    for k, out in enumerate(outs[1:]):
+        head, bias = outputs._numbers(out)
+        assert rows[k].tobytes() == np.array(head + bias).tobytes()

@@ -11,12 +11,19 @@ publish exactly the same bytes for the same epoch.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
+from functools import lru_cache
+from itertools import chain
+from operator import attrgetter
 from typing import NamedTuple
 
+import numpy as np
+import numpy.typing as npt
+
+from visnav_estimator import diagnostics_cdr
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import EstimatorOutput
-from visnav_estimator.reprs import float_reprs
 from visnav_msgs_py import builders
 
 __all__ = [
@@ -138,50 +145,120 @@ def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagS
     )
 
 
-def _text_statuses(
-    outs: Sequence[EstimatorOutput], rejected: Sequence[int]
-) -> list[builders.DiagStatus]:
-    """:func:`diagnostic_status` of each epoch with every value already as its text.
+#: The keys of the diagnostics before the bias keys, with their value kinds.
+_HEAD_KEYS = (
+    "mode", "health", "beacons_seen", "beacons_used", "glsdc_converged", "glsdc_iterations",
+    "glsdc_condition_number", "glsdc_J", "glsdc_reason", "nis", "nis_dof",
+    "time_since_update", "rejected_inputs",
+)
+_F, _I, _S = diagnostics_cdr.FLOAT, diagnostics_cdr.INT, diagnostics_cdr.STRING
+_HEAD_KINDS = (_S, _S, _I, _I, _S, _I, _F, _F, _S, _F, _I, _F, _I)
 
-    The text is what :func:`visnav_msgs_py.builders.diagnostic_array` writes: ``str`` of
-    the strings, ints and bools, ``repr`` of the floats, all the floats of the epochs
-    formatted by one :func:`visnav_estimator.reprs.float_reprs` call. An epoch with a
-    non-finite bias value (which the builders refuse) keeps its numbers, so the builders
-    raise as for :func:`diagnostic_status`.
+
+@lru_cache(maxsize=64)
+def _status_head(level: int, message: str, n_values: int) -> bytes:
+    """The bytes of the estimator's DiagnosticArray after ``header.stamp`` up to its values.
+
+    Taken from the builders' serializer: an array of one status without values ends with
+    that status's value count (``uint32`` 0), replaced by ``n_values``.
     """
-    numbers = [_numbers(out) for out in outs]
-    texts = iter(float_reprs([x for head, bias in numbers for x in (*head, *bias)]))
-    statuses = []
-    for out, count, (_, bias) in zip(outs, rejected, numbers, strict=True):
-        g = out.glsdc
-        cond, cost, nis, since = next(texts), next(texts), next(texts), next(texts)
-        bias_texts = [next(texts) for _ in bias]
-        if any(t in _NON_FINITE for t in bias_texts):
-            statuses.append(diagnostic_status(out, count))
+    empty = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus(DIAG_NAME, level, message)])
+    return bytes(empty[12:-4]) + n_values.to_bytes(4, "little")
+
+
+_FLOAT_FIELDS = attrgetter("glsdc.condition_number", "glsdc.J", "nis", "time_since_update")
+_INT_FIELDS = attrgetter("n_beacons", "n_used", "glsdc.iterations", "nis_dof")
+_TEXT_FIELDS = attrgetter("mode", "health", "glsdc.converged", "glsdc.reason")
+
+
+def _has_biases(out: EstimatorOutput) -> bool:
+    e = out.estimate
+    return e is not None and e.accel_bias is not None and e.gyro_bias is not None
+
+
+def _float_rows(outs: Sequence[EstimatorOutput], biases: bool) -> npt.NDArray[np.float64]:
+    """:func:`_numbers` of each epoch as one ``(K, 4)`` or ``(K, 16)`` array.
+
+    The 1-sigma of a bias is ``sqrt(where(var < 0, 0, var))``, elementwise what
+    ``math.sqrt(max(var, 0.0))`` gives (a ``-0.0`` variance stays ``-0.0``, NaN stays NaN).
+    """
+    head = np.array([_FLOAT_FIELDS(out) for out in outs], dtype=np.float64)
+    if not biases:
+        return head
+    ests = [out.estimate for out in outs]
+    if any(e is None or e.P_bias is None for e in ests):
+        raise ValueError("an estimate with biases must carry P_bias")
+    accel = np.array([e.accel_bias for e in ests if e is not None], dtype=np.float64)
+    gyro = np.array([e.gyro_bias for e in ests if e is not None], dtype=np.float64)
+    var = np.array([e.P_bias for e in ests if e is not None], dtype=np.float64)
+    var = np.diagonal(var, axis1=1, axis2=2)
+    rows = np.empty((len(outs), 16), dtype=np.float64)
+    rows[:, :4] = head
+    rows[:, 4::2] = np.concatenate((accel, gyro), axis=1)
+    rows[:, 5::2] = np.sqrt(np.where(var < 0.0, 0.0, var))
+    return rows
+
+
+def _diagnostics_cdr(outs: Sequence[EstimatorOutput], rejected: Sequence[int]) -> list[bytes]:
+    """The ``/diagnostics`` bytes of each epoch (those of :func:`diagnostic_status` serialized).
+
+    The key/value lists of the epochs are written by one
+    :func:`visnav_estimator.diagnostics_cdr.kv_blocks` call per key list (with and without
+    the bias keys); the rest of the message (stamp, status name, level, message) is the
+    builders' bytes. Epochs whose values are not of the expected types, or with a
+    non-finite bias value (which the builders refuse), go through
+    :func:`diagnostic_status` and the builders, which raise for them as they always did.
+    """
+    result: list[bytes | None] = [None] * len(outs)
+    biased = [_has_biases(out) for out in outs]
+    for biases in (False, True):
+        members = [i for i, b in enumerate(biased) if b is biases]
+        if not members:
             continue
-        values: dict[str, str | int | float | bool] = {
-            "mode": str(out.mode),
-            "health": str(out.health),
-            "beacons_seen": str(out.n_beacons),
-            "beacons_used": str(out.n_used),
-            "glsdc_converged": str(g.converged),
-            "glsdc_iterations": str(g.iterations),
-            "glsdc_condition_number": cond,
-            "glsdc_J": cost,
-            "glsdc_reason": str(g.reason),
-            "nis": nis,
-            "nis_dof": str(out.nis_dof),
-            "time_since_update": since,
-            "rejected_inputs": str(count),
-        }
-        values.update(zip(_BIAS_KEYS, bias_texts, strict=False))
-        statuses.append(
-            builders.DiagStatus(DIAG_NAME, int(_LEVELS[out.health]), _message(out), "", values)
+        sub = [outs[i] for i in members]
+        floats = _float_rows(sub, biases)
+        ints = [(*_INT_FIELDS(out), rejected[i]) for i, out in zip(members, sub, strict=True)]
+        fields = [_TEXT_FIELDS(out) for out in sub]
+        texts = [(mode, health, str(converged), reason) for mode, health, converged, reason
+                 in fields]
+        if not set(map(type, chain.from_iterable(ints))) <= {int} or not set(
+            map(type, chain.from_iterable(texts))
+        ) <= {str}:
+            continue  # left to the builders
+        finite = np.isfinite(floats[:, 4:]).all(axis=1)
+        if not finite.all():
+            keep: list[int] = np.flatnonzero(finite).tolist()
+            members, sub = [members[k] for k in keep], [sub[k] for k in keep]
+            floats, ints, texts = floats[keep], [ints[k] for k in keep], [texts[k] for k in keep]
+        if not members:
+            continue
+        strings: dict[str, int] = {}
+        ids = [[strings.setdefault(t, len(strings)) for t in row] for row in texts]
+        keys: tuple[str, ...] = _HEAD_KEYS
+        kinds: tuple[int, ...] = _HEAD_KINDS
+        if biases:
+            keys, kinds = keys + _BIAS_KEYS, kinds + (_F,) * len(_BIAS_KEYS)
+        blocks = diagnostics_cdr.kv_blocks(
+            diagnostics_cdr.kv_layout(keys, kinds),
+            floats,
+            np.array(ints, dtype=np.int64),
+            np.array(ids, dtype=np.int64),
+            [t.encode() for t in strings],
         )
-    return statuses
+        for i, out, kv in zip(members, sub, blocks, strict=True):
+            sec, nanosec = divmod(builders.stamp_to_ns(out.stamp), 1_000_000_000)
+            head = _status_head(int(_LEVELS[out.health]), _message(out), len(keys))
+            result[i] = _STAMP_HEAD.pack(_CDR_LE, sec, nanosec) + head + kv
+    return [
+        data if data is not None
+        else builders.diagnostic_array_cdr(out.stamp, [diagnostic_status(out, count)])
+        for data, out, count in zip(result, outs, rejected, strict=True)
+    ]
 
 
-_NON_FINITE = frozenset(("inf", "-inf", "nan"))
+#: CDR encapsulation (little-endian plain CDR) and ``header.stamp`` (sec, nanosec).
+_STAMP_HEAD = struct.Struct("<4siI")
+_CDR_LE = b"\x00\x01\x00\x00"
 
 
 def render_epoch(
@@ -226,8 +303,8 @@ def render_epochs(
     :func:`~visnav_msgs_py.builders.filter_messages_cdr_many` call, the GLSDC poses of
     the converged epochs from one
     :func:`~visnav_msgs_py.builders.pose_with_covariance_cdr_many` call; the diagnostics
-    are written per epoch (:func:`~visnav_msgs_py.builders.diagnostic_array_cdr`), their
-    floats formatted together (:func:`visnav_estimator.reprs.float_reprs`).
+    of all epochs come from one compiled call per key list
+    (:func:`visnav_estimator.diagnostics_cdr.kv_blocks`).
 
     Args:
         outs: the epochs' estimator outputs, in order; their arrays are read here, so they
@@ -280,10 +357,10 @@ def render_epochs(
             strict=True,
         )
     )
-    statuses = _text_statuses(outs, rejected) if diagnostics else []
+    diag = _diagnostics_cdr(outs, rejected) if diagnostics else []
     new = tuple.__new__
     rendered: list[list[OutputMessage]] = []
-    for i, out in enumerate(outs):
+    for i in range(len(outs)):
         msgs: list[OutputMessage] = []
         f = filt.get(i)
         if f is not None:
@@ -297,7 +374,6 @@ def render_epochs(
         if g is not None:
             msgs.append(new(OutputMessage, (*_GLSDC, g)))
         if diagnostics:
-            array = builders.diagnostic_array_cdr(out.stamp, [statuses[i]])
-            msgs.append(new(OutputMessage, (*_DIAG, array)))
+            msgs.append(new(OutputMessage, (*_DIAG, diag[i])))
         rendered.append(msgs)
     return rendered

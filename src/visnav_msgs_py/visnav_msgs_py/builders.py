@@ -813,17 +813,30 @@ def _frame_ok(frame_id: object) -> str:
     return frame_id
 
 
+_STAMP_HEAD = struct.Struct("<4siI")  # encapsulation, header.stamp.sec, .nanosec
+_STAMP_LIMIT = float(_INT32_MAX + 1)
+
+
 def _stamp_head(stamp: object) -> bytes:
-    """Encapsulation and ``header.stamp`` bytes of a valid stamp (s)."""
-    if isinstance(stamp, bool) or not isinstance(stamp, int | float | np.floating | np.integer):
+    """Encapsulation and ``header.stamp`` bytes of a valid stamp (s), as :func:`stamp_to_ns`."""
+    if stamp.__class__ is float:
+        value: float = stamp
+    elif isinstance(stamp, int | float | np.floating | np.integer) and not isinstance(
+        stamp, bool
+    ):
+        value = float(stamp)
+    else:
         raise _SlowPathError
-    value = float(stamp)
-    if not math.isfinite(value) or value < 0.0:
+    if not 0.0 <= value < _STAMP_LIMIT:  # also NaN
         raise _SlowPathError
-    t_ns = _exact_ns(value)
-    if t_ns > _MAX_NS:
+    n, d = value.as_integer_ratio()
+    q, r = divmod(n * _NS_PER_S, d)
+    if 2 * r > d or (2 * r == d and q & 1):
+        q += 1
+    if q > _MAX_NS:
         raise _SlowPathError
-    return _CDR_LE + _TIME.pack(*divmod(t_ns, _NS_PER_S))
+    sec, nanosec = divmod(q, _NS_PER_S)
+    return _STAMP_HEAD.pack(_CDR_LE, sec, nanosec)
 
 
 def _sq(v: FloatArray) -> FloatArray:
