@@ -36,9 +36,8 @@ Everything is deterministic: the same inputs give the same outputs, bit for bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -96,8 +95,7 @@ class RejectedMeasurement(MeasurementError):  # noqa: N818 (the name the node AP
         self.reason = reason
 
 
-@dataclass(frozen=True)
-class StateEstimate:
+class StateEstimate(NamedTuple):
     """One state estimate.
 
     Attributes:
@@ -123,8 +121,7 @@ class StateEstimate:
     P_bias: FloatArray | None = None
 
 
-@dataclass(frozen=True)
-class EstimatorOutput:
+class EstimatorOutput(NamedTuple):
     """Everything one line-of-sight epoch produced.
 
     Attributes:
