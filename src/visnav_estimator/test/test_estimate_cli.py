@@ -181,24 +181,32 @@ def test_output_is_the_epoch_by_epoch_rendering_whatever_the_block(
 ) -> None:
     expected = _reference_run(bag_in, mode)
     assert len(expected) >= 5 * N_EPOCHS
-    for block in (1, 7, 64):
+    for block, read in ((1, 1), (7, 3), (64, 256)):
         monkeypatch.setattr(estimate_cli, "RENDER_BLOCK", block)
+        monkeypatch.setattr(estimate_cli, "READ_BLOCK", read)
         out = tmp_path / f"{mode}{block}"
         assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
                                   str(PARAMS), "--mode", mode, "--quiet"]) == 0
         assert _messages(out) == expected  # same bytes, topics, log times and order
 
 
-def test_malformed_imu_is_counted_and_skipped(bag_in: Path, tmp_path: Path) -> None:
+def test_malformed_inputs_are_counted_and_skipped(bag_in: Path, tmp_path: Path) -> None:
     bad = tmp_path / "bad_in"
     with BagReader(bag_in) as reader, BagWriter(bad) as writer:
         for topic, msgtype in reader.topics.items():
             writer.add_topic(topic, msgtype)
+        n_los = 0
         for i, m in enumerate(reader.messages()):
             data = m.data[:20] if (m.topic == "/visnav/imu" and i == 9) else m.data
+            if m.topic == "/visnav/los":
+                n_los += 1
+                if n_los == 20:
+                    data = data[:-70]  # cut short
+                elif n_los == 21:
+                    data = data.replace(b"beacon_id", b"beacon_xx")  # no id field
             writer.write(m.topic, m.t_ns, data)
     from visnav_estimator.config import EstimatorConfig
 
     summary = estimate_cli.run(bad, tmp_path / "out", EstimatorConfig.from_ros_yaml(PARAMS))
-    assert summary["rejected"] == {"malformed": 1}
-    assert summary["los"] == N_EPOCHS and summary["poses"] == N_EPOCHS
+    assert summary["rejected"] == {"malformed": 3}
+    assert summary["los"] == N_EPOCHS and summary["poses"] == N_EPOCHS - 2

@@ -31,6 +31,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -41,18 +42,30 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 from visnav_msgs_py.bag import BagReader, BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr
 from visnav_msgs_py.errors import VisnavMsgsError
-from visnav_msgs_py.los import los_from_cdr
+from visnav_msgs_py.los import LosSet, los_from_cdr_many
 
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
 from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 
-__all__ = ["OUTPUT_TOPICS", "RENDER_BLOCK", "RunSummary", "diagnostic_status", "main", "run"]
+__all__ = [
+    "OUTPUT_TOPICS",
+    "READ_BLOCK",
+    "RENDER_BLOCK",
+    "RunSummary",
+    "diagnostic_status",
+    "main",
+    "run",
+]
 
 #: Epochs rendered together (:func:`visnav_estimator.outputs.render_epochs`): the output
 #: bytes do not depend on it; larger blocks share the numpy overhead among more epochs.
 RENDER_BLOCK = 64
+
+#: Input messages read ahead, whose line-of-sight sets are decoded together
+#: (:func:`visnav_msgs_py.los.los_from_cdr_many`); the results do not depend on it.
+READ_BLOCK = 256
 
 
 class RunSummary(dict[str, Any]):
@@ -114,11 +127,12 @@ def run(
 ) -> RunSummary:
     """Estimate over ``bag_in`` and write the outputs to the new bag ``bag_out``.
 
-    Each message is dispatched by topic: an IMU sample is decoded from its CDR bytes
-    (:func:`visnav_msgs_py.cdr.imu_from_cdr`) into :meth:`Estimator.on_imu`, a
-    line-of-sight set (:func:`visnav_msgs_py.los.los_from_cdr`) into
-    :meth:`Estimator.on_los`; the epochs' outputs are rendered :data:`RENDER_BLOCK` at a
-    time and written with the log time of their input message.
+    The messages are read :data:`READ_BLOCK` at a time, the block's line-of-sight sets
+    decoded together (:func:`visnav_msgs_py.los.los_from_cdr_many`), then dispatched in
+    log-time order: an IMU sample, decoded from its CDR bytes
+    (:func:`visnav_msgs_py.cdr.imu_from_cdr`), into :meth:`Estimator.on_imu`, a
+    line-of-sight set into :meth:`Estimator.on_los`; the epochs' outputs are rendered
+    :data:`RENDER_BLOCK` at a time and written with the log time of their input message.
 
     Args:
         bag_in: input rosbag2 directory with the ``los`` (and ``imu``) topics.
@@ -153,38 +167,50 @@ def run(
             for rel, msgtype in OUTPUT_TOPICS.items():
                 writer.add_topic(names[rel], msgtype)
             outputs = _Outputs(writer, config, names)
+            messages = reader.messages([los_topic, imu_topic])
             try:
-                for msg in reader.messages([los_topic, imu_topic]):
-                    t_ns = msg.t_ns
-                    if first_ns is None:
-                        first_ns = t_ns
-                    last_ns = t_ns
-                    if msg.topic == imu_topic:
-                        n_imu += 1
+                while block := list(islice(messages, READ_BLOCK)):
+                    decoded = iter(
+                        los_from_cdr_many(
+                            [m.data for m in block if m.topic != imu_topic], default_sigma
+                        )
+                    )
+                    for msg in block:
+                        t_ns = msg.t_ns
+                        if first_ns is None:
+                            first_ns = t_ns
+                        last_ns = t_ns
+                        if msg.topic == imu_topic:
+                            n_imu += 1
+                            try:
+                                imu = imu_from_cdr(msg.data)
+                                on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                            except RejectedMeasurement as err:
+                                rejected[err.reason] = rejected.get(err.reason, 0) + 1
+                                n_rejected += 1
+                            except VisnavMsgsError:
+                                rejected["malformed"] = rejected.get("malformed", 0) + 1
+                                n_rejected += 1
+                            continue
+                        n_los += 1
+                        los = next(decoded)
+                        if not isinstance(los, LosSet):
+                            rejected["malformed"] = rejected.get("malformed", 0) + 1
+                            n_rejected += 1
+                            continue
                         try:
-                            imu = imu_from_cdr(msg.data)
-                            on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                            out = on_los(los)
                         except RejectedMeasurement as err:
                             rejected[err.reason] = rejected.get(err.reason, 0) + 1
                             n_rejected += 1
+                            continue
                         except VisnavMsgsError:
                             rejected["malformed"] = rejected.get("malformed", 0) + 1
                             n_rejected += 1
-                        continue
-                    n_los += 1
-                    try:
-                        out = on_los(los_from_cdr(msg.data, default_sigma=default_sigma))
-                    except RejectedMeasurement as err:
-                        rejected[err.reason] = rejected.get(err.reason, 0) + 1
-                        n_rejected += 1
-                        continue
-                    except VisnavMsgsError:
-                        rejected["malformed"] = rejected.get("malformed", 0) + 1
-                        n_rejected += 1
-                        continue
-                    outputs.add(t_ns, out, n_rejected)
-                    n_pose += out.estimate is not None
-                    n_glsdc += out.glsdc.converged
+                            continue
+                        outputs.add(t_ns, out, n_rejected)
+                        n_pose += out.estimate is not None
+                        n_glsdc += out.glsdc.converged
             finally:
                 outputs.flush()
     wall = time.perf_counter() - start

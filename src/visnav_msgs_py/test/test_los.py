@@ -568,3 +568,43 @@ def test_unit_test_bounds_are_the_tolerance_exactly() -> None:
             inside = lo <= u <= hi
             assert inside == (abs(float(np.sqrt(u)) - 1.0) <= UNIT_TOLERANCE), u
             u = np.nextafter(u, 4.0)
+
+
+def test_many_clouds_decode_as_each_alone() -> None:
+    from visnav_msgs_py.los import los_from_cdr_many
+
+    rng = np.random.default_rng(19)
+    good = [los_to_cdr(_random_set(rng, n)) for n in (1, 3, 8, 8, 40)]
+    bad_values = [
+        serialize(_with_point_value("x", 1, np.nan), POINTCLOUD2),
+        serialize(_with_point_value("beacon_id", 1, 7), POINTCLOUD2),
+        serialize(_with_point_value("sigma", 0, -1.0), POINTCLOUD2),
+        serialize(_with_point_value("t_offset", 1, np.inf), POINTCLOUD2),
+    ]
+    other = [
+        ONE_POINT_CDR[:40],  # garbled
+        serialize(dataclasses.replace(_good(), is_bigendian=True), POINTCLOUD2),
+        serialize(_without("intensity"), POINTCLOUD2),  # another field list
+        serialize(dataclasses.replace(_good(), width=0, row_step=0,
+                                      data=np.zeros(0, np.uint8)), POINTCLOUD2),
+    ]
+    datas = [good[0], *bad_values[:2], good[1], *other, good[2], *bad_values[2:], *good[3:]]
+    for default in (None, 1e-3):
+        decoded = los_from_cdr_many(datas, default_sigma=default)
+        assert len(decoded) == len(datas)
+        for data, result in zip(datas, decoded, strict=True):
+            try:
+                expected: Any = los_from_cdr(data, default_sigma=default)
+            except LosFormatError as err:
+                assert isinstance(result, LosFormatError) and str(result) == str(err)
+                continue
+            assert isinstance(result, LosSet)
+            _assert_same(result, expected)
+            assert result.stamp == expected.stamp
+            for name in ("beacon_ids", "vectors", "sigma", "v_y", "v_z", "intensity",
+                         "t_offset"):
+                arr = getattr(result, name)
+                assert arr.flags.c_contiguous and arr.dtype == getattr(expected, name).dtype
+    bad_default = los_from_cdr_many(good[:2], default_sigma=-1.0)
+    assert all(isinstance(r, LosFormatError) and "default_sigma" in str(r) for r in bad_default)
+    assert los_from_cdr_many([]) == []

@@ -45,6 +45,7 @@ __all__ = [
     "LosFormatError",
     "LosSet",
     "los_from_cdr",
+    "los_from_cdr_many",
     "los_from_pointcloud",
     "los_to_cdr",
     "los_to_pointcloud",
@@ -601,6 +602,91 @@ def los_from_cdr(
             f"CDR bytes ({len(data)!r} bytes) are not a PointCloud2: {err}"
         ) from err
     return los_from_pointcloud(msg, default_sigma)
+
+
+def los_from_cdr_many(
+    datas: Sequence[bytes | bytearray | memoryview], default_sigma: float | None = None
+) -> list[LosSet | LosFormatError]:
+    """:func:`los_from_cdr` of many messages, the clouds of the encoder's layout together.
+
+    The points of every such cloud are copied out by three strided copies over all of
+    them and checked by per-cloud reductions (``reduceat``) of the same values
+    :func:`los_from_cdr` checks; each set's arrays are contiguous slices of those
+    copies, apart from the other sets'. Any other message, and any cloud that fails a
+    check, goes through :func:`los_from_cdr` on its own.
+
+    Args:
+        datas: CDR bytes of ``sensor_msgs/msg/PointCloud2`` messages.
+        default_sigma: fallback angular noise, rad (see :func:`los_from_pointcloud`).
+
+    Returns:
+        For each message its set, or the :class:`LosFormatError` that
+        :func:`los_from_cdr` raises for it.
+    """
+    results: list[LosSet | LosFormatError | None] = [None] * len(datas)
+    batch: list[tuple[int, _Cloud]] = []
+    try:
+        _check_default_sigma(default_sigma)
+        batch_ok = True
+    except LosFormatError:
+        batch_ok = False
+    for i, data in enumerate(datas):
+        if not batch_ok:
+            break
+        try:
+            cloud = _parse_cdr(data)
+        except _NotFastPathError:
+            continue
+        if (
+            not cloud.big_endian
+            and cloud.height == 1
+            and cloud.width > 0
+            and cloud.key == _CANONICAL_KEY
+            and cloud.point_step == POINT_STEP
+            and cloud.row_step == cloud.width * POINT_STEP
+            and cloud.raw.nbytes == cloud.row_step
+        ):
+            batch.append((i, cloud))
+    if batch:
+        widths = [cloud.width for _, cloud in batch]
+        starts = np.cumsum([0, *widths[:-1]])
+        raw = b"".join([cloud.raw for _, cloud in batch])
+        total = len(raw) // POINT_STEP
+        vectors: FloatArray = np.ndarray((total, 3), _F8, raw, 0, (POINT_STEP, 8)).copy()
+        columns: FloatArray = np.ndarray((5, total), _F8, raw, 24, (8, POINT_STEP)).copy()
+        ids: IdArray = np.ndarray((total,), _U4, raw, 64, (POINT_STEP,)).copy()
+        squares = np.einsum("ij,ij->i", vectors, vectors)
+        ok = (
+            (np.minimum.reduceat(squares, starts) >= _UNIT_SQ_LO)
+            & (np.maximum.reduceat(squares, starts) <= _UNIT_SQ_HI)
+            & (np.minimum.reduceat(columns[0], starts) >= 0.0)
+            & np.isfinite(np.add.reduceat(columns[4], starts))
+        )
+        owner = np.repeat(np.arange(len(batch), dtype=np.uint64), widths)
+        keys = np.sort((owner << np.uint64(32)) | ids.astype(np.uint64))
+        repeated = keys[1:][keys[1:] == keys[:-1]] >> np.uint64(32)
+        ok[repeated.astype(np.int64)] = False
+        sigma, v_y, v_z, intensity, t_offset = columns
+        for k, ((i, cloud), start, good) in enumerate(
+            zip(batch, starts.tolist(), ok.tolist(), strict=True)
+        ):
+            if not good:
+                continue
+            end = start + widths[k]
+            results[i] = LosSet(
+                cloud.stamp, ids[start:end], vectors[start:end], sigma[start:end],
+                v_y[start:end], v_z[start:end], intensity[start:end], t_offset[start:end],
+                cloud.frame_id,
+            )
+    out: list[LosSet | LosFormatError] = []
+    for data, result in zip(datas, results, strict=True):
+        if result is None:
+            try:
+                result = los_from_cdr(data, default_sigma)
+            except LosFormatError as err:
+                result = err
+        out.append(result)
+    return out
 
 
 # --------------------------------------------------------------------------- CDR fast path
