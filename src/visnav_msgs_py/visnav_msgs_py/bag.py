@@ -103,6 +103,7 @@ CHUNK_SIZE = 2**20
 
 #: Message record prefix: opcode, record length, channel id, sequence, log and publish time.
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_pack_message_head = _MESSAGE_HEAD.pack
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # body bytes before the payload
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -324,10 +325,10 @@ class BagWriter:
             BagError: the bag is not open, the topic is unknown, ``t_ns`` is invalid, or
                 the file cannot be written.
         """
-        if self._file is None:
-            raise BagError(f"bag {str(self.path)!r} is not open")
         entry = self._topics.get(topic)
-        if entry is None:
+        if entry is None or self._file is None:
+            if self._file is None:
+                raise BagError(f"bag {str(self.path)!r} is not open")
             raise BagError(f"topic {topic!r} was not added to bag {str(self.path)!r}")
         if (
             t_ns.__class__ is not int and (isinstance(t_ns, bool) or not isinstance(t_ns, int))
@@ -342,9 +343,8 @@ class BagWriter:
         index = entry.index
         if not index:
             self._held.append(entry)
-        index.append(t_ns)
-        index.append(len(chunk))
-        chunk += _MESSAGE_HEAD.pack(
+        index += (t_ns, len(chunk))
+        chunk += _pack_message_head(
             _OP_MESSAGE, _MESSAGE_FIXED + len(data), entry.channel_id, 0, t_ns, t_ns
         )
         chunk += data
