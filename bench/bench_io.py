@@ -7,7 +7,10 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
 
 * read: :meth:`BagReader.messages` of ``los`` and ``imu`` (two messages an epoch; the
   truth topic is skipped inside the chunks);
-* decode los: :func:`~visnav_msgs_py.los.los_from_cdr`;
+* decode los: :func:`~visnav_msgs_py.los.los_from_cdr_many` over the line-of-sight
+  messages of :data:`~visnav_estimator.estimate_cli.READ_BLOCK` read-ahead messages (the
+  offline tool) and :func:`~visnav_msgs_py.los.los_from_cdr` one cloud at a time (the
+  live node);
 * decode imu: :func:`~visnav_msgs_py.cdr.imu_from_cdr`;
 * render: the six output messages to CDR, :func:`~visnav_estimator.outputs.render_epochs`
   over blocks of :data:`~visnav_estimator.estimate_cli.RENDER_BLOCK` epochs (the offline
@@ -44,12 +47,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
-from visnav_estimator.estimate_cli import RENDER_BLOCK, run
+from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
 from visnav_estimator.estimator import Estimator, EstimatorOutput
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
-from visnav_msgs_py.los import los_from_cdr, los_from_pointcloud
+from visnav_msgs_py.los import los_from_cdr, los_from_cdr_many, los_from_pointcloud
 from visnav_msgs_py.types import IMU, POINTCLOUD2, TYPESTORE
 
 from visnav_estimator.config import EstimatorConfig
@@ -150,7 +153,13 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
                                                        log_time_order=True):
                 pass
 
-    def los_fast() -> None:
+    per_block = READ_BLOCK // 2  # los and imu alternate
+
+    def los_block() -> None:
+        for i in range(0, n, per_block):
+            los_from_cdr_many(los_data[i : i + per_block], default_sigma=config.default_sigma)
+
+    def los_single() -> None:
         for data in los_data:
             los_from_cdr(data, default_sigma=config.default_sigma)
 
@@ -204,7 +213,8 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
 
     rows = [
         ("read (los + imu)", _timed(read_fast, n), _timed(read_generic, n)),
-        ("decode los", _timed(los_fast, n), _timed(los_generic, k)),
+        (f"decode los (blocks of {per_block})", _timed(los_block, n), _timed(los_generic, k)),
+        ("decode los (one cloud, live node)", _timed(los_single, n), _timed(los_generic, k)),
         ("decode imu", _timed(imu_fast, n), _timed(imu_generic, k)),
         (f"render (blocks of {RENDER_BLOCK})", _timed(render_block, n),
          _timed(render_generic, k)),

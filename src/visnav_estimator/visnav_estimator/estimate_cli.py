@@ -47,7 +47,9 @@ from visnav_msgs_py.los import LosSet, los_from_cdr_many
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
 from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.estimator import warm_up as warm_up_estimator
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
+from visnav_estimator.outputs import warm_up as warm_up_outputs
 
 __all__ = [
     "OUTPUT_TOPICS",
@@ -140,6 +142,9 @@ def run(
         config: estimator parameters.
         namespace: topic namespace of inputs and outputs.
 
+    The compiled kernels are loaded before the clock of ``wall_s`` starts; the time
+    runs from opening the input bag to closing the output bag.
+
     Returns:
         Counts of the run.
 
@@ -150,6 +155,8 @@ def run(
     los_topic = _topic(namespace, config.los_topic)
     imu_topic = _topic(namespace, config.imu_topic)
     est = Estimator(config)
+    warm_up_estimator()  # kernels loaded (or compiled) before the clock starts
+    warm_up_outputs()
     on_imu, on_los = est.on_imu, est.on_los
     default_sigma = config.default_sigma
     rejected: dict[str, int] = {}

@@ -33,6 +33,7 @@ __all__ = [
     "diagnostic_status",
     "render_epoch",
     "render_epochs",
+    "warm_up",
 ]
 
 #: Output topics relative to the namespace (``/diagnostics`` is absolute), with types.
@@ -377,3 +378,15 @@ def render_epochs(
             msgs.append(new(OutputMessage, (*_DIAG, diag[i])))
         rendered.append(msgs)
     return rendered
+
+
+def warm_up() -> None:
+    """Compile, or load from the on-disk cache, the kernels rendering uses (diagnostics).
+
+    Otherwise they compile at the first rendered epoch; a node or tool calls this, with
+    :func:`visnav_estimator.estimator.warm_up`, before its first epoch.
+    """
+    from visnav_estimator import reprs
+
+    reprs.warm_up()
+    diagnostics_cdr.warm_up()
