@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from functools import lru_cache
 from itertools import chain
 from operator import attrgetter
@@ -287,6 +287,8 @@ def render_epoch(
     return render_epochs([out], config, [rejected], diagnostics)[0]
 
 
+_ESTIMATE_FIELDS = attrgetter("stamp", "position", "sigma", "velocity", "omega", "P")
+_GLSDC_FIELDS = attrgetter("p", "sigma", "P")
 _POSE, _TWIST, _ODOM, _POSE_COV, _GLSDC, _DIAG = (
     (rel, msgtype) for rel, msgtype in OUTPUT_TOPICS.items()
 )
@@ -325,57 +327,43 @@ def render_epochs(
     if len(rejected) != len(outs):
         raise ValueError(f"{len(rejected)} rejected counts for {len(outs)} epochs")
     target, sensor = config.target_frame, config.sensor_frame
-    with_estimate = [i for i, out in enumerate(outs) if out.estimate is not None]
-    ests = [outs[i].estimate for i in with_estimate]
-    filt = dict(
-        zip(
-            with_estimate,
+    ests = [out.estimate for out in outs]
+    filt: Iterator[builders.FilterMessagesCdr] = iter(())
+    rows = [_ESTIMATE_FIELDS(e) for e in ests if e is not None]
+    if rows:
+        stamp, position, sigma, velocity, omega, P = (list(col) for col in zip(*rows, strict=True))
+        filt = iter(
             builders.filter_messages_cdr_many(
-                [e.stamp for e in ests if e is not None],
-                target,
-                sensor,
-                [e.position for e in ests if e is not None],
-                [e.sigma for e in ests if e is not None],
-                [e.velocity for e in ests if e is not None],
-                [e.omega for e in ests if e is not None],
-                [e.P for e in ests if e is not None],
-            ),
-            strict=True,
+                stamp, target, sensor, position, sigma, velocity, omega, P
+            )
         )
-    )
-    converged = [i for i, out in enumerate(outs) if out.glsdc.converged]
-    gl = [outs[i].glsdc for i in converged]
-    glsdc = dict(
-        zip(
-            converged,
-            builders.pose_with_covariance_cdr_many(
-                [outs[i].glsdc_stamp for i in converged],
-                target,
-                [g.p for g in gl],
-                [g.sigma for g in gl],
-                [g.P for g in gl],
-            ),
-            strict=True,
-        )
-    )
-    diag = _diagnostics_cdr(outs, rejected) if diagnostics else []
+    converged = [out.glsdc.converged for out in outs]
+    glsdc: Iterator[bytes] = iter(())
+    poses = [
+        (out.glsdc_stamp, *_GLSDC_FIELDS(out.glsdc))
+        for out, ok in zip(outs, converged, strict=True)
+        if ok
+    ]
+    if poses:
+        g_stamp, g_p, g_sigma, g_P = (list(col) for col in zip(*poses, strict=True))
+        glsdc = iter(builders.pose_with_covariance_cdr_many(g_stamp, target, g_p, g_sigma, g_P))
+    diag = iter(_diagnostics_cdr(outs, rejected) if diagnostics else [])
     new = tuple.__new__
     rendered: list[list[OutputMessage]] = []
-    for i in range(len(outs)):
+    for e, ok in zip(ests, converged, strict=True):
         msgs: list[OutputMessage] = []
-        f = filt.get(i)
-        if f is not None:
+        if e is not None:
+            pose, tw, odom, pose_cov = next(filt)
             msgs += [
-                new(OutputMessage, (*_POSE, f.pose)),
-                new(OutputMessage, (*_TWIST, f.twist)),
-                new(OutputMessage, (*_ODOM, f.odom)),
-                new(OutputMessage, (*_POSE_COV, f.pose_cov)),
+                new(OutputMessage, (*_POSE, pose)),
+                new(OutputMessage, (*_TWIST, tw)),
+                new(OutputMessage, (*_ODOM, odom)),
+                new(OutputMessage, (*_POSE_COV, pose_cov)),
             ]
-        g = glsdc.get(i)
-        if g is not None:
-            msgs.append(new(OutputMessage, (*_GLSDC, g)))
+        if ok:
+            msgs.append(new(OutputMessage, (*_GLSDC, next(glsdc))))
         if diagnostics:
-            msgs.append(new(OutputMessage, (*_DIAG, diag[i])))
+            msgs.append(new(OutputMessage, (*_DIAG, next(diag))))
         rendered.append(msgs)
     return rendered
 
