@@ -667,20 +667,23 @@ def _has_footer(buf: memoryview) -> bool:
 #
 # The common bag (one writer, messages appended in time order) has its chunks in
 # log-time order: each chunk's messages end no later than the next chunk's begin. Such a
-# file is read chunk by chunk, record by record, straight from the memory map: no
-# per-message heap. A chunk whose own records are out of time order is sorted (stably,
-# so ties keep file order); that gives the order the heap merge over (log time, chunk
-# offset, record offset) of a general reader gives. Any other file (overlapping
-# chunks, messages outside chunks, no statistics) is left to the general reader.
+# file is read chunk by chunk straight from the memory map, each chunk through its
+# message indexes: the (log time, offset) pairs of the wanted channels, sorted, give the
+# order the heap merge over (log time, chunk offset, record offset) of a general reader
+# gives, and the records of other channels are never touched. Any other file
+# (overlapping chunks, messages outside chunks or without an index, no statistics) is
+# left to the general reader.
 
-_CHUNK_MESSAGE = struct.Struct("<HIQ")  # channel id, sequence, log time
-_UNDECLARED = ("", "")  # marks a channel id the summary does not declare
+_INDEXED_MESSAGE = struct.Struct("<BQHIQ")  # opcode, length, channel id, sequence, log time
+_INDEX_PAIR = struct.Struct("<QQ")  # message index entry: log time, offset in the chunk
 
 
 class _ChunkPlan(NamedTuple):
     """The chunks of a file to read in order, and the channels wanted."""
 
-    offsets: list[int]  # file offsets of the chunk records, in file (= time) order
+    # (file offset of the chunk record, offsets of its wanted channels' message indexes),
+    # in file (= time) order
+    chunks: list[tuple[int, list[int]]]
     channels: dict[int, tuple[str, str] | None]  # channel id -> (topic, msgtype), None: skip
 
 
@@ -706,6 +709,8 @@ def _chunk_plan(
     for chunk in chunks:
         if not chunk.message_index_offsets:
             continue  # a chunk of schema and channel records only
+        if not summary.channels.keys() >= chunk.message_index_offsets.keys():
+            return None  # messages on a channel the summary does not declare
         if chunk.message_start_time < last_end:
             return None
         last_end = chunk.message_end_time
@@ -720,12 +725,12 @@ def _chunk_plan(
         for cid, ch in summary.channels.items()
     }
     read = {cid for cid, channel in channels.items() if channel is not None}
-    offsets = [
-        c.chunk_start_offset
-        for c in chunks
-        if c.message_index_offsets and not read.isdisjoint(c.message_index_offsets)
-    ]
-    return _ChunkPlan(offsets, channels)
+    planned = []
+    for c in chunks:
+        indexes = [at for cid, at in c.message_index_offsets.items() if cid in read]
+        if indexes:
+            planned.append((c.chunk_start_offset, indexes))
+    return _ChunkPlan(planned, channels)
 
 
 def _chunk_records(buf: memoryview, offset: int) -> memoryview | bytes:
@@ -755,47 +760,45 @@ def _chunk_records(buf: memoryview, offset: int) -> memoryview | bytes:
 
 
 def _plan_messages(buf: memoryview, plan: _ChunkPlan) -> Iterator[BagMessage]:
-    """The messages of the planned chunks, in log-time order."""
+    """The messages of the planned chunks, in log-time order.
+
+    A chunk's wanted messages are found through its message indexes: the ``(log time,
+    offset)`` pairs of the wanted channels, sorted, are the log-time order with ties in
+    file order; each record is checked against its pair (opcode, channel, log time).
+    """
     channels = plan.channels
-    unpack_prefix = _RECORD_PREFIX.unpack_from
-    unpack_message = _CHUNK_MESSAGE.unpack_from
+    unpack_head = _INDEXED_MESSAGE.unpack_from
+    pairs_of = _INDEX_PAIR.iter_unpack
     new = tuple.__new__
-    for offset in plan.offsets:
+    for offset, indexes in plan.chunks:
         records = _chunk_records(buf, offset)
         end = len(records)
+        pairs: list[tuple[int, int]] = []
+        for at in indexes:
+            opcode, length = _RECORD_PREFIX.unpack_from(buf, at)
+            size = _U32.unpack_from(buf, at + _RECORD_PREFIX.size + 2)[0]
+            start = at + _RECORD_PREFIX.size + 6
+            if opcode != _OP_MESSAGE_INDEX or size % 16 or 6 + size > length:
+                raise BagError(f"garbled message index at byte {at}")
+            pairs += pairs_of(buf[start : start + size])
+        pairs.sort()
         found: list[BagMessage] = []
-        latest = -1
-        ordered = True
-        pos = 0
-        while pos < end:
-            opcode, length = unpack_prefix(records, pos)
-            body = pos + 9
-            pos = body + length
-            if opcode != _OP_MESSAGE:
-                continue
-            if length < _MESSAGE_FIXED or pos > end:
-                raise BagError(f"chunk at byte {offset} has a garbled message record")
-            cid, _sequence, t_ns = unpack_message(records, body)
-            channel = channels.get(cid, _UNDECLARED)
-            if channel is None:
-                continue
-            if channel is _UNDECLARED:
-                raise BagError(f"message on undeclared MCAP channel {cid!r}")
-            if t_ns < latest:
-                ordered = False
-            latest = t_ns
+        for t_ns, at in pairs:
+            opcode, length, cid, _sequence, log_time = unpack_head(records, at)
+            stop = at + 9 + length
+            channel = channels.get(cid)
+            if (
+                opcode != _OP_MESSAGE
+                or length < _MESSAGE_FIXED
+                or stop > end
+                or log_time != t_ns
+                or channel is None
+            ):
+                raise BagError(f"chunk at byte {offset}: no indexed message at offset {at}")
             found.append(
-                new(BagMessage, (channel[0], channel[1], t_ns, bytes(records[body + 22 : pos])))
+                new(BagMessage, (channel[0], channel[1], t_ns, bytes(records[at + 31 : stop])))
             )
-        if pos != end:
-            raise BagError(f"chunk at byte {offset} ends inside a record")
-        if not ordered:
-            found.sort(key=_log_time)
         yield from found
-
-
-def _log_time(message: BagMessage) -> int:
-    return message.t_ns
 
 
 class BagReader:
