@@ -302,10 +302,9 @@ def render_epochs(
 ) -> list[list[OutputMessage]]:
     """:func:`render_epoch` of K epochs: the same messages, with the numbers stacked.
 
-    The filter messages of the epochs with an estimate come from one
-    :func:`~visnav_msgs_py.builders.filter_messages_cdr_many` call, the GLSDC poses of
-    the converged epochs from one
-    :func:`~visnav_msgs_py.builders.pose_with_covariance_cdr_many` call; the diagnostics
+    The filter messages of the epochs with an estimate and the GLSDC poses of the
+    converged epochs come from one
+    :func:`~visnav_msgs_py.builders.estimate_messages_cdr_many` call; the diagnostics
     of all epochs come from one compiled call per key list
     (:func:`visnav_estimator.diagnostics_cdr.kv_blocks`).
 
@@ -328,25 +327,20 @@ def render_epochs(
         raise ValueError(f"{len(rejected)} rejected counts for {len(outs)} epochs")
     target, sensor = config.target_frame, config.sensor_frame
     ests = [out.estimate for out in outs]
-    filt: Iterator[builders.FilterMessagesCdr] = iter(())
     rows = [_ESTIMATE_FIELDS(e) for e in ests if e is not None]
-    if rows:
-        stamp, position, sigma, velocity, omega, P = (list(col) for col in zip(*rows, strict=True))
-        filt = iter(
-            builders.filter_messages_cdr_many(
-                stamp, target, sensor, position, sigma, velocity, omega, P
-            )
-        )
     converged = [out.glsdc.converged for out in outs]
-    glsdc: Iterator[bytes] = iter(())
     poses = [
         (out.glsdc_stamp, *_GLSDC_FIELDS(out.glsdc))
         for out, ok in zip(outs, converged, strict=True)
         if ok
     ]
-    if poses:
-        g_stamp, g_p, g_sigma, g_P = (list(col) for col in zip(*poses, strict=True))
-        glsdc = iter(builders.pose_with_covariance_cdr_many(g_stamp, target, g_p, g_sigma, g_P))
+    f = [list(col) for col in zip(*rows, strict=True)] if rows else [[]] * 6
+    g = [list(col) for col in zip(*poses, strict=True)] if poses else [[]] * 4
+    filter_msgs, pose_msgs = builders.estimate_messages_cdr_many(
+        target, sensor, (f[0], f[1], f[2], f[3], f[4], f[5]), (g[0], g[1], g[2], g[3])
+    )
+    filt: Iterator[builders.FilterMessagesCdr] = iter(filter_msgs)
+    glsdc: Iterator[bytes] = iter(pose_msgs)
     diag = iter(_diagnostics_cdr(outs, rejected) if diagnostics else [])
     new = tuple.__new__
     rendered: list[list[OutputMessage]] = []

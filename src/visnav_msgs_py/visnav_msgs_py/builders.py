@@ -59,6 +59,7 @@ __all__ = [
     "diagnostic_array",
     "diagnostic_array_cdr",
     "diagnostics",
+    "estimate_messages_cdr_many",
     "filter_messages_cdr",
     "filter_messages_cdr_many",
     "header",
@@ -910,6 +911,75 @@ def _floored_stack(p: FloatArray) -> FloatArray:
     return out
 
 
+def _both_stack(
+    frame: str,
+    child: str,
+    filter_rows: tuple[list[bytes], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+    pose_rows: tuple[list[bytes], FloatArray, FloatArray, FloatArray],
+) -> tuple[list[FilterMessagesCdr], list[bytes]]:
+    """The filter messages and the ``PoseWithCovarianceStamped`` of validated stacks.
+
+    ``filter_rows`` are ``(heads, p, σ, v, ω, P12)`` of ``K`` epochs, ``pose_rows``
+    ``(heads, p, σ, P6)`` of ``M`` poses. The quaternions and Jacobians of all ``K + M``
+    attitudes come from one :func:`_quat_jacobian`, and the ``(6, 6)`` maps of the
+    filters' ``[p, σ]`` blocks and of the poses from one :func:`_map_cov_stack`.
+    """
+    heads, p, s, v, w, P = filter_rows
+    pose_heads, gp, gs, gP = pose_rows
+    count, poses = p.shape[0], gp.shape[0]
+    quat, jac = _quat_jacobian(np.concatenate((s, gs)))
+    cov12 = 0.5 * (P + np.swapaxes(P, -1, -2))
+    # 0.5 (P + Pᵀ) is elementwise, so its [p, σ] block is what _covariance makes of
+    # P[:6, :6]; a contiguous copy, as that one is.
+    cov6 = np.concatenate((cov12[:, :6, :6], 0.5 * (gP + np.swapaxes(gP, -1, -2))))
+    m12 = _map_cov_stack(jac[:count], cov12)
+    m6 = _floored_stack(_map_cov_stack(jac, cov6)).reshape(count + poses, 36)
+    values = np.concatenate(
+        (
+            p,  # 0: pose (position, quaternion): 7
+            quat[:count],
+            _floored_stack(m12[:, :6, :6]).reshape(count, 36),  # 7: odom pose covariance
+            v,  # 43: twist (v, ω): 6
+            w,
+            _floored_stack(m12[:, 6:, 6:]).reshape(count, 36),  # 49: odom twist covariance
+            m6[:count],  # 85: pose_cov
+        ),
+        axis=1,
+    )
+    raw = values.astype("<f8", copy=False).tobytes()
+    pose_tail = _frames_tail(frame, None)
+    odom_tail = _frames_tail(frame, child)
+    filt: list[FilterMessagesCdr] = []
+    row = 8 * 121
+    new = tuple.__new__
+    for i, head in enumerate(heads):
+        at = i * row
+        pose = raw[at : at + 56]
+        filt.append(
+            new(
+                FilterMessagesCdr,
+                (
+                    head + pose_tail + pose,
+                    _CDR_LE + raw[at + 344 : at + 392],
+                    head + odom_tail + raw[at : at + 680],
+                    head + pose_tail + pose + raw[at + 680 : at + row],
+                ),
+            )
+        )
+    pose_raw = (
+        np.concatenate((gp, quat[count:], m6[count:]), axis=1).astype("<f8", copy=False).tobytes()
+    )
+    row = 8 * 43
+    return filt, [
+        head + pose_tail + pose_raw[i * row : (i + 1) * row] for i, head in enumerate(pose_heads)
+    ]
+
+
+_NO_ROWS = np.zeros((0, 3))
+_NO_COV6 = np.zeros((0, 6, 6))
+_NO_COV12 = np.zeros((0, 12, 12))
+
+
 def _filter_stack(
     heads: list[bytes],
     frame: str,
@@ -921,46 +991,16 @@ def _filter_stack(
     P: FloatArray,
 ) -> list[FilterMessagesCdr]:
     """The four filter messages of K validated epochs (see :func:`filter_messages_cdr`)."""
-    count = p.shape[0]
-    quat, jac = _quat_jacobian(s)
-    cov12 = 0.5 * (P + np.swapaxes(P, -1, -2))
-    # 0.5 (P + Pᵀ) is elementwise, so its [p, σ] block is what _covariance makes of
-    # P[:6, :6]; a contiguous copy, as that one is.
-    cov6 = np.ascontiguousarray(cov12[:, :6, :6])
-    m12 = _map_cov_stack(jac, cov12)
-    values = np.concatenate(
-        (
-            p,  # 0: pose (position, quaternion): 7
-            quat,
-            _floored_stack(m12[:, :6, :6]).reshape(count, 36),  # 7: odom pose covariance
-            v,  # 43: twist (v, ω): 6
-            w,
-            _floored_stack(m12[:, 6:, 6:]).reshape(count, 36),  # 49: odom twist covariance
-            _floored_stack(_map_cov_stack(jac, cov6)).reshape(count, 36),  # 85: pose_cov
-        ),
-        axis=1,
-    )
-    raw = values.astype("<f8", copy=False).tobytes()
-    pose_tail = _frames_tail(frame, None)
-    odom_tail = _frames_tail(frame, child)
-    out: list[FilterMessagesCdr] = []
-    row = 8 * 121
-    new = tuple.__new__
-    for i, head in enumerate(heads):
-        at = i * row
-        pose = raw[at : at + 56]
-        out.append(
-            new(
-                FilterMessagesCdr,
-                (
-                    head + pose_tail + pose,
-                    _CDR_LE + raw[at + 344 : at + 392],
-                    head + odom_tail + raw[at : at + 680],
-                    head + pose_tail + pose + raw[at + 680 : at + row],
-                ),
-            )
-        )
-    return out
+    return _both_stack(frame, child, (heads, p, s, v, w, P), ([], _NO_ROWS, _NO_ROWS, _NO_COV6))[0]
+
+
+def _pose_cov_stack(
+    heads: list[bytes], frame: str, p: FloatArray, s: FloatArray, P: FloatArray
+) -> list[bytes]:
+    """``PoseWithCovarianceStamped`` bytes of K validated epochs."""
+    return _both_stack(
+        frame, frame, ([], _NO_ROWS, _NO_ROWS, _NO_ROWS, _NO_ROWS, _NO_COV12), (heads, p, s, P)
+    )[1]
 
 
 def _filter_slow(
@@ -1144,20 +1184,57 @@ def filter_messages_cdr_many(
     ]
 
 
-def _pose_cov_stack(
-    heads: list[bytes], frame: str, p: FloatArray, s: FloatArray, P: FloatArray
-) -> list[bytes]:
-    """``PoseWithCovarianceStamped`` bytes of K validated epochs."""
-    count = p.shape[0]
-    quat, jac = _quat_jacobian(s)
-    cov6 = 0.5 * (P + np.swapaxes(P, -1, -2))
-    values = np.concatenate(
-        (p, quat, _floored_stack(_map_cov_stack(jac, cov6)).reshape(count, 36)), axis=1
-    )
-    raw = values.astype("<f8", copy=False).tobytes()
-    tail = _frames_tail(frame, None)
-    row = 8 * 43
-    return [head + tail + raw[i * row : (i + 1) * row] for i, head in enumerate(heads)]
+def estimate_messages_cdr_many(
+    frame_id: str,
+    child_frame_id: str,
+    filters: tuple[Sequence[float], Any, Any, Any, Any, Any],
+    poses: tuple[Sequence[float], Any, Any, Any],
+) -> tuple[list[FilterMessagesCdr], list[bytes]]:
+    """:func:`filter_messages_cdr_many` and :func:`pose_with_covariance_cdr_many` at once.
+
+    The same bytes as the two calls; the attitude Jacobians of the filters and the poses
+    are one stack, and so are their ``(6, 6)`` covariance maps, which halves the numpy
+    calls of an epoch that has both (the estimator's filter estimate and GLSDC pose).
+
+    Args:
+        frame_id: Parent (target) frame of every message.
+        child_frame_id: Child (sensor) frame of the odometry.
+        filters: ``(stamps, positions, sigmas, velocities, omegas, P12s)`` of ``K``
+            filter estimates, as :func:`filter_messages_cdr_many` takes them.
+        poses: ``(stamps, positions, sigmas, P6s)`` of ``M`` poses, as
+            :func:`pose_with_covariance_cdr_many` takes them.
+
+    Returns:
+        The ``K`` filter epochs' messages and the ``M`` poses' bytes.
+
+    Raises:
+        MessageBuildError: as the two functions.
+    """
+    stamps, positions, sigmas, velocities, omegas, P12s = filters
+    pose_stamps, pose_positions, pose_sigmas, P6s = poses
+    count, n_poses = len(stamps), len(pose_stamps)
+    try:
+        if not count or not n_poses:
+            raise _SlowPathError
+        frame, child = _frame_ok(frame_id), _frame_ok(child_frame_id)
+        p, s = _stack(positions, count, (3,)), _stack(sigmas, count, (3,))
+        v, w = _stack(velocities, count, (3,)), _stack(omegas, count, (3,))
+        P = _stack(P12s, count, (12, 12))
+        gp, gs = _stack(pose_positions, n_poses, (3,)), _stack(pose_sigmas, n_poses, (3,))
+        gP = _stack(P6s, n_poses, (6, 6))
+        heads = [_stamp_head(t) for t in stamps]
+        pose_heads = [_stamp_head(t) for t in pose_stamps]
+        if not (_valid_rows(P, p, s, v, w).all() and _valid_rows(gP, gp, gs).all()):
+            raise _SlowPathError
+    except _SlowPathError:
+        return (
+            filter_messages_cdr_many(
+                stamps, frame_id, child_frame_id, positions, sigmas, velocities, omegas, P12s
+            ),
+            pose_with_covariance_cdr_many(pose_stamps, frame_id, pose_positions, pose_sigmas,
+                                          P6s),
+        )
+    return _both_stack(frame, child, (heads, p, s, v, w, P), (pose_heads, gp, gs, gP))
 
 
 def pose_with_covariance_cdr(
