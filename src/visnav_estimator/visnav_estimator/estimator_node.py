@@ -47,7 +47,8 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -459,6 +460,21 @@ def _text_if_inf(value: float) -> float | str:
     return float(value) if math.isfinite(value) else repr(float(value))
 
 
+#: Longest time the events executor runs without returning to Python (signals), s.
+SPIN_SLICE = 0.1
+
+
+def _executor() -> Executor:
+    """The executor of the node process: rclpy's events executor.
+
+    It dispatches each callback from C++ as its event arrives; the default
+    ``SingleThreadedExecutor`` rebuilds a wait set in Python for every callback, which
+    costs a few hundred microseconds per epoch (two callbacks, los and imu) and is what
+    bounds the epoch rate. The callbacks themselves are the same either way.
+    """
+    return EventsExecutor()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the node; exit 2 with one line on invalid parameters."""
     args = list(sys.argv if argv is None else argv)
@@ -473,7 +489,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = 0
     try:
         node = EstimatorNode()
-        rclpy.spin(node)
+        executor = _executor()
+        executor.add_node(node)
+        while rclpy.ok():
+            # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
+            executor.spin_once(timeout_sec=SPIN_SLICE)
     except ConfigError as err:
         print(f"{NODE_NAME}: invalid parameter: {err}", file=sys.stderr)
         status = 2
