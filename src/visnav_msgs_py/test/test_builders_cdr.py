@@ -102,7 +102,7 @@ def test_stacks_with_an_unpublishable_epoch() -> None:
     stamps = [c[0] for c in cases]
     p, s, v, w, P = (np.array([c[k] for c in cases]) for k in range(1, 6))
     huge = P.copy()
-    huge[2] *= 1e306  # finite, but its sum overflows: the builders serialize it
+    huge[2] *= 1e306  # finite, the sum of its values overflows
     assert bld.filter_messages_cdr_many(stamps, "t", "s", p, s, v, w, huge)[2] == (
         bld.FilterMessagesCdr(*_reference(stamps[2], "t", "s", p[2], s[2], v[2], w[2], huge[2]))
     )

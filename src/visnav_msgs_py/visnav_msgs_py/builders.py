@@ -1051,15 +1051,10 @@ def _stack(value: Any, count: int, shape: tuple[int, ...]) -> FloatArray:
 
 
 def _valid_rows(cov: FloatArray, *arrays: FloatArray) -> npt.NDArray[np.bool_]:
-    """Epochs whose values are all finite and whose covariance diagonal is non-negative.
-
-    Finiteness is read off the sum of each epoch's values (NaN and inf propagate); a sum
-    of finite values that overflows marks the epoch invalid too, and the builders then
-    serialize it.
-    """
+    """Epochs whose values are all finite and whose covariance diagonal is non-negative."""
     count = cov.shape[0]
     flat = np.concatenate([cov.reshape(count, -1), *arrays], axis=1)
-    ok: npt.NDArray[np.bool_] = np.isfinite(np.add.reduce(flat, axis=1))
+    ok: npt.NDArray[np.bool_] = np.isfinite(flat).all(axis=1)
     ok &= ~(np.diagonal(cov, axis1=-2, axis2=-1) < 0.0).any(axis=-1)
     return ok
 

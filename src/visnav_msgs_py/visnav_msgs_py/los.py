@@ -212,7 +212,6 @@ def _unit_bounds(tolerance: float) -> tuple[float, float]:
 _UNIT_SQ_LO, _UNIT_SQ_HI = _unit_bounds(UNIT_TOLERANCE)
 _min = np.minimum.reduce
 _max = np.maximum.reduce
-_sum = np.add.reduce
 
 
 def _values_ok(
@@ -222,17 +221,17 @@ def _values_ok(
 
     The squared norms are the ones :func:`_check_values` takes the root of (the same
     ``einsum``) and are compared with :func:`_unit_bounds`, which is its unit test
-    exactly. A NaN makes a minimum, maximum or sum NaN and its comparison false, and a
+    exactly. A NaN makes a minimum or maximum NaN and its comparison false, and a
     non-finite vector has no finite squared norm, so every set :func:`_check_values`
-    rejects fails here; a sum of finite offsets that overflows fails here too and is
-    left to :func:`_check_values`, which then passes it. ``ids`` has ``N >= 1`` entries.
+    rejects fails here and every other passes. ``ids`` has ``N >= 1`` entries.
     """
     squares = np.einsum("ij,ij->i", vectors, vectors)
     return bool(
         _min(squares) >= _UNIT_SQ_LO
         and _max(squares) <= _UNIT_SQ_HI
         and _min(sigma) >= 0.0
-        and math.isfinite(_sum(t_offset))
+        and -math.inf < _min(t_offset)
+        and _max(t_offset) < math.inf
         and len(set(ids.tolist())) == ids.shape[0]
     )
 
@@ -660,7 +659,8 @@ def los_from_cdr_many(
             (np.minimum.reduceat(squares, starts) >= _UNIT_SQ_LO)
             & (np.maximum.reduceat(squares, starts) <= _UNIT_SQ_HI)
             & (np.minimum.reduceat(columns[0], starts) >= 0.0)
-            & np.isfinite(np.add.reduceat(columns[4], starts))
+            & (np.minimum.reduceat(columns[4], starts) > -np.inf)
+            & (np.maximum.reduceat(columns[4], starts) < np.inf)
         )
         owner = np.repeat(np.arange(len(batch), dtype=np.uint64), widths)
         keys = np.sort((owner << np.uint64(32)) | ids.astype(np.uint64))
