@@ -21,7 +21,8 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
 Beside each part the generic path it replaces, on the same data in the same run: the
 mcap reader's log-time merge, rosbags' deserializer (and the general ``los`` decoder of
 a typestore message), the builders with rosbags' serializer, and rosbags' MCAP writer.
-Each figure is the median over ``--repeats`` passes of the pass's mean per epoch, µs.
+Each figure is the median over ``--repeats`` passes of the pass's mean CPU time per
+epoch, µs.
 Finally the real end-to-end run of ``visnav_estimator.estimate_cli.run`` (the tool's own time,
 opening the input bag to closing the output bag) with the per-epoch total and the
 real-time factor (target >= 100x).
@@ -72,10 +73,13 @@ def _median_pass(repeats: int, per_pass: Callable[[], float]) -> float:
 
 
 def _timed(fn: Callable[[], Any], epochs: int) -> Callable[[], float]:
+    """A pass of ``fn`` in CPU seconds of this process per epoch (time the machine's
+    other load takes from the process is not counted)."""
+
     def one() -> float:
-        start = time.perf_counter()
+        start = time.process_time()
         fn()
-        return (time.perf_counter() - start) / epochs
+        return (time.process_time() - start) / epochs
 
     return one
 
