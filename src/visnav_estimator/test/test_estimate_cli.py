@@ -210,3 +210,27 @@ def test_malformed_inputs_are_counted_and_skipped(bag_in: Path, tmp_path: Path) 
     summary = estimate_cli.run(bad, tmp_path / "out", EstimatorConfig.from_ros_yaml(PARAMS))
     assert summary["rejected"] == {"malformed": 3}
     assert summary["los"] == N_EPOCHS and summary["poses"] == N_EPOCHS - 2
+
+
+def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
+    bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from visnav_estimator.estimator import Estimator
+
+
+    on_los = Estimator.on_los
+    seen = []
+
+    def corrupting(self: Estimator, los: LosSet) -> object:
+        out = on_los(self, los)
+        seen.append(out)
+        if len(seen) == 10 and out.estimate is not None:
+            out.estimate.P[0, 1] = np.nan  # the 10th epoch cannot be published
+        return out
+
+    monkeypatch.setattr(Estimator, "on_los", corrupting)
+    out = tmp_path / "out"
+    assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
+                              str(PARAMS), "--quiet"]) == 2
+    epochs = sorted({t for _, t, _ in _messages(out)})
+    assert len(epochs) == 9  # the nine epochs before the unpublishable one, all of them

@@ -112,10 +112,11 @@ class _Outputs:
         try:
             blocks = render_epochs(outs, self.config, rejected)
         except VisnavMsgsError:
+            # render_epoch raises for the bad epoch, after the ones before it are written
             for t_ns, out, count in zip(log_times, outs, rejected, strict=True):
                 for msg in render_epoch(out, self.config, count):
                     write(names[msg.topic], t_ns, msg.data)
-            raise
+            return
         for t_ns, msgs in zip(log_times, blocks, strict=True):
             for msg in msgs:
                 write(names[msg.topic], t_ns, msg.data)
