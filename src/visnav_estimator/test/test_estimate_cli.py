@@ -217,7 +217,6 @@ def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
 ) -> None:
     from visnav_estimator.estimator import Estimator
 
-
     on_los = Estimator.on_los
     seen = []
 
