@@ -378,7 +378,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
     """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs)."""
     from visnav_estimator.estimator import Estimator
     from visnav_estimator.outputs import render_epoch
-    from visnav_msgs_py.cdr import deserialize
+    from visnav_msgs_py.cdr import imu_from_cdr
     from visnav_msgs_py.los import los_from_cdr
 
     from visnav_estimator.config import EstimatorConfig
@@ -402,11 +402,10 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
             los = los_from_cdr(los_b[k], default_sigma=config.default_sigma)
             t1 = clock()
             if mode == "ekf_imu":
-                imu = deserialize(imu_b[k], "sensor_msgs/msg/Imu")
-                a, w = imu.linear_acceleration, imu.angular_velocity
+                imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it
             t2 = clock()
             if mode == "ekf_imu":
-                estimator.on_imu(los.stamp, (a.x, a.y, a.z), (w.x, w.y, w.z))
+                estimator.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
             out = estimator.on_los(los)
             t3 = clock()
             rendered = render_epoch(out, config, diagnostics=False)

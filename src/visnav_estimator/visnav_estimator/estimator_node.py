@@ -349,6 +349,14 @@ class EstimatorNode(Node):
             self._estimator.reset()
             return
         try:
+            # The pose first, a few microseconds after the estimate: it is what a docking
+            # controller closes its loop on; the other messages follow it.
+            pose = (
+                builders.pose_stamped_cdr(e.stamp, self._config.target_frame, e.position, e.sigma)
+                if e is not None else None
+            )
+            if pose is not None:
+                self._pubs["pose"].publish(pose)
             epoch_status = out.stamp - self._last_status_stamp >= EPOCH_STATUS_PERIOD
             messages = render_epoch(
                 out, self._config, sum(self._rejected.values()), diagnostics=epoch_status
@@ -360,8 +368,9 @@ class EstimatorNode(Node):
         if epoch_status:
             self._last_status_stamp = out.stamp
         for msg in messages:
-            pub = self._diag_pub if msg.topic == "/diagnostics" else self._pubs[msg.topic]
-            pub.publish(msg.data)
+            if msg.topic != "pose":  # published above (the same bytes, tested)
+                pub = self._diag_pub if msg.topic == "/diagnostics" else self._pubs[msg.topic]
+                pub.publish(msg.data)
             if self._writer is not None:
                 self._writer.write(
                     self.resolve_topic_name(msg.topic), builders.stamp_to_ns(stamp), msg.data

@@ -76,6 +76,24 @@ def test_filter_messages_equal_the_serialized_builders() -> None:
         )
 
 
+def test_pose_stamped_cdr_equals_the_filter_pose_and_the_serialized_builder() -> None:
+    rng = np.random.default_rng(11)
+    edge = [np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]),
+            np.array([30.0, 1.0, 0.0]), np.array([1e-300, 0.0, 0.0])]
+    for i in range(400):
+        stamp, p, s, v, w, P = _case(rng, i)
+        if i < len(edge):
+            s = edge[i]
+        frame = "t" * int(rng.integers(1, 12))
+        fast = bld.pose_stamped_cdr(stamp, frame, p, s)
+        assert fast == serialize(bld.pose_stamped(stamp, frame, p, s), POSE_STAMPED), i
+        assert fast == bld.filter_messages_cdr(stamp, frame, "c", p, s, v, w, P).pose, i
+    with pytest.raises(MessageBuildError):
+        bld.pose_stamped_cdr(1.0, "t", [math.nan, 0.0, 0.0], np.zeros(3))
+    with pytest.raises(MessageBuildError):
+        bld.pose_stamped_cdr(-1.0, "t", np.zeros(3), np.zeros(3))
+
+
 @pytest.mark.parametrize("count", [1, 2, 9, 64])
 def test_stacked_epochs_give_each_epoch_its_own_bytes(count: int) -> None:
     rng = np.random.default_rng(count)

@@ -67,6 +67,7 @@ __all__ = [
     "ns_to_time",
     "odometry",
     "pose_stamped",
+    "pose_stamped_cdr",
     "pose_with_covariance",
     "pose_with_covariance_cdr",
     "pose_with_covariance_cdr_many",
@@ -1057,6 +1058,48 @@ def _valid_rows(cov: FloatArray, *arrays: FloatArray) -> npt.NDArray[np.bool_]:
     ok: npt.NDArray[np.bool_] = np.isfinite(flat).all(axis=1)
     ok &= ~(np.diagonal(cov, axis1=-2, axis2=-1) < 0.0).any(axis=-1)
     return ok
+
+
+_POSE_VALUES = struct.Struct("<7d")
+
+
+def pose_stamped_cdr(stamp: float, frame_id: str, position: Any, sigma: Any) -> bytes:
+    """CDR bytes of :func:`pose_stamped` for one pose, built from Python floats.
+
+    The bytes equal ``serialize(pose_stamped(stamp, frame_id, position, sigma))`` and the
+    ``pose`` of :func:`filter_messages_cdr`: the quaternion is computed operation for
+    operation as :func:`~visnav_msgs_py.attitude.mrp_to_quat` computes it (canonical set
+    ``c``, ``q = [2c, 1 − cᵀc] / (1 + cᵀc)``). It costs a few microseconds, so a node can
+    publish the pose before it renders its other messages.
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        position: Sensor position in the target frame, m, ``(3,)``.
+        sigma: MRPs of ``A``, ``(3,)``.
+
+    Raises:
+        MessageBuildError: as :func:`pose_stamped`.
+    """
+    try:
+        head = _stamp_head(stamp)
+        frame = _frame_ok(frame_id)
+        p0, p1, p2 = (float(v) for v in position)
+        s0, s1, s2 = (float(v) for v in sigma)
+        values = (p0, p1, p2, s0, s1, s2)
+        if not all(math.isfinite(v) for v in values):
+            raise _SlowPathError
+    except (_SlowPathError, TypeError, ValueError):
+        return serialize(
+            pose_stamped(stamp, frame_id, position, sigma), "geometry_msgs/msg/PoseStamped"
+        )
+    ss = s0 * s0 + s1 * s1 + s2 * s2
+    if ss > 1.0:
+        s0, s1, s2 = -s0 / ss, -s1 / ss, -s2 / ss
+        ss = s0 * s0 + s1 * s1 + s2 * s2
+    den = 1.0 + ss
+    quat = (2.0 * s0 / den, 2.0 * s1 / den, 2.0 * s2 / den, (1.0 - ss) / den)
+    return head + _frames_tail(frame, None) + _POSE_VALUES.pack(p0, p1, p2, *quat)
 
 
 def filter_messages_cdr(
