@@ -576,10 +576,7 @@ class LosEkf(abc.ABC):
         sigma: FloatArray,
         beacons: FloatArray,
         use_gate: bool,
-    ) -> tuple[
-        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-        float, FloatArray, FloatArray, float,
-    ]:
+    ) -> k.EpochResult:
         """Propagate ``x``, ``P`` in place to the latest of ``times`` and run the update
         (:func:`visnav_estimator.ekf_kernels.los_update`, each beacon carried back to its
         time through the deterministic transition); its results and the new time."""
@@ -829,10 +826,7 @@ class ZeroAccelEkf(LosEkf):
         sigma: FloatArray,
         beacons: FloatArray,
         use_gate: bool,
-    ) -> tuple[
-        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-        float, FloatArray, FloatArray, float,
-    ]:
+    ) -> k.EpochResult:
         return k.zero_accel_epoch(
             x, P, self._t, times, b, sigma, beacons, self._qv, self._qw, self._gate, use_gate,
             SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,

@@ -164,11 +164,14 @@ class ImuEkf(LosEkf):
         super().__init__(self.settings.outlier_gate)
         self._imu: ImuSample | None = None
         self._imu_dt = math.nan
-        self._g = np.asarray(self.settings.gravity, dtype=np.float64)
-        self._Na2 = np.asarray(self.settings.accel_noise, dtype=np.float64) ** 2
-        self._Ng2 = np.asarray(self.settings.gyro_noise, dtype=np.float64) ** 2
-        self._q_ba = float(self.settings.q_accel_bias)
-        self._q_bg = float(self.settings.q_gyro_bias)
+        # The held sample with the model's constants, as the IMU kernels take it.
+        self._u = np.zeros(k.IMU_MODEL_SIZE)
+        self._u[k.IMU_GRAVITY] = self.settings.gravity
+        self._u[k.IMU_ACCEL_VAR] = np.asarray(self.settings.accel_noise, dtype=np.float64) ** 2
+        self._u[k.IMU_GYRO_VAR] = np.asarray(self.settings.gyro_noise, dtype=np.float64) ** 2
+        self._u[k.IMU_Q_ACCEL_BIAS] = self.settings.q_accel_bias
+        self._u[k.IMU_Q_GYRO_BIAS] = self.settings.q_gyro_bias
+        self._Ng2 = self._u[k.IMU_GYRO_VAR].copy()
         self._zero3 = np.zeros(3)
 
     @property
@@ -231,30 +234,25 @@ class ImuEkf(LosEkf):
         if self._x is not None:
             self.propagate_to(stamp)
         self._imu = ImuSample(stamp, accel, gyro)
+        self._u[k.IMU_ACCEL] = accel
+        self._u[k.IMU_GYRO] = gyro
 
-    def _held(self) -> ImuSample:
+    def _held(self) -> FloatArray:
+        """The IMU model vector with the held sample (``ekf_kernels.IMU_*`` layout)."""
         if self._imu is None:
             raise EstimatorError("the IMU filter cannot propagate before its first IMU sample")
-        return self._imu
+        return self._u
 
     def _jacobian(self, x: FloatArray) -> FloatArray:
-        imu = self._held()
-        return k.imu_jacobian(x, imu.accel, imu.gyro)
+        u = self._held()
+        return k.imu_jacobian(x, u[k.IMU_ACCEL], u[k.IMU_GYRO])
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         # Exact state for the held sample; mid-step linearization, Van Loan series.
-        imu = self._held()
-        return k.imu_transition(
-            np.ascontiguousarray(x, dtype=np.float64), float(dt), imu.accel, imu.gyro,
-            self._g, self._Na2, self._Ng2, self._q_ba, self._q_bg,
-        )
+        return k.imu_transition(np.ascontiguousarray(x, dtype=np.float64), float(dt), self._held())
 
     def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
-        imu = self._held()
-        k.imu_propagate(
-            x, P, dt, imu.accel, imu.gyro, self._g, self._Na2, self._Ng2, self._q_ba,
-            self._q_bg,
-        )
+        k.imu_propagate(x, P, dt, self._held())
 
     def _epoch(
         self,
@@ -265,15 +263,10 @@ class ImuEkf(LosEkf):
         sigma: FloatArray,
         beacons: FloatArray,
         use_gate: bool,
-    ) -> tuple[
-        int, NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-        float, FloatArray, FloatArray, float,
-    ]:
-        imu = self._held()
+    ) -> k.EpochResult:
         return k.imu_epoch(
-            x, P, self._t, times, b, sigma, beacons, imu.accel, imu.gyro, self._g, self._Na2,
-            self._Ng2, self._q_ba, self._q_bg, self._gate, use_gate, SECOND_ORDER_THRESHOLD,
-            SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+            x, P, self._t, times, b, sigma, beacons, self._held(), self._gate, use_gate,
+            SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
         )
 
     def biases(self) -> tuple[FloatArray, FloatArray]:

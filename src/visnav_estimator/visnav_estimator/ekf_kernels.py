@@ -78,6 +78,29 @@ UPDATE_ZERO_RANGE = 2
 UPDATE_NOT_POSITIVE_DEFINITE = 3
 
 
+#: Layout of the IMU model vector ``u`` (17,) the IMU kernels take: the held sample, the
+#: gravity and the noise of :class:`visnav_estimator.ekf_imu.ImuEkf` in one array.
+IMU_ACCEL = slice(0, 3)  # specific force of the held sample, sensor frame, m/s²
+IMU_GYRO = slice(3, 6)  # angular rate of the held sample, sensor frame, rad/s
+IMU_GRAVITY = slice(6, 9)  # gravity, target frame, m/s²
+IMU_ACCEL_VAR = slice(9, 12)  # N_a², (m/s²)²/Hz
+IMU_GYRO_VAR = slice(12, 15)  # N_g², (rad/s)²/Hz
+IMU_Q_ACCEL_BIAS = 15  # m²/s⁵
+IMU_Q_GYRO_BIAS = 16  # rad²/s³
+IMU_MODEL_SIZE = 17
+
+#: What :func:`los_update` returns: ``(status, accepted, beacon_nis, e, H, S, K, nis, x⁺,
+#: P⁺)``; the epoch kernels append the new filter time.
+UpdateResult = tuple[
+    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
+    FloatArray, FloatArray,
+]
+EpochResult = tuple[
+    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
+    FloatArray, FloatArray, float,
+]
+
+
 # ---------------------------------------------------------------------------- MRP maths
 @kernel
 def _dcm(s: FloatArray) -> FloatArray:
@@ -473,21 +496,15 @@ def imu_jacobian(x: FloatArray, accel: FloatArray, gyro: FloatArray) -> FloatArr
 
 @kernel
 def imu_transition(
-    x: FloatArray,
-    dt: float,
-    accel: FloatArray,
-    gyro: FloatArray,
-    gravity: FloatArray,
-    accel_var: FloatArray,
-    gyro_var: FloatArray,
-    q_accel_bias: float,
-    q_gyro_bias: float,
+    x: FloatArray, dt: float, u: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Exact state at ``t + dt`` (15,) for the held sample, ``Φ`` and ``Q_d`` (15, 15).
 
-    ``accel_var``, ``gyro_var`` (3,) are the white-noise densities squared (``N_a²``,
-    ``N_g²``); ``Q_c = G diag(0, N_g², N_a², q_ba I, q_bg I) Gᵀ`` at the mid-step attitude.
+    ``u`` is the IMU model vector (``IMU_*`` layout);
+    ``Q_c = G diag(0, N_g², N_a², q_ba I, q_bg I) Gᵀ`` at the mid-step attitude.
     """
+    accel, gyro, gravity = u[IMU_ACCEL], u[IMU_GYRO], u[IMU_GRAVITY]
+    accel_var, gyro_var = u[IMU_ACCEL_VAR], u[IMU_GYRO_VAR]
     f = accel - x[9:12]
     w = gyro - x[12:15]
     s = x[3:6]
@@ -517,41 +534,28 @@ def imu_transition(
                 qg += F[3 + i, 12 + k] * gyro_var[k] * F[3 + j, 12 + k]
             Qc[6 + i, 6 + j] = qa
             Qc[3 + i, 3 + j] = qg
-        Qc[9 + i, 9 + i] = q_accel_bias
-        Qc[12 + i, 12 + i] = q_gyro_bias
+        Qc[9 + i, 9 + i] = u[IMU_Q_ACCEL_BIAS]
+        Qc[12 + i, 12 + i] = u[IMU_Q_GYRO_BIAS]
     Phi, Qd = phi_qd(F, Qc, dt)
     return x_new, Phi, Qd
 
 
 @kernel
-def imu_propagate(
-    x: FloatArray,
-    P: FloatArray,
-    dt: float,
-    accel: FloatArray,
-    gyro: FloatArray,
-    gravity: FloatArray,
-    accel_var: FloatArray,
-    gyro_var: FloatArray,
-    q_accel_bias: float,
-    q_gyro_bias: float,
-) -> None:
-    """Propagate ``x`` (15,) and ``P`` (15, 15) by ``dt`` in place (then the shadow set)."""
-    x_new, Phi, Qd = imu_transition(
-        x, dt, accel, gyro, gravity, accel_var, gyro_var, q_accel_bias, q_gyro_bias
-    )
+def imu_propagate(x: FloatArray, P: FloatArray, dt: float, u: FloatArray) -> None:
+    """Propagate ``x`` (15,) and ``P`` (15, 15) by ``dt`` in place (then the shadow set);
+    ``u`` is the IMU model vector."""
+    x_new, Phi, Qd = imu_transition(x, dt, u)
     x[:] = x_new
     _propagate_covariance(P, Phi, Qd)
     shadow_switch(x, P)
 
 
 @kernel
-def imu_retro_terms(
-    x: FloatArray, accel: FloatArray, gyro: FloatArray, gravity: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+def imu_retro_terms(x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """``ω̂``, ``Aᵀ f̂ + g`` and its rate ``Aᵀ(ω̂ × f̂)`` for the held sample (3,) each."""
-    f = accel - x[9:12]
-    w = gyro - x[12:15]
+    gravity = u[IMU_GRAVITY]
+    f = u[IMU_ACCEL] - x[9:12]
+    w = u[IMU_GYRO] - x[12:15]
     A = _dcm(x[3:6])
     wf = np.empty(3)
     wf[0] = w[1] * f[2] - w[2] * f[1]
@@ -722,10 +726,7 @@ def los_update(
     so_threshold: float,
     so_max_relative: float,
     so_step: float,
-) -> tuple[
-    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
-    FloatArray, FloatArray,
-]:
+) -> UpdateResult:
     """One gated line-of-sight update (the maths of :meth:`visnav_estimator.ekf.LosEkf.update_los`).
 
     Args:
@@ -935,10 +936,7 @@ def zero_accel_epoch(
     so_threshold: float,
     so_max_relative: float,
     so_step: float,
-) -> tuple[
-    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
-    FloatArray, FloatArray, float,
-]:
+) -> EpochResult:
     """One zero-acceleration epoch: propagate ``x``, ``P`` (in place) from ``t`` to the
     latest sample time, then :func:`los_update`; its results and the new filter time."""
     t_max = np.max(times)
@@ -964,36 +962,24 @@ def imu_epoch(
     b: FloatArray,
     sig: FloatArray,
     X: FloatArray,
-    accel: FloatArray,
-    gyro: FloatArray,
-    gravity: FloatArray,
-    accel_var: FloatArray,
-    gyro_var: FloatArray,
-    q_accel_bias: float,
-    q_gyro_bias: float,
+    u: FloatArray,
     gate: float,
     use_gate: bool,
     so_threshold: float,
     so_max_relative: float,
     so_step: float,
-) -> tuple[
-    int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
-    FloatArray, FloatArray, float,
-]:
-    """One VisNav/IMU epoch with the held sample: propagate ``x``, ``P`` (in place) from
-    ``t`` to the latest sample time, then :func:`los_update`; its results and the new
-    filter time."""
+) -> EpochResult:
+    """One VisNav/IMU epoch with the held sample (IMU model vector ``u``): propagate
+    ``x``, ``P`` (in place) from ``t`` to the latest sample time, then
+    :func:`los_update`; its results and the new filter time."""
     t_max = np.max(times)
     if t_max > t:
-        imu_propagate(
-            x, P, t_max - t, accel, gyro, gravity, accel_var, gyro_var, q_accel_bias,
-            q_gyro_bias,
-        )
+        imu_propagate(x, P, t_max - t, u)
         t = t_max
     tau = times - t
     if np.any(tau != 0.0):
-        F = imu_jacobian(x, accel, gyro)
-        w, acc, jerk = imu_retro_terms(x, accel, gyro, gravity)
+        F = imu_jacobian(x, u[IMU_ACCEL], u[IMU_GYRO])
+        w, acc, jerk = imu_retro_terms(x, u)
     else:
         F = np.zeros((15, 15))
         w, acc, jerk = np.zeros(3), np.zeros(3), np.zeros(3)
@@ -1097,11 +1083,12 @@ def warm_up() -> None:
             zero_accel_propagate(x, P, 0.01, 1e-2, 1e-4)
             F = zero_accel_jacobian(x)
         else:
-            zeros3 = np.zeros(3)
-            var3 = np.full(3, 1e-8)
-            imu_propagate(x, P, 0.01, zeros3, zeros3, zeros3, var3, var3, 1e-8, 1e-8)
-            F = imu_jacobian(x, zeros3, zeros3)
-            imu_retro_terms(x, zeros3, zeros3, zeros3)
+            u = np.zeros(IMU_MODEL_SIZE)
+            u[IMU_ACCEL_VAR] = u[IMU_GYRO_VAR] = 1e-8
+            u[IMU_Q_ACCEL_BIAS] = u[IMU_Q_GYRO_BIAS] = 1e-8
+            imu_propagate(x, P, 0.01, u)
+            F = imu_jacobian(x, u[IMU_ACCEL], u[IMU_GYRO])
+            imu_retro_terms(x, u)
         h = np.empty((4, 3))
         H = np.empty((4, 3, 6))
         los_prediction(x[0:3], x[3:6], X, h, H)
@@ -1118,10 +1105,7 @@ def warm_up() -> None:
         if n == 12:
             zero_accel_epoch(x, P, 0.01, times, b, sig, X, 1e-2, 1e-4, 20.0, True, 0.1, 0.25, 1e-3)
         else:
-            imu_epoch(
-                x, P, 0.01, times, b, sig, X, zeros3, zeros3, zeros3, var3, var3, 1e-8, 1e-8,
-                20.0, True, 0.1, 0.25, 1e-3,
-            )
+            imu_epoch(x, P, 0.01, times, b, sig, X, u, 20.0, True, 0.1, 0.25, 1e-3)
     shadow_switch(np.array([0.0, 0.0, 0.0, 2.0, 0.0, 0.0]), np.eye(6))
     check_epoch(X / np.linalg.norm(X, axis=1)[:, None], np.full(4, 2e-3), np.zeros(4), 1e-6)
     all_finite(np.zeros(3))
