@@ -39,7 +39,13 @@ test: lint typecheck pytest
 demo: setup
 	$(PY) -m visnav_estimator.demo --rate $(RATE) --hardware $(HARDWARE) --out bags/demo
 
-bench: setup
+BENCH_STAMP := $(VENV)/.bench-stamp
+
+$(BENCH_STAMP): requirements-bench.txt $(STAMP)
+	$(PY) -m pip install -q -r requirements-bench.txt
+	touch $(BENCH_STAMP)
+
+bench: setup $(BENCH_STAMP)
 	$(PY) bench/run_all.py
 
 clean:
