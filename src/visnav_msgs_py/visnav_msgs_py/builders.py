@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from visnav_msgs_py.attitude import mrp_to_quat, ros_orientation_jacobian
+from visnav_msgs_py.attitude import _skew, mrp_to_quat, ros_orientation_jacobian
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import AttitudeError, MessageBuildError
 from visnav_msgs_py.types import (
@@ -844,19 +844,6 @@ def _stamp_head(stamp: object) -> bytes:
 def _sq(v: FloatArray) -> FloatArray:
     """``np.sum(v * v, axis=-1, keepdims=True)``, as :mod:`visnav_msgs_py.attitude` sums."""
     out: FloatArray = np.add.reduce(v * v, axis=-1, keepdims=True)
-    return out
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    """Cross-product matrices ``(K, 3, 3)`` of ``(K, 3)`` vectors (attitude's ``_skew``)."""
-    out = np.zeros((*v.shape[:-1], 3, 3), dtype=np.float64)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    out[..., 0, 1] = -z
-    out[..., 0, 2] = y
-    out[..., 1, 0] = z
-    out[..., 1, 2] = -x
-    out[..., 2, 0] = -y
-    out[..., 2, 1] = x
     return out
 
 
