@@ -279,6 +279,12 @@ def _start(runner: EmulatorRunner) -> threading.Thread:
     return th
 
 
+# Emulator, driver and listener run in real time on a shared 2-core machine; under the
+# full suite's load the power loop has once (1 of 5 clean-clone runs) been 12 % off its
+# set point on one beacon at the first epoch after its 1 s settling window. One rerun is
+# allowed for that; the estimate comparison and the level band still fail every run they
+# are wrong in.
+@pytest.mark.flaky(reruns=1)
 def test_end_to_end_estimates_agree_with_direct_los(tmp_path: Path) -> None:
     # Emulator and driver each run as their own process, as on the robot: the emulator
     # 45 s into the approach at twice real time, beacons 20 % below the ideal power.
