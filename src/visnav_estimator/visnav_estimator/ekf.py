@@ -122,7 +122,6 @@ __all__ = [
     "LosUpdate",
     "ZeroAccelEkf",
     "chi2_gate_2dof",
-    "cross3",
     "dcm",
     "mrp_B",
     "mrp_M",
@@ -158,13 +157,6 @@ TIME_GROUP_TOLERANCE = 1e-9
 def skew(v: FloatArray) -> FloatArray:
     """Cross-product matrix ``[v×]`` (eq. 4.10) of a (3,) vector -> (3, 3)."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Cross product of two (3,) vectors (cheaper than ``np.cross`` for one pair)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
 
 
 def _vec3(v: ArrayLike) -> FloatArray:
@@ -559,10 +551,6 @@ class LosEkf(abc.ABC):
         """Deterministic state at ``t + dt`` (dt > 0), ``Φ`` (n, n) and ``Q_d`` (n, n)."""
 
     @abc.abstractmethod
-    def _jacobian(self, x: FloatArray) -> FloatArray:
-        """``F = ∂f/∂x`` (n, n) at ``x``."""
-
-    @abc.abstractmethod
     def _propagate(self, x: FloatArray, P: FloatArray, dt: float) -> None:
         """Propagate ``x``, ``P`` in place by ``dt > 0`` (then the shadow-set switch)."""
 
@@ -804,9 +792,6 @@ class ZeroAccelEkf(LosEkf):
         x = np.concatenate([np.ravel(p), np.ravel(sigma), np.ravel(v), np.ravel(omega)])
         P = self.settings.initial_covariance * np.eye(12) if P0 is None else P0
         self.set_state(t, x, P)
-
-    def _jacobian(self, x: FloatArray) -> FloatArray:
-        return k.zero_accel_jacobian(x)
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         # Exact state; F held at the mid-step attitude, Φ and Q_d by the Van Loan series.

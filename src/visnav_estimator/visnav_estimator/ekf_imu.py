@@ -243,10 +243,6 @@ class ImuEkf(LosEkf):
             raise EstimatorError("the IMU filter cannot propagate before its first IMU sample")
         return self._u
 
-    def _jacobian(self, x: FloatArray) -> FloatArray:
-        u = self._held()
-        return k.imu_jacobian(x, u[k.IMU_ACCEL], u[k.IMU_GYRO])
-
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         # Exact state for the held sample; mid-step linearization, Van Loan series.
         return k.imu_transition(np.ascontiguousarray(x, dtype=np.float64), float(dt), self._held())
