@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav_estimator._jit import kernel
+from visnav_estimator.shared_kernels import cholesky_factor, dcm
 
 __all__ = [
     "all_finite",
@@ -104,22 +105,9 @@ EpochResult = tuple[
 # ---------------------------------------------------------------------------- MRP maths
 @kernel
 def _dcm(s: FloatArray) -> FloatArray:
-    """``A(σ) = I + (8[σ×]² − 4(1 − σᵀσ)[σ×])/(1 + σᵀσ)²`` (eq. 4.14), (3, 3)."""
-    s0, s1, s2 = s[0], s[1], s[2]
-    ss = s0 * s0 + s1 * s1 + s2 * s2
-    den = 1.0 / ((1.0 + ss) * (1.0 + ss))
-    c = 4.0 * (1.0 - ss)
+    """``A(σ)`` (eq. 4.14) of a (3,) MRP vector, (3, 3)."""
     A = np.empty((3, 3))
-    # [σ×]² = σσᵀ − ss I
-    A[0, 0] = 1.0 + (8.0 * (s0 * s0 - ss)) * den
-    A[1, 1] = 1.0 + (8.0 * (s1 * s1 - ss)) * den
-    A[2, 2] = 1.0 + (8.0 * (s2 * s2 - ss)) * den
-    A[0, 1] = (8.0 * s0 * s1 + c * s2) * den
-    A[1, 0] = (8.0 * s0 * s1 - c * s2) * den
-    A[0, 2] = (8.0 * s0 * s2 - c * s1) * den
-    A[2, 0] = (8.0 * s0 * s2 + c * s1) * den
-    A[1, 2] = (8.0 * s1 * s2 + c * s0) * den
-    A[2, 1] = (8.0 * s1 * s2 - c * s0) * den
+    dcm(s[0], s[1], s[2], A)
     return A
 
 
@@ -675,19 +663,8 @@ def _cholesky_solve(S: FloatArray, rhs: FloatArray) -> tuple[FloatArray, bool]:
     """Solve ``S Y = rhs`` for symmetric positive definite ``S`` (m, m); False if not SPD."""
     m = S.shape[0]
     L = np.zeros((m, m))
-    for j in range(m):
-        d = S[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return rhs.copy(), False
-        d = math.sqrt(d)
-        L[j, j] = d
-        for i in range(j + 1, m):
-            v = S[i, j]
-            for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / d
+    if not cholesky_factor(S, L):
+        return rhs.copy(), False
     Y = rhs.copy()
     c = Y.shape[1]
     for i in range(m):  # L z = rhs

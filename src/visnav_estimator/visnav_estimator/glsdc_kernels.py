@@ -53,6 +53,7 @@ from numpy.typing import NDArray
 
 from visnav_estimator._jit import kernel
 from visnav_estimator.model import UNIT_TOLERANCE
+from visnav_estimator.shared_kernels import cholesky_factor, dcm
 
 __all__ = [
     "BEACONS_NOT_FINITE",
@@ -138,27 +139,6 @@ def check_epoch(b: FloatArray, sig: FloatArray, X: FloatArray) -> tuple[int, int
         if not (math.isfinite(X[i, 0]) and math.isfinite(X[i, 1]) and math.isfinite(X[i, 2])):
             return BEACONS_NOT_FINITE, i
     return 0, -1
-
-
-@kernel
-def dcm(s0: float, s1: float, s2: float, A: FloatArray) -> None:
-    """Write the attitude matrix ``A(σ)`` of eq. 4.14 (target -> sensor) into ``A`` (3, 3).
-
-    ``A = I + (8[σ×]² − 4(1 − σᵀσ)[σ×])/(1 + σᵀσ)²``, with ``[σ×]² = σσᵀ − σᵀσ I``.
-    """
-    ss = s0 * s0 + s1 * s1 + s2 * s2
-    den = 1.0 / ((1.0 + ss) * (1.0 + ss))
-    c8 = 8.0 * den
-    c4 = 4.0 * (1.0 - ss) * den
-    A[0, 0] = 1.0 + c8 * (s0 * s0 - ss)
-    A[0, 1] = c8 * s0 * s1 + c4 * s2
-    A[0, 2] = c8 * s0 * s2 - c4 * s1
-    A[1, 0] = c8 * s0 * s1 - c4 * s2
-    A[1, 1] = 1.0 + c8 * (s1 * s1 - ss)
-    A[1, 2] = c8 * s1 * s2 + c4 * s0
-    A[2, 0] = c8 * s0 * s2 + c4 * s1
-    A[2, 1] = c8 * s1 * s2 - c4 * s0
-    A[2, 2] = 1.0 + c8 * (s2 * s2 - ss)
 
 
 @kernel
@@ -467,19 +447,8 @@ def spd_inverse(S: FloatArray, P: FloatArray) -> bool:
     work = np.zeros((2, n, n))
     L = work[0]
     Li = work[1]  # L⁻¹, lower triangular
-    for j in range(n):
-        d = S[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return False
-        ljj = math.sqrt(d)
-        L[j, j] = ljj
-        for i in range(j + 1, n):
-            v = S[i, j]
-            for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / ljj
+    if not cholesky_factor(S, L):
+        return False
     for j in range(n):
         Li[j, j] = 1.0 / L[j, j]
         for i in range(j + 1, n):
