@@ -410,9 +410,13 @@ def assert_matches_reference(res: GlsdcResult, ref: Reference) -> None:
     A failed attempt ends on an ill-conditioned or diverging iterate that rounding moves
     visibly, so its J is compared to 1e-6 only. An attempt that runs into a numerically
     singular normal matrix (condition number 1e19 and more) is compared by its outcome
-    only: at which of those iterates a Cholesky pivot first rounds to <= 0 is chance.
+    only: at which of those iterates a Cholesky pivot first rounds to <= 0 (the kernel's
+    or LAPACK's, if either) is chance, and it differs between CPUs.
     """
     assert res.converged == (ref.status == "converged"), (res.reason, ref.status)
+    if not res.converged and "not positive definite" in res.reason and ref.cond >= 1e19:
+        # The mirror case: the kernel's Cholesky met the singular iterate, LAPACK's did not.
+        return
     if not res.converged:
         expected = {
             "max_iterations": "not converged after max_iterations",
