@@ -419,3 +419,34 @@ def test_second_order_pose_covariance_keeps_short_range_and_checks_shapes() -> N
     np.testing.assert_array_equal(P2, r.P)  # terms negligible: GLSDC's own covariance
     with pytest.raises(EstimatorError, match=r"\(5, 5\)"):
         pose_covariance_second_order(r.p, r.sigma, np.eye(5), b, np.full(8, NOISE), BEACONS)
+
+
+def test_step_epoch_is_update_epoch_then_output() -> None:
+    # The estimator's one-call path gives exactly the state and outputs of the two calls,
+    # for a multiplexed epoch, one with a single sample time and one without beacons.
+    rng = np.random.default_rng(12)
+    truth = random_walk_truth(rng, 40)
+    P0 = np.diag([1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3 + [1e-5] * 3)
+    a, s = _started_filter(truth, P0=P0), _started_filter(truth, P0=P0)
+    offsets = np.linspace(0.0, 0.007, 8)
+    for k in range(1, 40):
+        b = measure(rng, truth.p[k], truth.R[k])
+        sig = np.full(8, NOISE)
+        off = offsets if k % 3 else np.full(8, 0.002)
+        keep = slice(0, 0) if k == 25 else slice(None)
+        ref = a.update_epoch(truth.t[k], b[keep], sig[keep], BEACONS[keep], off[keep])
+        out, P_out = a.output()
+        got = s.step_epoch(
+            truth.t[k], np.ascontiguousarray(b[keep]), np.ascontiguousarray(sig[keep]),
+            np.ascontiguousarray(BEACONS[keep]), np.ascontiguousarray(off[keep]),
+        )
+        assert (got.nis, got.dof, got.n_offered, got.n_accepted) == (
+            ref.nis, ref.dof, ref.n_offered, ref.n_accepted
+        )
+        assert s.t == a.t
+        np.testing.assert_array_equal(s.x, a.x)
+        np.testing.assert_array_equal(s.P, a.P)
+        np.testing.assert_array_equal(got.out, out)
+        np.testing.assert_array_equal(got.P_out, P_out)
+    with pytest.raises(MeasurementError, match="disagree"):
+        s.step_epoch(1.0, np.zeros((2, 3)), np.zeros(2), BEACONS[:2], np.zeros(3))

@@ -190,3 +190,37 @@ def test_misuse_is_refused() -> None:
     with pytest.raises(EstimatorError, match=r"gyro_noise \(0\.0"):
         ImuEkfSettings(gyro_noise=(0.0, 1.0, 1.0))
     assert Rotation is not None
+
+
+def test_step_epoch_is_update_epoch_then_output() -> None:
+    # The estimator's one-call path gives exactly the state and outputs of the two calls.
+    run = imu_truth(np.random.default_rng(14), 60)
+    sig = np.full(8, NOISE)
+    offsets = np.linspace(0.0, 0.007, 8)
+    filters = []
+    for _ in range(2):
+        ekf = ImuEkf(_settings())
+        ekf.on_imu(run.truth.t[0], run.accel[0], run.gyro[0])
+        ekf.initialize(run.truth.t[0], run.truth.p[0], run.truth.sigma[0], run.truth.v[0])
+        filters.append(ekf)
+    a, s = filters
+    rng = np.random.default_rng(13)
+    for k in range(1, 60):
+        for f in filters:
+            f.on_imu(run.truth.t[k], run.accel[k], run.gyro[k])
+        b = measure(rng, run.truth.p[k], run.truth.R[k])
+        keep = slice(0, 2) if 20 <= k < 25 else slice(0, 0) if k == 30 else slice(None)
+        ref = a.update_epoch(run.truth.t[k], b[keep], sig[keep], BEACONS[keep], offsets[keep])
+        out, P_out = a.output()
+        got = s.step_epoch(
+            run.truth.t[k], np.ascontiguousarray(b[keep]), np.ascontiguousarray(sig[keep]),
+            np.ascontiguousarray(BEACONS[keep]), np.ascontiguousarray(offsets[keep]),
+        )
+        assert (got.nis, got.dof, got.n_offered, got.n_accepted) == (
+            ref.nis, ref.dof, ref.n_offered, ref.n_accepted
+        )
+        assert s.t == a.t
+        np.testing.assert_array_equal(s.x, a.x)
+        np.testing.assert_array_equal(s.P, a.P)
+        np.testing.assert_array_equal(got.out, out)
+        np.testing.assert_array_equal(got.P_out, P_out)

@@ -262,7 +262,7 @@ def test_a_failing_filter_is_restarted(run, monkeypatch) -> None:
     def fail(*args, **kwargs):
         raise EstimatorError("innovation covariance at t = 0.2 is singular")
 
-    monkeypatch.setattr(broken, "update_epoch", fail)
+    monkeypatch.setattr(broken, "step_epoch", fail)
     out = _feed(est, run, 20, 21, rng)[0]
     assert out.health == "reinitialized" and "singular" in out.message
     assert est.filter is not broken and out.estimate is not None

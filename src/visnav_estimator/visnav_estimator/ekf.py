@@ -117,6 +117,7 @@ from visnav_estimator.errors import EstimatorError, MeasurementError
 
 __all__ = [
     "EkfSettings",
+    "EpochStep",
     "EpochUpdate",
     "LosEkf",
     "LosUpdate",
@@ -453,6 +454,27 @@ class EpochUpdate(NamedTuple):
     n_accepted: int
 
 
+class EpochStep(NamedTuple):
+    """One epoch by :meth:`LosEkf.step_epoch`: the totals of its update and the published
+    state after it.
+
+    Attributes:
+        nis: total NIS of the epoch.
+        dof: degrees of freedom (2 per accepted beacon).
+        n_offered: beacons offered.
+        n_accepted: beacons that passed the gate.
+        out: ``[p, σ, v_s, ω]`` (12,) as :meth:`ZeroAccelEkf.output` gives it.
+        P_out: its (12, 12) covariance.
+    """
+
+    nis: float
+    dof: int
+    n_offered: int
+    n_accepted: int
+    out: FloatArray
+    P_out: FloatArray
+
+
 # ---------------------------------------------------------------------------- filters
 class LosEkf(abc.ABC):
     """Shared machinery of the line-of-sight EKFs: state, LOS update, gate, shadow set.
@@ -735,6 +757,79 @@ class LosEkf(abc.ABC):
             n_accepted=n_acc,
         )
 
+    def step_epoch(
+        self, stamp: float, b: FloatArray, sigma: FloatArray, beacons: FloatArray,
+        t_offset: FloatArray,
+    ) -> EpochStep:
+        """:meth:`update_epoch` (batch form) then :meth:`output`, in one kernel call.
+
+        The same arithmetic and the same state afterwards as the two calls; only the
+        per-group internals (:class:`LosUpdate`) are not returned. It is the estimator's
+        per-epoch path.
+
+        Args:
+            stamp: epoch time, s.
+            b: (N, 3) measured unit LOS vectors, sensor frame, C-contiguous float64.
+            sigma: (N,) 1-sigma angular noise, rad, likewise.
+            beacons: (N, 3) positions of the measured beacons, target frame, m, likewise.
+            t_offset: (N,) sample time minus ``stamp``, s, likewise.
+
+        Raises:
+            MeasurementError: mismatched shapes, or the predicted sensor position
+                coincides with a beacon.
+            EstimatorError: the innovation covariance is not positive definite.
+        """
+        n_b = b.shape[0]
+        if (
+            b.shape != (n_b, 3) or sigma.shape != (n_b,) or beacons.shape != (n_b, 3)
+            or t_offset.shape != (n_b,)
+        ):
+            raise MeasurementError(
+                f"epoch arrays disagree: b {b.shape!r}, sigma {sigma.shape!r}, "
+                f"beacons {beacons.shape!r}, t_offset {t_offset.shape!r}"
+            )
+        if n_b == 0:
+            self.propagate_to(stamp)
+            out, P_out = self.output()
+            return EpochStep(0.0, 0, 0, 0, out, P_out)
+        x, P = self._state()
+        use_gate = self._updates >= GATE_WARMUP_UPDATES
+        self._updates += 1
+        status, n_acc, nis, dof, t_new, x_new, P_new, out, P_out = self._step(
+            x, P, float(stamp), t_offset, b, sigma, beacons, use_gate
+        )
+        self._t = float(t_new)
+        if status == k.UPDATE_ZERO_RANGE:
+            raise MeasurementError(f"sensor position {x[0:3]!r} coincides with a beacon")
+        if status == k.UPDATE_NOT_POSITIVE_DEFINITE:
+            raise EstimatorError(
+                f"innovation covariance at t = {self._t!r} is not positive definite "
+                f"(NIS {nis!r})"
+            )
+        if status == k.UPDATE_OK:
+            self._x = x_new
+            self._P = P_new
+        return EpochStep(float(nis), int(dof), n_b, int(n_acc), out, P_out)
+
+    @abc.abstractmethod
+    def _step(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        stamp: float,
+        off: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> k.StepResult:
+        """The filter's step kernel (:func:`visnav_estimator.ekf_kernels.zero_accel_step`
+        or :func:`~visnav_estimator.ekf_kernels.imu_step`) on ``x``, ``P`` in place."""
+
+    @abc.abstractmethod
+    def output(self) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12)."""
+
     # -- outputs
     def sensor_velocity(self) -> tuple[FloatArray, FloatArray]:
         """Velocity in the sensor frame ``v_s = A(σ) v`` and its Jacobian wrt ``[σ, v]``.
@@ -815,6 +910,23 @@ class ZeroAccelEkf(LosEkf):
         return k.zero_accel_epoch(
             x, P, self._t, times, b, sigma, beacons, self._qv, self._qw, self._gate, use_gate,
             SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+        )
+
+    def _step(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        stamp: float,
+        off: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> k.StepResult:
+        return k.zero_accel_step(
+            x, P, self._t, stamp, off, b, sigma, beacons, self._qv, self._qw, self._gate,
+            use_gate, SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+            TIME_GROUP_TOLERANCE,
         )
 
     def output(self) -> tuple[FloatArray, FloatArray]:

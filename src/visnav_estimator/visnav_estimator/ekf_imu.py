@@ -64,6 +64,7 @@ from visnav_estimator.ekf import (
     SECOND_ORDER_MAX_RELATIVE,
     SECOND_ORDER_STEP,
     SECOND_ORDER_THRESHOLD,
+    TIME_GROUP_TOLERANCE,
     LosEkf,
     chi2_gate_2dof,
 )
@@ -265,6 +266,30 @@ class ImuEkf(LosEkf):
             SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
         )
 
+    def _step(
+        self,
+        x: FloatArray,
+        P: FloatArray,
+        stamp: float,
+        off: FloatArray,
+        b: FloatArray,
+        sigma: FloatArray,
+        beacons: FloatArray,
+        use_gate: bool,
+    ) -> k.StepResult:
+        return k.imu_step(
+            x, P, self._t, stamp, off, b, sigma, beacons, self._held(), self._gate, use_gate,
+            SECOND_ORDER_THRESHOLD, SECOND_ORDER_MAX_RELATIVE, SECOND_ORDER_STEP,
+            TIME_GROUP_TOLERANCE, self._rate_var(),
+        )
+
+    def _rate_var(self) -> FloatArray:
+        """The gyro's per-sample white-noise variance ``N_g²/Δt_imu`` (zero before two
+        samples), added to the published rate's variance."""
+        if math.isfinite(self._imu_dt) and self._imu_dt > 0.0:
+            return self._Ng2 / self._imu_dt
+        return self._zero3
+
     def biases(self) -> tuple[FloatArray, FloatArray]:
         """Bias estimates ``[b_a, b_g]`` (6,) and their covariance (6, 6)."""
         x, P = self._state()
@@ -280,8 +305,4 @@ class ImuEkf(LosEkf):
         x, P = self._state()
         gyro: FloatArray = self._imu.gyro if self._imu is not None else x[12:15]
         rate = gyro - x[12:15]
-        if math.isfinite(self._imu_dt) and self._imu_dt > 0.0:
-            rate_var = self._Ng2 / self._imu_dt
-        else:
-            rate_var = self._zero3
-        return k.output_state(x, P, rate, 12, -1.0, rate_var)
+        return k.output_state(x, P, rate, 12, -1.0, self._rate_var())

@@ -43,10 +43,12 @@ from visnav_estimator.shared_kernels import cholesky_factor, dcm
 __all__ = [
     "all_finite",
     "check_epoch",
+    "epoch_times",
     "imu_epoch",
     "imu_jacobian",
     "imu_propagate",
     "imu_retro_terms",
+    "imu_step",
     "imu_transition",
     "los_prediction",
     "los_update",
@@ -62,6 +64,7 @@ __all__ = [
     "zero_accel_epoch",
     "zero_accel_jacobian",
     "zero_accel_propagate",
+    "zero_accel_step",
     "zero_accel_transition",
 ]
 
@@ -100,6 +103,9 @@ EpochResult = tuple[
     int, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float,
     FloatArray, FloatArray, float,
 ]
+#: What :func:`zero_accel_step` and :func:`imu_step` return: ``(status, n_accepted, nis,
+#: dof, t, x⁺, P⁺, out (12,), P_out (12, 12))``.
+StepResult = tuple[int, int, float, int, float, FloatArray, FloatArray, FloatArray, FloatArray]
 
 
 # ---------------------------------------------------------------------------- MRP maths
@@ -967,6 +973,99 @@ def imu_epoch(
     return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], t
 
 
+@kernel
+def epoch_times(stamp: float, off: FloatArray, group_tolerance: float) -> FloatArray:
+    """Sample times of an epoch's beacons, ``stamp + off``; one time for all beacons
+    (``stamp + off[0]``) when the offsets spread no more than ``group_tolerance``."""
+    n_b = off.shape[0]
+    lo = off[0]
+    hi = off[0]
+    for i in range(n_b):
+        lo = min(lo, off[i])
+        hi = max(hi, off[i])
+    times = np.empty(n_b)
+    if hi - lo <= group_tolerance:
+        t0 = stamp + off[0]
+        for i in range(n_b):
+            times[i] = t0
+    else:
+        for i in range(n_b):
+            times[i] = stamp + off[i]
+    return times
+
+
+@kernel
+def _step_totals(r: EpochResult) -> tuple[int, int, float, int, float, FloatArray, FloatArray]:
+    accepted = r[1]
+    n_acc = 0
+    for i in range(accepted.shape[0]):
+        if accepted[i]:
+            n_acc += 1
+    return r[0], n_acc, r[7], r[3].shape[0], r[10], r[8], r[9]
+
+
+@kernel
+def zero_accel_step(
+    x: FloatArray,
+    P: FloatArray,
+    t: float,
+    stamp: float,
+    off: FloatArray,
+    b: FloatArray,
+    sig: FloatArray,
+    X: FloatArray,
+    q_velocity: float,
+    q_rate: float,
+    gate: float,
+    use_gate: bool,
+    so_threshold: float,
+    so_max_relative: float,
+    so_step: float,
+    group_tolerance: float,
+) -> StepResult:
+    """A zero-acceleration epoch of ``N >= 1`` beacons at ``stamp + off`` (batch form,
+    :func:`epoch_times`), :func:`zero_accel_epoch`, then the published state of the result
+    (:func:`output_state`): the filter's ``update_epoch`` and ``output`` in one call."""
+    times = epoch_times(stamp, off, group_tolerance)
+    status, n_acc, nis, dof, t_new, x_new, P_new = _step_totals(zero_accel_epoch(
+        x, P, t, times, b, sig, X, q_velocity, q_rate, gate, use_gate, so_threshold,
+        so_max_relative, so_step,
+    ))
+    out, P_out = output_state(x_new, P_new, x_new[9:12].copy(), 9, 1.0, np.zeros(3))
+    return status, n_acc, nis, dof, t_new, x_new, P_new, out, P_out
+
+
+@kernel
+def imu_step(
+    x: FloatArray,
+    P: FloatArray,
+    t: float,
+    stamp: float,
+    off: FloatArray,
+    b: FloatArray,
+    sig: FloatArray,
+    X: FloatArray,
+    u: FloatArray,
+    gate: float,
+    use_gate: bool,
+    so_threshold: float,
+    so_max_relative: float,
+    so_step: float,
+    group_tolerance: float,
+    rate_var: FloatArray,
+) -> StepResult:
+    """:func:`zero_accel_step` for the VisNav/IMU filter with the held sample in ``u``:
+    :func:`imu_epoch`, then the published state with ``ω = ω̃ − b_g`` and the gyro's
+    per-sample variance ``rate_var`` (3,) added to the rate variances."""
+    times = epoch_times(stamp, off, group_tolerance)
+    status, n_acc, nis, dof, t_new, x_new, P_new = _step_totals(imu_epoch(
+        x, P, t, times, b, sig, X, u, gate, use_gate, so_threshold, so_max_relative, so_step,
+    ))
+    rate = u[IMU_GYRO] - x_new[12:15]
+    out, P_out = output_state(x_new, P_new, rate, 12, -1.0, rate_var)
+    return status, n_acc, nis, dof, t_new, x_new, P_new, out, P_out
+
+
 # ---------------------------------------------------------------------------- inputs
 #: Codes of :func:`check_epoch`.
 EPOCH_OK = 0
@@ -1083,6 +1182,16 @@ def warm_up() -> None:
             zero_accel_epoch(x, P, 0.01, times, b, sig, X, 1e-2, 1e-4, 20.0, True, 0.1, 0.25, 1e-3)
         else:
             imu_epoch(x, P, 0.01, times, b, sig, X, u, 20.0, True, 0.1, 0.25, 1e-3)
+        off = np.array([0.0, 1e-3, 2e-3, 3e-3])
+        if n == 12:
+            zero_accel_step(
+                x, P, 0.03, 0.03, off, b, sig, X, 1e-2, 1e-4, 20.0, True, 0.1, 0.25, 1e-3, 1e-9
+            )
+        else:
+            imu_step(
+                x, P, 0.03, 0.03, off, b, sig, X, u, 20.0, True, 0.1, 0.25, 1e-3, 1e-9,
+                np.zeros(3),
+            )
     shadow_switch(np.array([0.0, 0.0, 0.0, 2.0, 0.0, 0.0]), np.eye(6))
     check_epoch(X / np.linalg.norm(X, axis=1)[:, None], np.full(4, 2e-3), np.zeros(4), 1e-6)
     all_finite(np.zeros(3))

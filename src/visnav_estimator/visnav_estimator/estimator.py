@@ -48,7 +48,7 @@ from visnav_estimator import ekf_kernels as k
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.ekf import (
     EkfSettings,
-    EpochUpdate,
+    EpochStep,
     LosEkf,
     ZeroAccelEkf,
     pose_covariance_second_order,
@@ -414,7 +414,7 @@ class Estimator:
                 f"{self._config.max_coast_time!r} s",
             )
         try:
-            update = filt.update_epoch(stamp, b, sig, beacons, off)
+            update = filt.step_epoch(stamp, b, sig, beacons, off)
         except EstimatorError as err:
             # A numerically broken filter (e.g. a singular innovation covariance).
             return self._reinitialize(
@@ -450,7 +450,10 @@ class Estimator:
             )
         elif reinitialized:
             health = "reinitialized"
-        return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message)
+        return self._filter_output(
+            stamp, glsdc, glsdc_stamp, n, update, health, message,
+            self._estimate_from(filt, update.out, update.P_out),
+        )
 
     # ------------------------------------------------------------------ internals
     def _reinitialize(
@@ -611,14 +614,16 @@ class Estimator:
         glsdc: GlsdcResult,
         glsdc_stamp: float,
         n: int,
-        update: EpochUpdate | None,
+        update: EpochStep | None,
         health: Health,
         message: str,
+        est: StateEstimate | None = None,
     ) -> EstimatorOutput:
         filt = self._filter
         assert filt is not None  # every caller has just started or updated it
-        est = self.estimate()
-        assert est is not None
+        if est is None:
+            est = self.estimate()
+            assert est is not None
         return EstimatorOutput(
             stamp=stamp,
             mode=self._config.mode,
@@ -639,8 +644,13 @@ class Estimator:
         filt = self._filter
         if filt is None:
             return None
+        out, P = filt.output()
+        return self._estimate_from(filt, out, P)
+
+    @staticmethod
+    def _estimate_from(filt: LosEkf, out: FloatArray, P: FloatArray) -> StateEstimate:
+        """The estimate of ``filt``'s published state ``out`` (12,), ``P`` (12, 12)."""
         if isinstance(filt, ImuEkf):
-            out, P = filt.output()
             bias, Pb = filt.biases()
             return StateEstimate(
                 stamp=filt.t,
@@ -654,7 +664,6 @@ class Estimator:
                 P_bias=Pb,
             )
         assert isinstance(filt, ZeroAccelEkf)
-        out, P = filt.output()
         return StateEstimate(
             stamp=filt.t,
             position=out[0:3],
