@@ -14,7 +14,8 @@ from visnav_estimator.outputs import (
     render_epoch,
     render_epochs,
 )
-from visnav_msgs_py.cdr import serialize
+from visnav_msgs_py.attitude import ros_orientation_jacobian
+from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.errors import MessageBuildError
 from visnav_msgs_py.los import LosSet
 
@@ -64,8 +65,47 @@ def test_stacked_epochs_render_as_each_epoch_alone(mode: str) -> None:
         assert a == [m for m in b if m.topic != "/diagnostics"]
 
 
+def _fields(msg: object, prefix: str = "") -> dict[str, object]:
+    """A deserialized message flattened to ``{path: value}`` (arrays as float64 arrays)."""
+    if isinstance(msg, np.ndarray):
+        return {prefix: msg.astype(np.float64)}
+    if not hasattr(msg, "__dataclass_fields__"):
+        return {prefix: msg}
+    out: dict[str, object] = {}
+    for name in msg.__dataclass_fields__:
+        out.update(_fields(getattr(msg, name), f"{prefix}.{name}"))
+    return out
+
+
+def assert_same_message(
+    data: bytes, want: bytes, msgtype: str, bounds: dict[str, np.ndarray] | None = None
+) -> None:
+    """Same layout, strings and integers; floats equal to rounding (module docstring of
+    :mod:`visnav_estimator.render_kernels`: three-term sums against BLAS).
+
+    A covariance entry may differ by ``8 eps`` of ``bounds[key]`` (the sum of the absolute
+    terms that make it, ``|T| |C| |T|ᵀ``), else by ``1e-14 sqrt(C_ii C_jj)``.
+    """
+    assert len(data) == len(want)
+    got, ref = _fields(deserialize(data, msgtype)), _fields(deserialize(want, msgtype))
+    assert got.keys() == ref.keys()
+    for key, value in ref.items():
+        if isinstance(value, np.ndarray) and value.size == 36:
+            diff = np.abs(np.asarray(got[key]) - value).reshape(6, 6)
+            if bounds is not None and key in bounds:
+                limit = 8.0 * np.finfo(float).eps * bounds[key].reshape(6, 6) + 1e-300
+            else:
+                d = np.sqrt(np.abs(np.diagonal(value.reshape(6, 6))))
+                limit = 1e-14 * np.outer(d, d) + 1e-300
+            assert np.all(diff <= limit), (key, float((diff / limit).max()))
+        elif isinstance(value, float | np.ndarray):
+            np.testing.assert_allclose(got[key], value, rtol=1e-15, atol=1e-300, err_msg=key)
+        else:
+            assert got[key] == value, key
+
+
 @pytest.mark.parametrize("mode", ["glsdc", "ekf_imu"])
-def test_rendered_bytes_are_the_serialized_builders(mode: str) -> None:
+def test_rendered_messages_are_the_serialized_builders(mode: str) -> None:
     config, outs = _outputs(mode, n=30)
     target, sensor = config.target_frame, config.sensor_frame
     for k, out in enumerate(outs):
@@ -75,22 +115,75 @@ def test_rendered_bytes_are_the_serialized_builders(mode: str) -> None:
         if e is None:
             assert not {"pose", "twist", "odom", "pose_cov"} & msgs.keys()
         else:
-            assert msgs["odom"].data == serialize(
+            # Pose and twist: the same operations as the builders, so the same bytes.
+            assert msgs["pose"].data == serialize(
+                builders.pose_stamped(e.stamp, target, e.position, e.sigma),
+                OUTPUT_TOPICS["pose"])
+            assert msgs["pose"].data == builders.pose_stamped_cdr(
+                e.stamp, target, e.position, e.sigma)
+            assert msgs["twist"].data == serialize(
+                builders.twist(e.velocity, e.omega), OUTPUT_TOPICS["twist"])
+            assert_same_message(msgs["odom"].data, serialize(
                 builders.odometry(e.stamp, target, sensor, e.position, e.sigma, e.velocity,
-                                  e.omega, e.P), OUTPUT_TOPICS["odom"])
-            assert msgs["pose_cov"].data == serialize(
+                                  e.omega, e.P), OUTPUT_TOPICS["odom"]), OUTPUT_TOPICS["odom"])
+            assert_same_message(msgs["pose_cov"].data, serialize(
                 builders.pose_with_covariance(e.stamp, target, e.position, e.sigma,
-                                              e.P[:6, :6]), OUTPUT_TOPICS["pose_cov"])
+                                              e.P[:6, :6]), OUTPUT_TOPICS["pose_cov"]),
+                OUTPUT_TOPICS["pose_cov"])
         g = out.glsdc
         if g.converged:
-            assert msgs["glsdc/pose"].data == serialize(
+            assert_same_message(msgs["glsdc/pose"].data, serialize(
                 builders.pose_with_covariance(out.glsdc_stamp, target, g.p, g.sigma, g.P),
-                OUTPUT_TOPICS["glsdc/pose"])
+                OUTPUT_TOPICS["glsdc/pose"]), OUTPUT_TOPICS["glsdc/pose"])
         else:
             assert "glsdc/pose" not in msgs
         assert msgs["/diagnostics"].data == serialize(
             builders.diagnostic_array(out.stamp, [diagnostic_status(out, k)]),
             OUTPUT_TOPICS["/diagnostics"])
+
+
+def test_message_values_agree_with_the_builders_over_random_states() -> None:
+    # Shadow-set MRPs (|σ| > 1), tiny and large variances, correlated covariances.
+    from visnav_estimator import render_kernels
+
+    rng = np.random.default_rng(31)
+    for k in range(300):
+        p, v, w = rng.normal(size=(3, 3)) * 10.0 ** rng.integers(-3, 3)
+        s = rng.normal(size=3) * (0.3 if k % 2 else 1.5)
+        L = rng.normal(size=(12, 12)) * 10.0 ** rng.uniform(-7, 1, 12)
+        P = L @ L.T
+        values = np.empty(builders.FILTER_VALUES)
+        assert render_kernels.filter_values(p, s, v, w, P, values)
+        got = builders.filter_messages_from_values(1.5, "t", "s", values.tobytes())
+        want = builders.filter_messages_cdr(1.5, "t", "s", p, s, v, w, P)
+        assert got.pose == want.pose and got.twist == want.twist
+        T = np.eye(12)
+        T[3:6, 3:6] = ros_orientation_jacobian(s)
+        terms = np.abs(T) @ np.abs(P) @ np.abs(T).T
+        odom = {".pose.covariance": terms[:6, :6].ravel(),
+                ".twist.covariance": terms[6:, 6:].ravel()}
+        assert_same_message(got.odom, want.odom, OUTPUT_TOPICS["odom"], odom)
+        pose_bound = {".pose.covariance": terms[:6, :6].ravel()}
+        assert_same_message(got.pose_cov, want.pose_cov, OUTPUT_TOPICS["pose_cov"], pose_bound)
+        pose = np.empty(builders.POSE_VALUES)
+        assert render_kernels.pose_values(p, s, P[:6, :6].copy(), pose)
+        assert_same_message(
+            builders.pose_values_cdr(2.0, "t", pose.tobytes()),
+            builders.pose_with_covariance_cdr(2.0, "t", p, s, P[:6, :6]),
+            OUTPUT_TOPICS["pose_cov"], pose_bound,
+        )
+    bad = np.eye(12)
+    bad[4, 4] = -1e-3
+    assert not render_kernels.filter_values(p, s, v, w, bad, np.empty(121))
+    bad[4, 4], bad[0, 1] = 1.0, np.nan
+    assert not render_kernels.filter_values(p, s, v, w, bad, np.empty(121))
+    assert not render_kernels.pose_values(p, np.array([np.inf, 0, 0]), np.eye(6), np.empty(43))
+    with pytest.raises(MessageBuildError, match="968 expected"):
+        builders.filter_messages_from_values(1.0, "t", "s", b"")
+    with pytest.raises(MessageBuildError, match="frame ids"):
+        builders.pose_values_cdr(1.0, "", pose.tobytes())
+    with pytest.raises(MessageBuildError, match="finite"):
+        builders.pose_values_cdr(-1.0, "t", pose.tobytes())
 
 
 def test_an_unpublishable_epoch_raises_for_the_block() -> None:

@@ -3,9 +3,14 @@
 :func:`render_epochs` turns :class:`~visnav_estimator.estimator.EstimatorOutput` records
 into the messages of every output topic; :func:`render_epoch` is the same for one epoch.
 The live node renders each epoch as it comes, ``visnav-estimate`` a block of epochs at a
-time (the numbers of a block are computed by stacked numpy operations, which give every
-epoch the bytes it gets alone: :mod:`visnav_msgs_py.builders`, CDR fast path), so both
-publish exactly the same bytes for the same epoch.
+time; an epoch's bytes do not depend on the block, so both publish exactly the same bytes
+for the same epoch. The numbers of the filter messages and of ``glsdc/pose`` (quaternion,
+mapped covariances) come from one compiled call per message set
+(:mod:`visnav_estimator.render_kernels`), laid out by
+:func:`visnav_msgs_py.builders.filter_messages_from_values`; they equal the builders'
+numpy arithmetic to rounding (``pose`` and ``twist`` byte for byte). An estimate the
+kernels refuse (not finite, a negative variance) goes through the builders, which raise
+their error for it.
 """
 
 from __future__ import annotations
@@ -21,9 +26,9 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from visnav_estimator import diagnostics_cdr
+from visnav_estimator import diagnostics_cdr, render_kernels
 from visnav_estimator.config import EstimatorConfig
-from visnav_estimator.estimator import EstimatorOutput
+from visnav_estimator.estimator import EstimatorOutput, StateEstimate
 from visnav_msgs_py import builders
 
 __all__ = [
@@ -287,11 +292,36 @@ def render_epoch(
     return render_epochs([out], config, [rejected], diagnostics)[0]
 
 
-_ESTIMATE_FIELDS = attrgetter("stamp", "position", "sigma", "velocity", "omega", "P")
-_GLSDC_FIELDS = attrgetter("p", "sigma", "P")
 _POSE, _TWIST, _ODOM, _POSE_COV, _GLSDC, _DIAG = (
     (rel, msgtype) for rel, msgtype in OUTPUT_TOPICS.items()
 )
+
+
+_F8 = np.dtype("<f8")
+
+
+def _filter_messages(e: StateEstimate, target: str, sensor: str) -> builders.FilterMessagesCdr:
+    """The filter messages of one estimate (values: :func:`render_kernels.filter_values`)."""
+    values = np.empty(builders.FILTER_VALUES)
+    if render_kernels.filter_values(e.position, e.sigma, e.velocity, e.omega, e.P, values):
+        return builders.filter_messages_from_values(
+            e.stamp, target, sensor, values.astype(_F8, copy=False).tobytes()
+        )
+    # Not publishable as it is: the builders say why (or take what their checks allow).
+    return builders.filter_messages_cdr(
+        e.stamp, target, sensor, e.position, e.sigma, e.velocity, e.omega, e.P
+    )
+
+
+def _glsdc_pose(out: EstimatorOutput, target: str) -> bytes:
+    """The ``glsdc/pose`` bytes of a converged epoch (:func:`render_kernels.pose_values`)."""
+    g = out.glsdc
+    values = np.empty(builders.POSE_VALUES)
+    if render_kernels.pose_values(g.p, g.sigma, g.P, values):
+        return builders.pose_values_cdr(
+            out.glsdc_stamp, target, values.astype(_F8, copy=False).tobytes()
+        )
+    return builders.pose_with_covariance_cdr(out.glsdc_stamp, target, g.p, g.sigma, g.P)
 
 
 def render_epochs(
@@ -303,9 +333,8 @@ def render_epochs(
     """:func:`render_epoch` of K epochs: the same messages, with the numbers stacked.
 
     The filter messages of the epochs with an estimate and the GLSDC poses of the
-    converged epochs come from one
-    :func:`~visnav_msgs_py.builders.estimate_messages_cdr_many` call; the diagnostics
-    of all epochs come from one compiled call per key list
+    converged epochs come from :mod:`visnav_estimator.render_kernels`, one call each; the
+    diagnostics of all epochs come from one compiled call per key list
     (:func:`visnav_estimator.diagnostics_cdr.kv_blocks`).
 
     Args:
@@ -327,20 +356,13 @@ def render_epochs(
         raise ValueError(f"{len(rejected)} rejected counts for {len(outs)} epochs")
     target, sensor = config.target_frame, config.sensor_frame
     ests = [out.estimate for out in outs]
-    rows = [_ESTIMATE_FIELDS(e) for e in ests if e is not None]
     converged = [out.glsdc.converged for out in outs]
-    poses = [
-        (out.glsdc_stamp, *_GLSDC_FIELDS(out.glsdc))
-        for out, ok in zip(outs, converged, strict=True)
-        if ok
-    ]
-    f = [list(col) for col in zip(*rows, strict=True)] if rows else [[]] * 6
-    g = [list(col) for col in zip(*poses, strict=True)] if poses else [[]] * 4
-    filter_msgs, pose_msgs = builders.estimate_messages_cdr_many(
-        target, sensor, (f[0], f[1], f[2], f[3], f[4], f[5]), (g[0], g[1], g[2], g[3])
+    filt: Iterator[builders.FilterMessagesCdr] = iter(
+        [_filter_messages(e, target, sensor) for e in ests if e is not None]
     )
-    filt: Iterator[builders.FilterMessagesCdr] = iter(filter_msgs)
-    glsdc: Iterator[bytes] = iter(pose_msgs)
+    glsdc: Iterator[bytes] = iter(
+        [_glsdc_pose(out, target) for out, ok in zip(outs, converged, strict=True) if ok]
+    )
     diag = iter(_diagnostics_cdr(outs, rejected) if diagnostics else [])
     new = tuple.__new__
     rendered: list[list[OutputMessage]] = []
@@ -372,3 +394,4 @@ def warm_up() -> None:
 
     reprs.warm_up()
     diagnostics_cdr.warm_up()
+    render_kernels.warm_up()

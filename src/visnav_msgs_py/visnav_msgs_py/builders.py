@@ -51,6 +51,8 @@ from visnav_msgs_py.types import (
 
 __all__ = [
     "COVARIANCE_FLOOR",
+    "FILTER_VALUES",
+    "POSE_VALUES",
     "DiagLevel",
     "DiagStatus",
     "FilterMessagesCdr",
@@ -62,12 +64,14 @@ __all__ = [
     "estimate_messages_cdr_many",
     "filter_messages_cdr",
     "filter_messages_cdr_many",
+    "filter_messages_from_values",
     "header",
     "imu",
     "ns_to_time",
     "odometry",
     "pose_stamped",
     "pose_stamped_cdr",
+    "pose_values_cdr",
     "pose_with_covariance",
     "pose_with_covariance_cdr",
     "pose_with_covariance_cdr_many",
@@ -961,6 +965,76 @@ def _both_stack(
     return filt, [
         head + pose_tail + pose_raw[i * row : (i + 1) * row] for i, head in enumerate(pose_heads)
     ]
+
+
+#: Float64 values of one filter epoch's messages, in the order
+#: :func:`filter_messages_from_values` lays them out: position (3), quaternion (4), odometry
+#: pose covariance (36), velocity (3), rate (3), odometry twist covariance (36),
+#: ``pose_cov`` covariance (36).
+FILTER_VALUES = 121
+
+#: Float64 values of one ``PoseWithCovarianceStamped`` (:func:`pose_values_cdr`): position
+#: (3), quaternion (4), covariance (36).
+POSE_VALUES = 43
+
+
+def filter_messages_from_values(
+    stamp: float, frame_id: str, child_frame_id: str, values: bytes
+) -> FilterMessagesCdr:
+    """The four filter messages of one epoch from their float64 values, already computed.
+
+    It is the byte layout of :func:`filter_messages_cdr` without its arithmetic, for a
+    caller that computes the published numbers itself (quaternion, mapped and floored
+    covariances as :func:`odometry` and :func:`pose_with_covariance` define them).
+
+    Args:
+        stamp: ROS time, s.
+        frame_id: Parent (target) frame.
+        child_frame_id: Child (sensor) frame of the odometry.
+        values: the :data:`FILTER_VALUES` little-endian float64 values (968 bytes).
+
+    Raises:
+        MessageBuildError: a stamp or frame id :func:`filter_messages_cdr` refuses, or
+            ``values`` of the wrong length.
+    """
+    if len(values) != 8 * FILTER_VALUES:
+        raise MessageBuildError(f"{len(values)} value bytes; {8 * FILTER_VALUES} expected")
+    head, frame, child = _checked_head(stamp, frame_id, child_frame_id)
+    pose_tail = _frames_tail(frame, None)
+    pose = values[:56]
+    return FilterMessagesCdr(
+        head + pose_tail + pose,
+        _CDR_LE + values[344:392],
+        head + _frames_tail(frame, child) + values[:680],
+        head + pose_tail + pose + values[680:],
+    )
+
+
+def pose_values_cdr(stamp: float, frame_id: str, values: bytes) -> bytes:
+    """``PoseWithCovarianceStamped`` bytes from its :data:`POSE_VALUES` float64 values.
+
+    Raises:
+        MessageBuildError: as :func:`filter_messages_from_values`.
+    """
+    if len(values) != 8 * POSE_VALUES:
+        raise MessageBuildError(f"{len(values)} value bytes; {8 * POSE_VALUES} expected")
+    head, frame, _ = _checked_head(stamp, frame_id, frame_id)
+    return head + _frames_tail(frame, None) + values
+
+
+def _checked_head(stamp: float, frame_id: str, child_frame_id: str) -> tuple[bytes, str, str]:
+    """Encapsulation and stamp bytes, and the two frame ids, checked as the builders do."""
+    try:
+        head = _stamp_head(stamp)
+    except _SlowPathError:
+        sec, nanosec = divmod(stamp_to_ns(stamp), _NS_PER_S)  # raises for an invalid stamp
+        head = _STAMP_HEAD.pack(_CDR_LE, sec, nanosec)
+    try:
+        return head, _frame_ok(frame_id), _frame_ok(child_frame_id)
+    except _SlowPathError:
+        raise MessageBuildError(
+            f"frame ids must be non-empty strings, got {frame_id!r} and {child_frame_id!r}"
+        ) from None
 
 
 _NO_ROWS = np.zeros((0, 3))

@@ -1,0 +1,189 @@
+"""Compiled arithmetic of the estimator's output messages: quaternions and covariances.
+
+:func:`filter_values` computes the float64 values of one filter epoch's ``pose``,
+``twist``, ``odom`` and ``pose_cov`` (the layout of
+:func:`visnav_msgs_py.builders.filter_messages_from_values`), :func:`pose_values` those of
+one ``PoseWithCovarianceStamped`` (``glsdc/pose``). The maths is the builders'
+(:func:`visnav_msgs_py.builders.odometry`, :func:`~visnav_msgs_py.builders.pose_with_covariance`):
+
+* the quaternion of the canonical MRP set ``c`` (``c = −σ/|σ|²`` when ``|σ| > 1``),
+  ``q = [2c, 1 − cᵀc] / (1 + cᵀc)``;
+* the orientation covariance mapped by ``J = 4 Aᵀ(c) Bᵀ(σ) / (1 + σᵀσ)²`` (the rotation
+  vector about the target axes against the additive MRP error): ``T P Tᵀ`` with
+  ``T = blockdiag(I₃, J, I)``, the input symmetrized first and the result after, every
+  diagonal element at least :data:`visnav_msgs_py.builders.COVARIANCE_FLOOR`.
+
+Only the σ rows and columns change under ``T``; they are three-term sums here, where the
+builders' numpy code multiplies whole matrices through BLAS, so the two agree to rounding
+(tested: within 8 eps of the sum of the absolute terms of each entry), not byte for
+byte; the quaternion is the builders' operation for operation. The live node and
+``visnav-estimate`` both render through this module, so their messages are identical.
+
+An epoch whose values are not all finite, or whose covariance has a negative diagonal
+element, is refused (``False``): the builders raise their error for it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from visnav_estimator._jit import kernel
+
+__all__ = ["filter_values", "pose_values", "warm_up"]
+
+FloatArray = NDArray[np.float64]
+
+#: :data:`visnav_msgs_py.builders.COVARIANCE_FLOOR` (the smallest published variance).
+COVARIANCE_FLOOR = 1e-12
+
+
+@kernel
+def _quat_jacobian(s: FloatArray, quat: FloatArray, J: FloatArray) -> None:
+    """Quaternion (4,) and orientation Jacobian (3, 3) of the MRPs ``s`` (3,), in place."""
+    s0, s1, s2 = s[0], s[1], s[2]
+    ss = s0 * s0 + s1 * s1 + s2 * s2
+    c0, c1, c2 = s0, s1, s2
+    if ss > 1.0:
+        c0, c1, c2 = -s0 / ss, -s1 / ss, -s2 / ss
+    cc = c0 * c0 + c1 * c1 + c2 * c2
+    den = 1.0 + cc
+    quat[0] = 2.0 * c0 / den
+    quat[1] = 2.0 * c1 / den
+    quat[2] = 2.0 * c2 / den
+    quat[3] = (1.0 - cc) / den
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -c2, c1, c2, -c0, -c1, c0
+    A = np.empty((3, 3))
+    den2 = den * den
+    for i in range(3):
+        for j in range(3):
+            kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
+            A[i, j] = (1.0 if i == j else 0.0) + (8.0 * kk - 4.0 * (1.0 - cc) * K[i, j]) / den2
+    B = np.empty((3, 3))
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -s2, s1, s2, -s0, -s1, s0
+    for i in range(3):
+        for j in range(3):
+            B[i, j] = (
+                ((1.0 - ss) if i == j else 0.0) + 2.0 * S[i, j] + 2.0 * (s[i] * s[j])
+            )
+    scale = (1.0 + ss) * (1.0 + ss)
+    for i in range(3):
+        for j in range(3):
+            # J = 4 Aᵀ Bᵀ / (1 + σᵀσ)²: (Aᵀ Bᵀ)[i, j] = Σ_k A[k, i] B[j, k]
+            acc = A[0, i] * B[j, 0] + A[1, i] * B[j, 1] + A[2, i] * B[j, 2]
+            J[i, j] = 4.0 * acc / scale
+
+
+@kernel
+def _map_into(P: FloatArray, n: int, J: FloatArray, out: FloatArray) -> None:
+    """``out`` (n, n) = ``T sym(P[:n, :n]) Tᵀ`` symmetrized, ``T = blockdiag(I₃, J, I)``."""
+    C = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = 0.5 * (P[i, j] + P[j, i])
+    TC = C.copy()  # T C: only rows 3..5 change
+    for i in range(3):
+        for j in range(n):
+            TC[3 + i, j] = J[i, 0] * C[3, j] + J[i, 1] * C[4, j] + J[i, 2] * C[5, j]
+    M = TC.copy()  # (T C) Tᵀ: only columns 3..5 change
+    for i in range(n):
+        for j in range(3):
+            M[i, 3 + j] = TC[i, 3] * J[j, 0] + TC[i, 4] * J[j, 1] + TC[i, 5] * J[j, 2]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (M[i, j] + M[j, i])
+
+
+@kernel
+def _floored_block(M: FloatArray, r0: int, out: FloatArray, at: int) -> None:
+    """The (6, 6) block of ``M`` at ``(r0, r0)``, row-major into ``out[at:at + 36]``, with
+    the diagonal at least :data:`COVARIANCE_FLOOR`."""
+    for i in range(6):
+        for j in range(6):
+            v = M[r0 + i, r0 + j]
+            if i == j:
+                v = max(v, COVARIANCE_FLOOR)
+            out[at + 6 * i + j] = v
+
+
+@kernel
+def _valid(P: FloatArray, vectors: FloatArray) -> bool:
+    n = P.shape[0]
+    for i in range(n):
+        if not P[i, i] >= 0.0:
+            return False
+        for j in range(n):
+            if not math.isfinite(P[i, j]):
+                return False
+    for v in vectors:  # noqa: SIM110 (a plain loop: numba compiles no generator into all())
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@kernel
+def filter_values(
+    p: FloatArray, s: FloatArray, v: FloatArray, w: FloatArray, P: FloatArray,
+    out: FloatArray,
+) -> bool:
+    """The 121 values of one filter epoch's messages into ``out`` (False: invalid epoch).
+
+    Args:
+        p, s, v, w: (3,) position (m), MRPs, sensor-frame velocity (m/s) and rate (rad/s).
+        P: (12, 12) covariance of ``[p, σ, v, ω]``.
+        out: (121,) output, the layout of ``builders.FILTER_VALUES``.
+    """
+    vec = np.empty(12)
+    vec[0:3], vec[3:6], vec[6:9], vec[9:12] = p, s, v, w
+    if not _valid(P, vec):
+        return False
+    J = np.empty((3, 3))
+    quat = np.empty(4)
+    _quat_jacobian(s, quat, J)
+    M = np.empty((12, 12))
+    _map_into(P, 12, J, M)
+    M6 = np.empty((6, 6))
+    _map_into(P, 6, J, M6)
+    out[0:3] = p
+    out[3:7] = quat
+    _floored_block(M, 0, out, 7)
+    out[43:46] = v
+    out[46:49] = w
+    _floored_block(M, 6, out, 49)
+    _floored_block(M6, 0, out, 85)
+    return True
+
+
+@kernel
+def pose_values(p: FloatArray, s: FloatArray, P: FloatArray, out: FloatArray) -> bool:
+    """The 43 values of one ``PoseWithCovarianceStamped`` into ``out`` (False: invalid).
+
+    Args:
+        p, s: (3,) position (m) and MRPs.
+        P: (6, 6) covariance of ``[p, σ]``.
+        out: (43,) output, the layout of ``builders.POSE_VALUES``.
+    """
+    vec = np.empty(6)
+    vec[0:3], vec[3:6] = p, s
+    if not _valid(P, vec):
+        return False
+    J = np.empty((3, 3))
+    quat = np.empty(4)
+    _quat_jacobian(s, quat, J)
+    M6 = np.empty((6, 6))
+    _map_into(P, 6, J, M6)
+    out[0:3] = p
+    out[3:7] = quat
+    _floored_block(M6, 0, out, 7)
+    return True
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels of this module once."""
+    s = np.array([0.1, -0.2, 0.05])
+    filter_values(np.zeros(3), s, np.zeros(3), np.zeros(3), np.eye(12), np.empty(121))
+    pose_values(np.zeros(3), s, np.eye(6), np.empty(43))
