@@ -3,7 +3,9 @@
 Subscribes ``los`` (sensor_msgs/PointCloud2) as raw CDR bytes with the estimator's
 measurement QoS and republishes each message's ``header.stamp`` at once as a
 ``geometry_msgs/PoseStamped`` on ``pose`` (output QoS), so one hop through this process
-costs what the estimator node costs minus decoding, estimation and rendering.
+costs what the estimator node costs minus decoding, estimation and rendering. It spins
+the estimator node's executor (rclpy's events executor, in the same 0.1 s slices), so the
+floor holds the same dispatch cost as the node.
 
 The PoseStamped bytes are a template made once (frame ``visnav_target``, identity
 pose) whose 8 stamp bytes are overwritten with the cloud's: both messages begin with the
@@ -22,6 +24,7 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from visnav_msgs_py.cdr import serialize
@@ -64,7 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     node: PassThroughNode | None = None
     try:
         node = PassThroughNode()
-        rclpy.spin(node)
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
