@@ -3,8 +3,9 @@
 The estimator node runs as its own process (``python -m visnav_estimator.estimator_node
 --ros-args -r __ns:=/visnav --params-file src/visnav_estimator/config/approach.yaml -p
 mode:=M``) and so does the pass-through node ``bench/latency_passthrough.py`` (namespace
-``/visnav_floor``), whose latency is the floor of rclpy + DDS on this machine. This
-process publishes line-of-sight sets (and in ``ekf_imu`` mode IMU samples) that
+``/visnav_floor``, the estimator node's executor), whose latency is the floor of rclpy +
+DDS on this machine. This process publishes line-of-sight sets (and in ``ekf_imu`` mode
+IMU samples, to the pass-through node too, which takes and drops them) that
 ``visnav_sim``'s World makes for the ``approach`` scenario (8 beacons) and receives the
 poses; a pose is matched to its epoch by header stamp (the estimate is stamped within
 the epoch, at its last beacon's sample time), and its latency is receive time minus
@@ -180,7 +181,10 @@ class Harness:
             "floor": self.node.create_publisher(PointCloud2, "/visnav_floor/los", qos),
             "estimator": self.node.create_publisher(PointCloud2, "/visnav/los", qos),
         }
-        self.imu_pub = self.node.create_publisher(Imu, "/visnav/imu", qos)
+        self.imu_pub = {
+            "floor": self.node.create_publisher(Imu, "/visnav_floor/imu", qos),
+            "estimator": self.node.create_publisher(Imu, "/visnav/imu", qos),
+        }
         self.received: dict[str, list[tuple[int, bytes]]] = {"floor": [], "estimator": []}
         self.pose_sub = {
             who: self.node.create_subscription(
@@ -211,7 +215,7 @@ class Harness:
             ok = (
                 self.los_pub[who].get_subscription_count() > 0
                 and self.pose_sub[who].get_publisher_count() > 0
-                and (not with_imu or self.imu_pub.get_subscription_count() > 0)
+                and (not with_imu or self.imu_pub[who].get_subscription_count() > 0)
             )
             if ok:
                 return
@@ -224,6 +228,7 @@ class Harness:
         sink = self.received[who]
         sink.clear()
         pub = self.los_pub[who]
+        imu_pub = self.imu_pub[who]
         sent = [0] * len(los)
         clock = time.perf_counter_ns
         t0 = time.perf_counter() + 0.01
@@ -232,7 +237,7 @@ class Harness:
             if delay > 0:
                 time.sleep(delay)
             if imu:
-                self.imu_pub.publish(imu[i])
+                imu_pub.publish(imu[i])
             sent[i] = clock()
             pub.publish(data)
         # Drain: a node that fell behind keeps delivering; stop when all poses are in, or
@@ -306,7 +311,7 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
     blocks: list[Block] = []
     clock = {"floor": 1.0, "estimator": 1.0}  # next stamp per node process, s
     try:
-        harness.wait_matched("floor", floor, with_imu=False)
+        harness.wait_matched("floor", floor, with_imu=True)
         for mode in ("ekf", "ekf_imu"):
             with_imu = mode == "ekf_imu"
             est = Child(f"estimator_{mode}", _estimator_argv(mode))
@@ -316,7 +321,7 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
                 clock["estimator"] = 1.0
                 for who in ("floor", "estimator"):  # warm-up: filter initialization
                     n = int(warmup * 100)
-                    los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu and who != "floor")
+                    los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu)
                     harness.run_block(who, los, imu, stamps, 0.01)
                     clock[who] += n * 0.01
                     if who == "floor":
@@ -328,9 +333,7 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
                         start_geo = scen.next
                         for who in ("floor", "estimator"):
                             scen.next = start_geo
-                            los, imu, stamps = scen.take(
-                                n, clock[who], period, with_imu and who == "estimator"
-                            )
+                            los, imu, stamps = scen.take(n, clock[who], period, with_imu)
                             lat, dropped = harness.run_block(who, los, imu, stamps, period)
                             clock[who] = round(clock[who] + n * period + 0.01, 6)
                             blocks.append(Block(who, mode, rate, lat, n, dropped))

@@ -1,11 +1,11 @@
 """Pass-through node: the rclpy + DDS floor under the estimator's latency.
 
-Subscribes ``los`` (sensor_msgs/PointCloud2) as raw CDR bytes with the estimator's
-measurement QoS and republishes each message's ``header.stamp`` at once as a
-``geometry_msgs/PoseStamped`` on ``pose`` (output QoS), so one hop through this process
-costs what the estimator node costs minus decoding, estimation and rendering. It spins
-the estimator node's executor (rclpy's events executor, in the same 0.1 s slices), so the
-floor holds the same dispatch cost as the node.
+Subscribes ``los`` (sensor_msgs/PointCloud2) and ``imu`` (sensor_msgs/Imu, taken and
+dropped) as raw CDR bytes with the estimator's measurement QoS and republishes each
+message's ``header.stamp`` at once as a ``geometry_msgs/PoseStamped`` on ``pose``
+(output QoS), so one hop through this process costs what the estimator node costs minus
+decoding, estimation and rendering. It spins the estimator node's executor (rclpy's
+events executor, in the same 0.1 s slices), so the floor holds the same dispatch cost.
 
 The PoseStamped bytes are a template made once (frame ``visnav_target``, identity
 pose) whose 8 stamp bytes are overwritten with the cloud's: both messages begin with the
@@ -26,7 +26,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import Imu, PointCloud2
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.ros import measurement_qos, output_qos
 
@@ -54,7 +54,13 @@ class PassThroughNode(Node):
         self.create_subscription(
             PointCloud2, "los", self._on_los, measurement_qos("reliable"), raw=True
         )
+        # The IMU stream of an ekf_imu block is taken and dropped: the floor carries the
+        # estimator's input traffic.
+        self.create_subscription(Imu, "imu", self._on_imu, measurement_qos("reliable"), raw=True)
         self.forwarded = 0
+
+    def _on_imu(self, data: bytes) -> None:
+        pass
 
     def _on_los(self, data: bytes) -> None:
         self._pub.publish(self._head + data[STAMP_BYTES] + self._tail)
