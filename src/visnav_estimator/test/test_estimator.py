@@ -267,3 +267,41 @@ def test_a_failing_filter_is_restarted(run, monkeypatch) -> None:
     assert out.health == "reinitialized" and "singular" in out.message
     assert est.filter is not broken and out.estimate is not None
     assert _feed(est, run, 21, 22, rng)[0].health == "ok"
+
+
+@pytest.mark.parametrize("mode", ["glsdc", "ekf", "ekf_imu"])
+def test_on_estimate_gets_the_running_filters_estimate_before_glsdc(run, mode) -> None:
+    est = Estimator(EstimatorConfig(mode=mode, **IMU_CFG))
+    rng = np.random.default_rng(12)
+    events: list[object] = []
+    solve_glsdc = est._solve_glsdc
+
+    def traced(*args):
+        events.append("glsdc")
+        return solve_glsdc(*args)
+
+    est._solve_glsdc = traced  # type: ignore[method-assign]
+    for k in range(40):
+        t = run.truth.t[k]
+        est.on_imu(t, run.accel[k], run.gyro[k])
+        b = measure(rng, run.truth.p[k], run.truth.R[k])
+        events.clear()
+        out = est.on_los(_los(t, b, BEACON_IDS), on_estimate=events.append)
+        if mode == "glsdc" or out.health == "initializing":
+            assert events == ["glsdc"]  # no running filter: GLSDC first, no call
+        else:
+            assert events == [out.estimate, "glsdc"]  # the output's own estimate, then GLSDC
+    # The same outputs with and without the callback.
+    a = Estimator(EstimatorConfig(mode=mode, **IMU_CFG))
+    c = Estimator(EstimatorConfig(mode=mode, **IMU_CFG))
+    for k in range(40):
+        t = run.truth.t[k]
+        for e in (a, c):
+            e.on_imu(t, run.accel[k], run.gyro[k])
+        b = measure(rng, run.truth.p[k], run.truth.R[k])
+        oa = a.on_los(_los(t, b, BEACON_IDS), on_estimate=lambda _e: None)
+        oc = c.on_los(_los(t, b, BEACON_IDS))
+        assert oa.health == oc.health and oa.glsdc.iterations == oc.glsdc.iterations
+        if oc.estimate is not None:
+            np.testing.assert_array_equal(oa.estimate.P, oc.estimate.P)
+            np.testing.assert_array_equal(oa.estimate.position, oc.estimate.position)

@@ -36,6 +36,7 @@ Everything is deterministic: the same inputs give the same outputs, bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import lru_cache
 from typing import Literal, NamedTuple
 
@@ -353,12 +354,19 @@ class Estimator:
         beacons = self._lookup(los)
         return b, sig, off, beacons
 
-    def on_los(self, los: LosSet) -> EstimatorOutput:
+    def on_los(
+        self, los: LosSet, on_estimate: Callable[[StateEstimate], None] | None = None
+    ) -> EstimatorOutput:
         """Process one line-of-sight epoch.
 
         Args:
             los: the epoch's lines of sight (sensor frame), with ``sigma`` (rad) and
                 ``t_offset`` (s) per beacon.
+            on_estimate: called with the filter's estimate as soon as it exists, before
+                this epoch's GLSDC solution (which a running filter does not need) is
+                computed: the live node publishes the pose from it. Not called when the
+                epoch starts or re-initializes the filter, nor in ``glsdc`` mode; the
+                estimate is the one the returned output carries. It must not raise.
 
         Returns:
             The epoch's :class:`EstimatorOutput`.
@@ -370,17 +378,20 @@ class Estimator:
         stamp = float(los.stamp)
         self._last_los_stamp = stamp
         n = b.shape[0]
-        glsdc = self._solve_glsdc(b, sig, beacons)
         glsdc_stamp = stamp + (float(off.sum()) / n if n else 0.0)
-        mode = self._config.mode
-        if mode == "glsdc":
-            return self._glsdc_output(stamp, glsdc, glsdc_stamp, n)
+        start = self._glsdc_start()  # before the filter update, which may move the filter
+        if self._config.mode == "glsdc":
+            return self._glsdc_output(stamp, self._solve_glsdc(b, sig, beacons, start),
+                                      glsdc_stamp, n)
         health: Health = "ok"
         message = ""
         reinitialized = self._just_reinitialized
         self._just_reinitialized = False
+        glsdc: GlsdcResult | None = None
+        epoch = (b, sig, beacons)
         if self._filter is None:
-            started = self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons))
+            glsdc = self._solve_glsdc(b, sig, beacons, start)
+            started = self._start_filter(glsdc, glsdc_stamp, epoch)
             if not started:
                 reason = glsdc.reason if not glsdc.converged else "waiting for the first IMU sample"
                 return self._empty_output(stamp, glsdc, glsdc_stamp, n, reason)
@@ -394,31 +405,31 @@ class Estimator:
                 "filter initialized from GLSDC",
             )
         filt = self._filter
-        if (
-            n > 0
-            and stamp - self._last_good_update > self._config.max_coast_time
-            and glsdc.converged
-        ):
-            # Too long without an update: restart from this epoch's GLSDC pose, keeping
-            # what the IMU filter knows about the biases.
-            self._filter = None
-            self._start_filter(glsdc, glsdc_stamp, (b, sig, beacons), carry=filt)
-            return self._filter_output(
-                stamp,
-                glsdc,
-                glsdc_stamp,
-                n,
-                None,
-                "reinitialized",
-                f"no accepted update for more than max_coast_time "
-                f"{self._config.max_coast_time!r} s",
-            )
+        if n > 0 and stamp - self._last_good_update > self._config.max_coast_time:
+            glsdc = self._solve_glsdc(b, sig, beacons, start)
+            if glsdc.converged:
+                # Too long without an update: restart from this epoch's GLSDC pose,
+                # keeping what the IMU filter knows about the biases.
+                self._filter = None
+                self._start_filter(glsdc, glsdc_stamp, epoch, carry=filt)
+                return self._filter_output(
+                    stamp,
+                    glsdc,
+                    glsdc_stamp,
+                    n,
+                    None,
+                    "reinitialized",
+                    f"no accepted update for more than max_coast_time "
+                    f"{self._config.max_coast_time!r} s",
+                )
         try:
             update = filt.step_epoch(stamp, b, sig, beacons, off)
         except EstimatorError as err:
             # A numerically broken filter (e.g. a singular innovation covariance).
+            if glsdc is None:
+                glsdc = self._solve_glsdc(b, sig, beacons, start)
             return self._reinitialize(
-                stamp, glsdc, glsdc_stamp, n, (b, sig, beacons), f"filter failed: {err}"
+                stamp, glsdc, glsdc_stamp, n, epoch, f"filter failed: {err}"
             )
         if update.n_accepted > 0:
             self._last_good_update = filt.t
@@ -437,9 +448,14 @@ class Estimator:
                 if pos_std > self._config.max_position_std
                 else f"{self._bad_epochs} consecutive epochs beyond the NIS gate"
             )
-            return self._reinitialize(
-                stamp, glsdc, glsdc_stamp, n, (b, sig, beacons), f"diverged: {why}"
-            )
+            if glsdc is None:
+                glsdc = self._solve_glsdc(b, sig, beacons, start)
+            return self._reinitialize(stamp, glsdc, glsdc_stamp, n, epoch, f"diverged: {why}")
+        est = self._estimate_from(filt, update.out, update.P_out)
+        if on_estimate is not None:
+            on_estimate(est)
+        if glsdc is None:
+            glsdc = self._solve_glsdc(b, sig, beacons, start)
         if n == 0:
             health, message = "coasting", "no beacons: propagating"
         elif bad:
@@ -450,10 +466,7 @@ class Estimator:
             )
         elif reinitialized:
             health = "reinitialized"
-        return self._filter_output(
-            stamp, glsdc, glsdc_stamp, n, update, health, message,
-            self._estimate_from(filt, update.out, update.P_out),
-        )
+        return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message, est)
 
     # ------------------------------------------------------------------ internals
     def _reinitialize(
@@ -473,13 +486,20 @@ class Estimator:
         self._just_reinitialized = True
         return self._empty_output(stamp, glsdc, glsdc_stamp, n, why)
 
-    def _solve_glsdc(self, b: FloatArray, sig: FloatArray, beacons: FloatArray) -> GlsdcResult:
-        x0: tuple[FloatArray, FloatArray] | None = None
+    def _glsdc_start(self) -> tuple[FloatArray, FloatArray] | None:
+        """GLSDC's warm start: the last converged solution, else the filter's pose (a
+        copy), else none (a cold start)."""
         if self._last_glsdc is not None and self._last_glsdc.converged:
-            x0 = (self._last_glsdc.p, self._last_glsdc.sigma)
-        elif self._filter is not None:
+            return (self._last_glsdc.p, self._last_glsdc.sigma)
+        if self._filter is not None:
             x = self._filter.x
-            x0 = (x[0:3], x[3:6])
+            return (x[0:3], x[3:6])
+        return None
+
+    def _solve_glsdc(
+        self, b: FloatArray, sig: FloatArray, beacons: FloatArray,
+        x0: tuple[FloatArray, FloatArray] | None,
+    ) -> GlsdcResult:
         result = solve(b, sig, beacons, x0, self._glsdc_settings)
         if result.converged:
             self._last_glsdc = result

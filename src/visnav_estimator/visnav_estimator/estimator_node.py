@@ -68,6 +68,7 @@ from visnav_estimator.estimator import (
     Estimator,
     EstimatorOutput,
     RejectedMeasurement,
+    StateEstimate,
     warm_up,
 )
 from visnav_estimator.outputs import render_epoch
@@ -183,6 +184,7 @@ class EstimatorNode(Node):
         self._rejected: dict[str, int] = {}
         self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
         self._last: EstimatorOutput | None = None
+        self._early_pose: StateEstimate | None = None  # the estimate whose pose is out
         self._last_good_wall = -math.inf
         self._last_status_stamp = -math.inf
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -332,31 +334,46 @@ class EstimatorNode(Node):
             if kind is Kind.IMU:
                 self._estimator.on_imu(*payload)
                 return
-            out = self._estimator.on_los(payload)
+            self._early_pose = None
+            out = self._estimator.on_los(payload, self._publish_pose)
         except RejectedMeasurement as err:
             self._reject(err.reason, str(err))
             return
         self._publish(out, payload.stamp)
 
+    def _publish_pose(self, e: StateEstimate) -> None:
+        """Publish a running filter's pose as soon as it exists (before GLSDC runs).
+
+        :meth:`_publish` publishes it otherwise, and says why if it cannot.
+        """
+        if not _finite(e):
+            return
+        try:
+            pose = builders.pose_stamped_cdr(e.stamp, self._config.target_frame, e.position,
+                                             e.sigma)
+        except VisnavMsgsError:
+            return
+        self._pubs["pose"].publish(pose)
+        self._early_pose = e
+
     # ------------------------------------------------------------------ outputs
     def _publish(self, out: EstimatorOutput, stamp: float) -> None:
         e = out.estimate
-        if e is not None and not all(
-            np.all(np.isfinite(a)) for a in (e.position, e.sigma, e.velocity, e.omega, e.P)
-        ):
+        if e is not None and not _finite(e):
             self._rejected["non_finite_estimate"] = self._rejected.get("non_finite_estimate", 0) + 1
             self.get_logger().error("the estimate became non-finite; re-initializing")
             self._estimator.reset()
             return
         try:
-            # The pose first, a few microseconds after the estimate: it is what a docking
-            # controller closes its loop on; the other messages follow it.
-            pose = (
-                builders.pose_stamped_cdr(e.stamp, self._config.target_frame, e.position, e.sigma)
-                if e is not None else None
-            )
-            if pose is not None:
-                self._pubs["pose"].publish(pose)
+            # The pose first: it is what a docking controller closes its loop on. A running
+            # filter's pose is out already (_publish_pose, before GLSDC ran); the pose of an
+            # epoch that started or re-initialized the filter goes now.
+            if e is not None and e is not self._early_pose:
+                self._pubs["pose"].publish(
+                    builders.pose_stamped_cdr(
+                        e.stamp, self._config.target_frame, e.position, e.sigma
+                    )
+                )
             epoch_status = out.stamp - self._last_status_stamp >= EPOCH_STATUS_PERIOD
             messages = render_epoch(
                 out, self._config, sum(self._rejected.values()), diagnostics=epoch_status
@@ -463,6 +480,11 @@ class EstimatorNode(Node):
         summary = ", ".join(f"{k}: {v}" for k, v in self._counts.items())
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self._rejected.items())) or "none"
         self.get_logger().info(f"processed {summary}; rejected {rejected}")
+
+
+def _finite(e: StateEstimate) -> bool:
+    """Whether every number of the estimate that goes on the wire is finite."""
+    return all(np.all(np.isfinite(a)) for a in (e.position, e.sigma, e.velocity, e.omega, e.P))
 
 
 def _text_if_inf(value: float) -> float | str:
