@@ -14,8 +14,8 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
 * decode imu: :func:`~visnav_msgs_py.cdr.imu_from_cdr`;
 * render: the six output messages to CDR, :func:`~visnav_estimator.outputs.render_epochs`
   over blocks of :data:`~visnav_estimator.estimate_cli.RENDER_BLOCK` epochs (the offline
-  tool) and :func:`~visnav_estimator.outputs.render_epoch` one epoch at a time (the
-  live node);
+  tool) and :func:`~visnav_estimator.outputs.render_epoch` one epoch at a time, with and
+  without ``/diagnostics`` (the live node adds it at 10 Hz);
 * write: :meth:`BagWriter.write` of the rendered messages (35806 of them).
 
 Beside each part the generic path it replaces, on the same data in the same run: the
@@ -111,8 +111,11 @@ def _estimate(bag: Path, config: EstimatorConfig) -> tuple[list[BagMessage], lis
     return messages, outs
 
 
-def _generic_render(out: EstimatorOutput, config: EstimatorConfig) -> list[bytes]:
-    """The six messages through the builders and rosbags' serializer."""
+def _generic_render(
+    out: EstimatorOutput, config: EstimatorConfig, diagnostics: bool = True
+) -> list[bytes]:
+    """The six messages (five without ``diagnostics``) through the builders and rosbags'
+    serializer."""
     target, sensor = config.target_frame, config.sensor_frame
     e, g = out.estimate, out.glsdc
     data: list[bytes] = []
@@ -130,8 +133,9 @@ def _generic_render(out: EstimatorOutput, config: EstimatorConfig) -> list[bytes
         data.append(serialize(builders.pose_with_covariance(out.glsdc_stamp, target, g.p,
                                                             g.sigma, g.P),
                               OUTPUT_TOPICS["glsdc/pose"]))
-    data.append(serialize(builders.diagnostic_array(out.stamp, [diagnostic_status(out)]),
-                          OUTPUT_TOPICS["/diagnostics"]))
+    if diagnostics:
+        data.append(serialize(builders.diagnostic_array(out.stamp, [diagnostic_status(out)]),
+                              OUTPUT_TOPICS["/diagnostics"]))
     return data
 
 
@@ -191,6 +195,14 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
         for out in outs[:k]:
             _generic_render(out, config)
 
+    def render_single_pose() -> None:
+        for out in outs[:k]:
+            render_epoch(out, config, diagnostics=False)
+
+    def render_generic_pose() -> None:
+        for out in outs[:k]:
+            _generic_render(out, config, diagnostics=False)
+
     counter = iter(range(10**9))
 
     def write_fast() -> None:
@@ -223,6 +235,8 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
         (f"render (blocks of {RENDER_BLOCK})", _timed(render_block, n),
          _timed(render_generic, k)),
         ("render (one epoch, live node)", _timed(render_single, k), _timed(render_generic, k)),
+        ("  the same without /diagnostics", _timed(render_single_pose, k),
+         _timed(render_generic_pose, k)),
         ("write (6 messages)", _timed(write_fast, n), _timed(write_generic, n)),
     ]
     print(f"I/O path per line-of-sight epoch, ekf_imu outputs of approach seed 1 ({n} epochs, "

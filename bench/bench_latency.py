@@ -24,7 +24,9 @@ large p50 rather than as drops.
 
 Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
 at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
-measured in this process on the same epochs, and checks the CDR fast paths of
+measured in this process on the same epochs, back to back and after 10 ms of idle (what
+a 100 Hz stream leaves between epochs: this machine runs the same code several times
+slower just after idling), and checks the CDR fast paths of
 ``visnav_msgs_py`` byte for byte against rosbags' serializer. Exits 0 when the run
 completes and the fast paths agree, 1 otherwise.
 """
@@ -378,7 +380,13 @@ def print_table(blocks: list[Block]) -> None:
 
 
 def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[str, str, bytes]]]:
-    """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs)."""
+    """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs).
+
+    Measured back to back (hot) and with the process idle for 10 ms before each epoch, as
+    a 100 Hz stream leaves it. ``to pose`` runs from the start of ``on_los`` to the
+    estimate the node publishes as ``pose`` (``on_estimate``), ``after`` from there to
+    the end of ``on_los`` (the epoch's GLSDC solution, the output record).
+    """
     from visnav_estimator.estimator import Estimator
     from visnav_estimator.outputs import render_epoch
     from visnav_msgs_py.cdr import imu_from_cdr
@@ -388,57 +396,71 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
 
     scen = Scenario(n_epochs)
     print(f"\nper-epoch stage cost in-process (median of {n_epochs - 100} epochs after 100 "
-          "warm-up, µs)")
-    print(f"{'mode':>8} | {'decode los':>10} {'decode imu':>10} {'estimator':>10} "
-          f"{'render':>8} {'total':>8}")
+          "warm-up, µs); 'idle': the process sleeps 10 ms before each epoch")
+    print(f"{'mode':>16} | {'decode los':>10} {'decode imu':>10} {'imu':>6} {'to pose':>8} "
+          f"{'after':>6} {'render':>7} {'total':>7}")
     medians: dict[str, np.ndarray] = {}
     rendered: list = []
+    clock = time.perf_counter
     for mode in ("ekf", "ekf_imu"):
-        config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
-        estimator = Estimator(config)
-        los_b, imu_b, _ = scen.take(n_epochs, 1.0, 0.01, with_imu=True)
-        scen.next = 0
-        cost = np.zeros((n_epochs, 4))
-        clock = time.perf_counter
-        for k in range(n_epochs):
-            t0 = clock()
-            los = los_from_cdr(los_b[k], default_sigma=config.default_sigma)
-            t1 = clock()
-            if mode == "ekf_imu":
-                imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it
-            t2 = clock()
-            if mode == "ekf_imu":
-                estimator.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
-            out = estimator.on_los(los)
-            t3 = clock()
-            rendered = render_epoch(out, config, diagnostics=False)
-            t4 = clock()
-            cost[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
-        med = np.median(cost[100:], axis=0) * 1e6
-        print(f"{mode:>8} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>10.1f} {med[3]:>8.1f} "
-              f"{med.sum():>8.1f}")
-        medians[mode] = med
+        for idle in (0.0, 0.01):
+            config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
+            estimator = Estimator(config)
+            los_b, imu_b, _ = scen.take(n_epochs, 1.0, 0.01, with_imu=True)
+            scen.next = 0
+            cost = np.zeros((n_epochs, 6))
+            marks: list[float] = []
+            mark = marks.append  # called with the estimate: its time is the pose's
+            for k in range(n_epochs):
+                if idle:
+                    time.sleep(idle)
+                marks.clear()
+                t0 = clock()
+                los = los_from_cdr(los_b[k], default_sigma=config.default_sigma)
+                t1 = clock()
+                if mode == "ekf_imu":
+                    imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it
+                t2 = clock()
+                if mode == "ekf_imu":
+                    estimator.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                t3 = clock()
+                out = estimator.on_los(los, lambda _e, mark=mark: mark(clock()))
+                t5 = clock()
+                t4 = marks[0] if marks else t5
+                rendered = render_epoch(out, config, diagnostics=False)
+                t6 = clock()
+                cost[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)
+            med = np.median(cost[100:], axis=0) * 1e6
+            name = f"{mode} idle" if idle else mode
+            print(f"{name:>16} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>6.1f} {med[3]:>8.1f} "
+                  f"{med[4]:>6.1f} {med[5]:>7.1f} {med.sum():>7.1f}")
+            medians[name] = med
     return medians, [(m.topic, m.msgtype, m.data) for m in rendered]
 
 
-def budget(blocks: list[Block], medians: dict[str, np.ndarray], publish: float) -> None:
-    """Split the 100 Hz latency above the floor into stages (µs)."""
-    print("\nbudget at 100 Hz: p50 above the floor = stages + the rest (executor, sequencer, "
-          "DDS threads, scheduling), µs; publish = the epoch's 5 messages to matched readers "
-          "in this process")
-    print(f"{'mode':>8} | {'p50-floor':>9} {'decode':>7} {'estim.':>7} {'render':>7} "
-          f"{'publish':>7} {'rest':>7}")
-    for mode, med in medians.items():
+def budget(blocks: list[Block], medians: dict[str, np.ndarray], publish: float,
+           n_messages: int) -> None:
+    """The 100 Hz latency above the floor beside the in-process cost of the pose path (µs).
+
+    The pose path is decoding (los and imu), the IMU sample, the filter up to the estimate
+    and one publish; its cost is given hot and after 10 ms idle, between which a node fed
+    at 100 Hz runs (the executor and DDS wake the process before the callback).
+    """
+    print("\nbudget at 100 Hz, µs: p50 above the floor beside the pose path (decode los + imu, "
+          "IMU sample, filter to the estimate, one publish) measured hot and after 10 ms idle")
+    print(f"{'mode':>8} | {'p50-floor':>9} {'pose path hot':>13} {'after idle':>10}")
+    one = publish * 1e6 / n_messages  # the pose alone
+    for mode in ("ekf", "ekf_imu"):
+        hot, idle = medians.get(mode), medians.get(f"{mode} idle")
         est = [x for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == 100
                for x in b.latencies]
         flo = [x for b in blocks if b.node == "floor" and b.mode == mode and b.rate == 100
                for x in b.latencies]
-        if not est or not flo:
+        if hot is None or idle is None or not est or not flo:
             continue
         delta = (_pct(est, 50) - _pct(flo, 50)) * 1e3
-        stages = med[0] + med[1] + med[2] + med[3] + publish * 1e6
-        print(f"{mode:>8} | {delta:>9.0f} {med[0] + med[1]:>7.0f} {med[2]:>7.0f} "
-              f"{med[3]:>7.0f} {publish * 1e6:>7.0f} {delta - stages:>7.0f}")
+        print(f"{mode:>8} | {delta:>9.0f} {hot[:4].sum() + one:>13.0f} "
+              f"{idle[:4].sum() + one:>10.0f}")
 
 
 def codec_check(cases: int = 1000, seed: int = 7) -> bool:
@@ -531,7 +553,7 @@ def main() -> int:
         print_table(blocks)
         medians, messages = stage_costs()
         publish = harness.publish_cost(messages)
-        budget(blocks, medians, publish)
+        budget(blocks, medians, publish, len(messages))
     finally:
         harness.close()
     identical = codec_check()
