@@ -154,3 +154,25 @@ def imu_truth(
     accel = f + ba + accel_noise * rng.standard_normal((n, 3))
     gyro = w + bg + gyro_noise * rng.standard_normal((n, 3))
     return ImuRun(Truth(t=t, p=p, R=R, v=v, w=w), accel, gyro, ba, bg)
+
+
+def step_matches_update(
+    a: object, s: object, t: float, b: FloatArray, sig: FloatArray, X: FloatArray,
+    off: FloatArray,
+) -> None:
+    """Run one epoch through ``a.update_epoch`` + ``a.output()`` and through
+    ``s.step_epoch`` (two filters in the same state) and assert identical results."""
+    ref = a.update_epoch(t, b, sig, X, off)  # type: ignore[attr-defined]
+    out, P_out = a.output()  # type: ignore[attr-defined]
+    got = s.step_epoch(  # type: ignore[attr-defined]
+        t, np.ascontiguousarray(b), np.ascontiguousarray(sig), np.ascontiguousarray(X),
+        np.ascontiguousarray(off),
+    )
+    assert (got.nis, got.dof, got.n_offered, got.n_accepted) == (
+        ref.nis, ref.dof, ref.n_offered, ref.n_accepted
+    )
+    assert s.t == a.t  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(s.x, a.x)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(s.P, a.P)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(got.out, out)
+    np.testing.assert_array_equal(got.P_out, P_out)

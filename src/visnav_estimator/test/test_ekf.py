@@ -27,7 +27,14 @@ from visnav_estimator.glsdc import GlsdcSettings, solve
 from visnav_estimator.model import los_prediction
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACONS, NOISE, look_at, measure, random_walk_truth
+from estimator_synthetic import (
+    BEACONS,
+    NOISE,
+    look_at,
+    measure,
+    random_walk_truth,
+    step_matches_update,
+)
 
 
 def _fd_jacobian(f, x, eps=1e-6):
@@ -434,19 +441,6 @@ def test_step_epoch_is_update_epoch_then_output() -> None:
         sig = np.full(8, NOISE)
         off = offsets if k % 3 else np.full(8, 0.002)
         keep = slice(0, 0) if k == 25 else slice(None)
-        ref = a.update_epoch(truth.t[k], b[keep], sig[keep], BEACONS[keep], off[keep])
-        out, P_out = a.output()
-        got = s.step_epoch(
-            truth.t[k], np.ascontiguousarray(b[keep]), np.ascontiguousarray(sig[keep]),
-            np.ascontiguousarray(BEACONS[keep]), np.ascontiguousarray(off[keep]),
-        )
-        assert (got.nis, got.dof, got.n_offered, got.n_accepted) == (
-            ref.nis, ref.dof, ref.n_offered, ref.n_accepted
-        )
-        assert s.t == a.t
-        np.testing.assert_array_equal(s.x, a.x)
-        np.testing.assert_array_equal(s.P, a.P)
-        np.testing.assert_array_equal(got.out, out)
-        np.testing.assert_array_equal(got.P_out, P_out)
+        step_matches_update(a, s, truth.t[k], b[keep], sig[keep], BEACONS[keep], off[keep])
     with pytest.raises(MeasurementError, match="disagree"):
         s.step_epoch(1.0, np.zeros((2, 3)), np.zeros(2), BEACONS[:2], np.zeros(3))

@@ -17,7 +17,7 @@ from visnav_estimator.errors import EstimatorError, MeasurementError
 from visnav_estimator.model import attitude_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACONS, NOISE, imu_truth, measure
+from estimator_synthetic import BEACONS, NOISE, imu_truth, measure, step_matches_update
 
 DT = 0.01
 
@@ -210,17 +210,4 @@ def test_step_epoch_is_update_epoch_then_output() -> None:
             f.on_imu(run.truth.t[k], run.accel[k], run.gyro[k])
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         keep = slice(0, 2) if 20 <= k < 25 else slice(0, 0) if k == 30 else slice(None)
-        ref = a.update_epoch(run.truth.t[k], b[keep], sig[keep], BEACONS[keep], offsets[keep])
-        out, P_out = a.output()
-        got = s.step_epoch(
-            run.truth.t[k], np.ascontiguousarray(b[keep]), np.ascontiguousarray(sig[keep]),
-            np.ascontiguousarray(BEACONS[keep]), np.ascontiguousarray(offsets[keep]),
-        )
-        assert (got.nis, got.dof, got.n_offered, got.n_accepted) == (
-            ref.nis, ref.dof, ref.n_offered, ref.n_accepted
-        )
-        assert s.t == a.t
-        np.testing.assert_array_equal(s.x, a.x)
-        np.testing.assert_array_equal(s.P, a.P)
-        np.testing.assert_array_equal(got.out, out)
-        np.testing.assert_array_equal(got.P_out, P_out)
+        step_matches_update(a, s, run.truth.t[k], b[keep], sig[keep], BEACONS[keep], offsets[keep])

@@ -25,12 +25,11 @@ element, is refused (``False``): the builders raise their error for it.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
 from visnav_estimator._jit import kernel
+from visnav_estimator.ekf_kernels import all_finite
 
 __all__ = ["filter_values", "pose_values", "warm_up"]
 
@@ -112,17 +111,29 @@ def _floored_block(M: FloatArray, r0: int, out: FloatArray, at: int) -> None:
 
 @kernel
 def _valid(P: FloatArray, vectors: FloatArray) -> bool:
+    """Finite ``P`` (n, n) with a non-negative diagonal, and finite ``vectors`` (m,)."""
     n = P.shape[0]
     for i in range(n):
         if not P[i, i] >= 0.0:
             return False
-        for j in range(n):
-            if not math.isfinite(P[i, j]):
-                return False
-    for v in vectors:  # noqa: SIM110 (a plain loop: numba compiles no generator into all())
-        if not math.isfinite(v):
+        if not all_finite(P[i]):
             return False
-    return True
+    return all_finite(vectors)
+
+
+@kernel
+def _pose_into(
+    p: FloatArray, s: FloatArray, P: FloatArray, out: FloatArray, J: FloatArray
+) -> None:
+    """``out[0:43]``: position, quaternion and the floored (6, 6) map of ``P[:6, :6]``;
+    ``J`` (3, 3) receives the orientation Jacobian."""
+    quat = np.empty(4)
+    _quat_jacobian(s, quat, J)
+    M6 = np.empty((6, 6))
+    _map_into(P, 6, J, M6)
+    out[0:3] = p
+    out[3:7] = quat
+    _floored_block(M6, 0, out, 7)
 
 
 @kernel
@@ -142,19 +153,16 @@ def filter_values(
     if not _valid(P, vec):
         return False
     J = np.empty((3, 3))
-    quat = np.empty(4)
-    _quat_jacobian(s, quat, J)
+    pose = np.empty(43)  # also pose_cov's: the map of P[:6, :6] alone, as the builders make it
+    _pose_into(p, s, P, pose, J)
     M = np.empty((12, 12))
     _map_into(P, 12, J, M)
-    M6 = np.empty((6, 6))
-    _map_into(P, 6, J, M6)
-    out[0:3] = p
-    out[3:7] = quat
+    out[0:7] = pose[0:7]
     _floored_block(M, 0, out, 7)
     out[43:46] = v
     out[46:49] = w
     _floored_block(M, 6, out, 49)
-    _floored_block(M6, 0, out, 85)
+    out[85:121] = pose[7:43]
     return True
 
 
@@ -171,14 +179,7 @@ def pose_values(p: FloatArray, s: FloatArray, P: FloatArray, out: FloatArray) ->
     vec[0:3], vec[3:6] = p, s
     if not _valid(P, vec):
         return False
-    J = np.empty((3, 3))
-    quat = np.empty(4)
-    _quat_jacobian(s, quat, J)
-    M6 = np.empty((6, 6))
-    _map_into(P, 6, J, M6)
-    out[0:3] = p
-    out[3:7] = quat
-    _floored_block(M6, 0, out, 7)
+    _pose_into(p, s, P, out, np.empty((3, 3)))
     return True
 
 
