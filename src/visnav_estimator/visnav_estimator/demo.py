@@ -12,7 +12,8 @@ Each node runs as its own process, exactly as ``ros2 run`` would start it. The r
 waits on the ROS graph (subscriptions matched) rather than on fixed delays, lets the
 scenario play at ``--rate`` × real time, stops every node with SIGINT, then reads the
 recorded bag with :mod:`visnav_estimator.report` and prints the accuracy table beside the
-seed's Table 7. It exits 0 only when poses were recorded and their errors stay within the
+seed's Table 7. It exits 0 only when poses were recorded, the recording holds every
+filter message the demo's own subscriber saw published, and their errors stay within the
 filter's 3σ bounds.
 """
 
@@ -37,6 +38,8 @@ OUTPUT_TOPICS = (
 )
 INPUT_TOPICS = ("/visnav/los", "/visnav/imu", "/visnav/truth/odom")
 RECORDED_TOPICS = (*INPUT_TOPICS, *OUTPUT_TOPICS, "/diagnostics")
+#: One message per filter estimate: the recording must hold every one the node published.
+FILTER_TOPICS = ("/visnav/pose", "/visnav/twist", "/visnav/odom", "/visnav/pose_cov")
 SCENARIO_SECONDS = 60.0
 
 
@@ -280,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 status = 1
     if status != 0:
         return status
-    return _report(out, bag, truth_bag)
+    return _report(out, bag, truth_bag, watcher.poses)
 
 
 def _run_step(name: str, argv: list[str], env: dict[str, str], log_dir: Path) -> None:
@@ -346,10 +349,12 @@ def _start_hardware_path(
     return emulator
 
 
-def _check_bag(bag: Path, hardware: bool) -> str:
+def _check_bag(bag: Path, hardware: bool, poses: int) -> str:
     """Read the recorded bag with the independent mcap-ros2-support decoder.
 
-    Returns an empty string when every expected topic decoded, else the reason.
+    Returns an empty string when every expected topic decoded and the recording holds
+    every filter message: as many ``pose`` as the demo's subscriber received (``poses``)
+    and as many ``twist``, ``odom`` and ``pose_cov``; else the reason.
     """
     from collections import Counter
 
@@ -367,14 +372,19 @@ def _check_bag(bag: Path, hardware: bool) -> str:
     print("recorded bag, decoded by mcap-ros2-support: " + ", ".join(
         f"{t} {counts[t]}" for t in expected))
     missing = [t for t in expected if counts[t] == 0]
-    return f"topics missing from the bag: {missing!r}" if missing else ""
+    if missing:
+        return f"topics missing from the bag: {missing!r}"
+    short = {t: counts[t] for t in FILTER_TOPICS if counts[t] < poses}
+    if short:
+        return f"the recording lost filter messages: {short!r} of {poses} poses published"
+    return ""
 
 
-def _report(out: Path, bag: Path, truth_bag: Path | None) -> int:
+def _report(out: Path, bag: Path, truth_bag: Path | None, poses: int) -> int:
     """Run the accuracy report on the recorded bag; print the table; judge the run."""
     from visnav_estimator.report import demo_report
 
-    problem = _check_bag(bag, hardware=truth_bag is not None)
+    problem = _check_bag(bag, hardware=truth_bag is not None, poses=poses)
     result = demo_report(bag, out, truth_bag)
     print(result.text)
     print(f"\nrecorded bag:   {bag}")

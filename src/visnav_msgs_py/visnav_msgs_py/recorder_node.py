@@ -32,7 +32,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidTopicNameException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -290,7 +291,7 @@ class _Stop:
         self.signal = signum
 
 
-def _drain(executor: SingleThreadedExecutor, node: RecorderNode) -> None:
+def _drain(executor: Executor, node: RecorderNode) -> None:
     """Take the messages already delivered to the subscriptions (bounded)."""
     for _ in range(10_000):
         before = node.callbacks_taken
@@ -314,7 +315,10 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = RecorderNode()
-        executor = SingleThreadedExecutor()
+        # rclpy's events executor dispatches each message from C++: the default executor's
+        # per-callback cost made a recorder of the demo's 4000 messages/s fall more than the
+        # writers' KEEP_LAST(10) history behind, and lose output messages.
+        executor = EventsExecutor()
         executor.add_node(node)
         while stop.signal is None and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
