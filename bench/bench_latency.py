@@ -388,9 +388,9 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
     the end of ``on_los`` (the epoch's GLSDC solution, the output record).
     """
     from visnav_estimator.estimator import Estimator
+    from visnav_estimator.los_decode import decode_los
     from visnav_estimator.outputs import render_epoch
     from visnav_msgs_py.cdr import imu_from_cdr
-    from visnav_msgs_py.los import los_from_cdr
 
     from visnav_estimator.config import EstimatorConfig
 
@@ -416,7 +416,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
                     time.sleep(idle)
                 marks.clear()
                 t0 = clock()
-                los = los_from_cdr(los_b[k], default_sigma=config.default_sigma)
+                los = decode_los(los_b[k], default_sigma=config.default_sigma)  # as the node
                 t1 = clock()
                 if mode == "ekf_imu":
                     imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it

@@ -167,16 +167,18 @@ def _nis_threshold(dof: int, probability: float) -> float:
 def warm_up() -> None:
     """Compile, or load from the on-disk cache, every numerical kernel of the pipeline.
 
-    (The filters', GLSDC's and the output rendering's kernels.) A kernel is otherwise
+    (The filters', GLSDC's, the output rendering's and the line-of-sight decoder's
+    kernels.) A kernel is otherwise
     compiled at its first call, which would make the first epoch of
     a live node late by the compilation time (seconds on a cold cache, about half a
     second to load a warm one); the node calls this before it subscribes.
     """
-    from visnav_estimator import ekf_kernels, glsdc_kernels, outputs
+    from visnav_estimator import ekf_kernels, glsdc_kernels, los_decode, outputs
 
     ekf_kernels.warm_up()
     glsdc_kernels.warm_up()
     outputs.warm_up()
+    los_decode.warm_up()
 
 
 class Estimator:

@@ -1,8 +1,9 @@
 """``estimator_node``: the live VisNav estimator, a thin rclpy adapter over the Estimator object.
 
 Subscribes ``los`` (sensor_msgs/PointCloud2, SPEC §3) and ``imu`` (sensor_msgs/Imu) as
-serialized bytes, decodes them with the same codecs ``visnav-estimate`` uses, feeds one
-:class:`visnav_estimator.estimator.Estimator` in time order
+serialized bytes, decodes them (:func:`visnav_estimator.los_decode.decode_los`, which
+gives what ``visnav-estimate``'s codecs give, and :func:`visnav_msgs_py.cdr.imu_from_cdr`),
+feeds one :class:`visnav_estimator.estimator.Estimator` in time order
 (:class:`visnav_estimator.sequencer.MeasurementSequencer`) and publishes the bytes that
 :func:`visnav_estimator.outputs.render_epoch` makes: ``pose``, ``twist``, ``odom``,
 ``pose_cov``, ``glsdc/pose``. ``beacons`` (MarkerArray) is latched and repeated every 5 s;
@@ -57,7 +58,6 @@ from std_srvs.srv import Trigger
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr, serialize
 from visnav_msgs_py.errors import VisnavMsgsError
-from visnav_msgs_py.los import los_from_cdr
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
 from visnav_msgs_py.ros import measurement_qos, output_qos
 from visualization_msgs.msg import MarkerArray
@@ -71,6 +71,7 @@ from visnav_estimator.estimator import (
     StateEstimate,
     warm_up,
 )
+from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import render_epoch
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
 from visnav_msgs_py import builders
@@ -267,7 +268,7 @@ class EstimatorNode(Node):
     def _on_los_raw(self, data: bytes) -> None:
         self._counts["los"] += 1
         try:
-            los = los_from_cdr(data, default_sigma=self._config.default_sigma)
+            los = decode_los(data, default_sigma=self._config.default_sigma)
         except VisnavMsgsError as err:
             self._reject("malformed", str(err))
             return
