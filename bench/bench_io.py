@@ -9,8 +9,8 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
   truth topic is skipped inside the chunks);
 * decode los: :func:`~visnav_msgs_py.los.los_from_cdr_many` over the line-of-sight
   messages of :data:`~visnav_estimator.estimate_cli.READ_BLOCK` read-ahead messages (the
-  offline tool) and :func:`~visnav_msgs_py.los.los_from_cdr` one cloud at a time (the
-  live node);
+  offline tool) and :func:`~visnav_estimator.los_decode.decode_los` one cloud at a time
+  (the live node);
 * decode imu: :func:`~visnav_msgs_py.cdr.imu_from_cdr`;
 * render: the six output messages to CDR, :func:`~visnav_estimator.outputs.render_epochs`
   over blocks of :data:`~visnav_estimator.estimate_cli.RENDER_BLOCK` epochs (the offline
@@ -50,6 +50,7 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
 from visnav_estimator.estimator import Estimator, EstimatorOutput
+from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
@@ -169,7 +170,7 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
 
     def los_single() -> None:
         for data in los_data:
-            los_from_cdr(data, default_sigma=config.default_sigma)
+            decode_los(data, default_sigma=config.default_sigma)
 
     def los_generic() -> None:
         for data in los_data[:k]:
