@@ -63,6 +63,7 @@ from visnav_msgs_py.ros import measurement_qos, output_qos
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
+from visnav_estimator.ekf_kernels import all_finite
 from visnav_estimator.errors import ConfigError
 from visnav_estimator.estimator import (
     Estimator,
@@ -360,7 +361,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ outputs
     def _publish(self, out: EstimatorOutput, stamp: float) -> None:
         e = out.estimate
-        if e is not None and not _finite(e):
+        if e is not None and e is not self._early_pose and not _finite(e):
             self._rejected["non_finite_estimate"] = self._rejected.get("non_finite_estimate", 0) + 1
             self.get_logger().error("the estimate became non-finite; re-initializing")
             self._estimator.reset()
@@ -485,7 +486,9 @@ class EstimatorNode(Node):
 
 def _finite(e: StateEstimate) -> bool:
     """Whether every number of the estimate that goes on the wire is finite."""
-    return all(np.all(np.isfinite(a)) for a in (e.position, e.sigma, e.velocity, e.omega, e.P))
+    return all(
+        all_finite(np.ravel(a)) for a in (e.position, e.sigma, e.velocity, e.omega, e.P)
+    )
 
 
 def _text_if_inf(value: float) -> float | str:
