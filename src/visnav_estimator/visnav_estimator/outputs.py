@@ -330,7 +330,7 @@ def render_epochs(
     rejected: Sequence[int],
     diagnostics: bool = True,
 ) -> list[list[OutputMessage]]:
-    """:func:`render_epoch` of K epochs: the same messages, with the numbers stacked.
+    """:func:`render_epoch` of K epochs: the same messages, epoch by epoch.
 
     The filter messages of the epochs with an estimate and the GLSDC poses of the
     converged epochs come from :mod:`visnav_estimator.render_kernels`, one call each; the

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from visnav_msgs_py.builders import COVARIANCE_FLOOR
 
 from visnav_estimator._jit import kernel
 from visnav_estimator.ekf_kernels import all_finite
@@ -34,9 +35,6 @@ from visnav_estimator.ekf_kernels import all_finite
 __all__ = ["filter_values", "pose_values", "warm_up"]
 
 FloatArray = NDArray[np.float64]
-
-#: :data:`visnav_msgs_py.builders.COVARIANCE_FLOOR` (the smallest published variance).
-COVARIANCE_FLOOR = 1e-12
 
 
 @kernel

@@ -195,21 +195,3 @@ def test_diagnostic_array_errors_are_the_builders(status: Any, match: str) -> No
         bld.diagnostic_array_cdr(-1.0, [])
 
 
-@pytest.mark.parametrize(("count", "poses"), [(1, 1), (5, 3), (4, 0), (0, 2), (0, 0)])
-def test_filters_and_poses_together_are_the_two_calls(count: int, poses: int) -> None:
-    rng = np.random.default_rng(10 * count + poses)
-    cases = [_case(rng, i) for i in range(count)]
-    extra = [_case(rng, 100 + i) for i in range(poses)]
-    filters = (
-        [c[0] for c in cases], *([c[k] for c in cases] for k in range(1, 6)),
-    )
-    pose_rows = ([c[0] for c in extra], [c[1] for c in extra], [c[2] for c in extra],
-                 [c[5][:6, :6] for c in extra])
-    filt, pose = bld.estimate_messages_cdr_many("target", "sensor", filters, pose_rows)
-    assert filt == bld.filter_messages_cdr_many(filters[0], "target", "sensor", *filters[1:])
-    assert pose == bld.pose_with_covariance_cdr_many(pose_rows[0], "target", *pose_rows[1:])
-    if count and poses:
-        bad = [*filters[5]]
-        bad[0] = np.full((12, 12), np.nan)
-        with pytest.raises(MessageBuildError, match="contains NaN or inf"):
-            bld.estimate_messages_cdr_many("target", "sensor", (*filters[:5], bad), pose_rows)

@@ -61,7 +61,6 @@ __all__ = [
     "diagnostic_array",
     "diagnostic_array_cdr",
     "diagnostics",
-    "estimate_messages_cdr_many",
     "filter_messages_cdr",
     "filter_messages_cdr_many",
     "filter_messages_from_values",
@@ -903,6 +902,17 @@ def _floored_stack(p: FloatArray) -> FloatArray:
     return out
 
 
+#: Float64 values of one filter epoch's messages, in the order
+#: :func:`filter_messages_from_values` lays them out: position (3), quaternion (4), odometry
+#: pose covariance (36), velocity (3), rate (3), odometry twist covariance (36),
+#: ``pose_cov`` covariance (36).
+FILTER_VALUES = 121
+
+#: Float64 values of one ``PoseWithCovarianceStamped`` (:func:`pose_values_cdr`): position
+#: (3), quaternion (4), covariance (36).
+POSE_VALUES = 43
+
+
 def _both_stack(
     frame: str,
     child: str,
@@ -941,23 +951,11 @@ def _both_stack(
     raw = values.astype("<f8", copy=False).tobytes()
     pose_tail = _frames_tail(frame, None)
     odom_tail = _frames_tail(frame, child)
-    filt: list[FilterMessagesCdr] = []
-    row = 8 * 121
-    new = tuple.__new__
-    for i, head in enumerate(heads):
-        at = i * row
-        pose = raw[at : at + 56]
-        filt.append(
-            new(
-                FilterMessagesCdr,
-                (
-                    head + pose_tail + pose,
-                    _CDR_LE + raw[at + 344 : at + 392],
-                    head + odom_tail + raw[at : at + 680],
-                    head + pose_tail + pose + raw[at + 680 : at + row],
-                ),
-            )
-        )
+    row = 8 * FILTER_VALUES
+    filt = [
+        _filter_bytes(head, pose_tail, odom_tail, raw[i * row : (i + 1) * row])
+        for i, head in enumerate(heads)
+    ]
     pose_raw = (
         np.concatenate((gp, quat[count:], m6[count:]), axis=1).astype("<f8", copy=False).tobytes()
     )
@@ -965,17 +963,6 @@ def _both_stack(
     return filt, [
         head + pose_tail + pose_raw[i * row : (i + 1) * row] for i, head in enumerate(pose_heads)
     ]
-
-
-#: Float64 values of one filter epoch's messages, in the order
-#: :func:`filter_messages_from_values` lays them out: position (3), quaternion (4), odometry
-#: pose covariance (36), velocity (3), rate (3), odometry twist covariance (36),
-#: ``pose_cov`` covariance (36).
-FILTER_VALUES = 121
-
-#: Float64 values of one ``PoseWithCovarianceStamped`` (:func:`pose_values_cdr`): position
-#: (3), quaternion (4), covariance (36).
-POSE_VALUES = 43
 
 
 def filter_messages_from_values(
@@ -1000,12 +987,20 @@ def filter_messages_from_values(
     if len(values) != 8 * FILTER_VALUES:
         raise MessageBuildError(f"{len(values)} value bytes; {8 * FILTER_VALUES} expected")
     head, frame, child = _checked_head(stamp, frame_id, child_frame_id)
-    pose_tail = _frames_tail(frame, None)
+    return _filter_bytes(head, _frames_tail(frame, None), _frames_tail(frame, child), values)
+
+
+def _filter_bytes(
+    head: bytes, pose_tail: bytes, odom_tail: bytes, values: bytes
+) -> FilterMessagesCdr:
+    """The four messages from the stamp bytes, the frame tails (:func:`_frames_tail`) and
+    the :data:`FILTER_VALUES` values: pose (0:56), twist (344:392), odometry (0:680),
+    ``pose_cov`` (the pose, then 680:968)."""
     pose = values[:56]
     return FilterMessagesCdr(
         head + pose_tail + pose,
         _CDR_LE + values[344:392],
-        head + _frames_tail(frame, child) + values[:680],
+        head + odom_tail + values[:680],
         head + pose_tail + pose + values[680:],
     )
 
@@ -1281,59 +1276,6 @@ def filter_messages_cdr_many(
         else _filter_slow(stamps[i], frame_id, child_frame_id, p[i], s[i], v[i], w[i], P[i])
         for i in range(count)
     ]
-
-
-def estimate_messages_cdr_many(
-    frame_id: str,
-    child_frame_id: str,
-    filters: tuple[Sequence[float], Any, Any, Any, Any, Any],
-    poses: tuple[Sequence[float], Any, Any, Any],
-) -> tuple[list[FilterMessagesCdr], list[bytes]]:
-    """:func:`filter_messages_cdr_many` and :func:`pose_with_covariance_cdr_many` at once.
-
-    The same bytes as the two calls; the attitude Jacobians of the filters and the poses
-    are one stack, and so are their ``(6, 6)`` covariance maps, which halves the numpy
-    calls of an epoch that has both (the estimator's filter estimate and GLSDC pose).
-
-    Args:
-        frame_id: Parent (target) frame of every message.
-        child_frame_id: Child (sensor) frame of the odometry.
-        filters: ``(stamps, positions, sigmas, velocities, omegas, P12s)`` of ``K``
-            filter estimates, as :func:`filter_messages_cdr_many` takes them.
-        poses: ``(stamps, positions, sigmas, P6s)`` of ``M`` poses, as
-            :func:`pose_with_covariance_cdr_many` takes them.
-
-    Returns:
-        The ``K`` filter epochs' messages and the ``M`` poses' bytes.
-
-    Raises:
-        MessageBuildError: as the two functions.
-    """
-    stamps, positions, sigmas, velocities, omegas, P12s = filters
-    pose_stamps, pose_positions, pose_sigmas, P6s = poses
-    count, n_poses = len(stamps), len(pose_stamps)
-    try:
-        if not count or not n_poses:
-            raise _SlowPathError
-        frame, child = _frame_ok(frame_id), _frame_ok(child_frame_id)
-        p, s = _stack(positions, count, (3,)), _stack(sigmas, count, (3,))
-        v, w = _stack(velocities, count, (3,)), _stack(omegas, count, (3,))
-        P = _stack(P12s, count, (12, 12))
-        gp, gs = _stack(pose_positions, n_poses, (3,)), _stack(pose_sigmas, n_poses, (3,))
-        gP = _stack(P6s, n_poses, (6, 6))
-        heads = [_stamp_head(t) for t in stamps]
-        pose_heads = [_stamp_head(t) for t in pose_stamps]
-        if not (_valid_rows(P, p, s, v, w).all() and _valid_rows(gP, gp, gs).all()):
-            raise _SlowPathError
-    except _SlowPathError:
-        return (
-            filter_messages_cdr_many(
-                stamps, frame_id, child_frame_id, positions, sigmas, velocities, omegas, P12s
-            ),
-            pose_with_covariance_cdr_many(pose_stamps, frame_id, pose_positions, pose_sigmas,
-                                          P6s),
-        )
-    return _both_stack(frame, child, (heads, p, s, v, w, P), (pose_heads, gp, gs, gP))
 
 
 def pose_with_covariance_cdr(
