@@ -317,7 +317,7 @@ def main(args: list[str] | None = None) -> int:
         node = RecorderNode()
         # rclpy's events executor dispatches each message from C++: the default executor's
         # per-callback cost made a recorder of the demo's 4000 messages/s fall more than the
-        # writers' KEEP_LAST(10) history behind, and lose output messages.
+        # output writers' KEEP_LAST history (ros.OUTPUT_DEPTH) behind, and lose messages.
         executor = EventsExecutor()
         executor.add_node(node)
         while stop.signal is None and rclpy.ok():

@@ -4,7 +4,7 @@ Pure code builds :data:`visnav_msgs_py.types.TYPESTORE` dataclasses; nodes conve
 to rclpy messages (and back) through their common CDR form, so both sides agree byte for
 byte. QoS follows SPEC §2: measurement topics (``los``, ``imu``) are reliable by default
 with a ``sensor_data`` (best-effort, REP-2003) alternative for subscribers; outputs are
-reliable with depth 10.
+reliable with depth 100 (:data:`OUTPUT_DEPTH`).
 """
 
 from __future__ import annotations
@@ -44,8 +44,12 @@ MEASUREMENT_QOS_NAMES: tuple[str, ...] = ("reliable", "sensor_data")
 #: pushes back on the writer instead.
 MEASUREMENT_DEPTH = 100
 
-#: History depth of output publishers (SPEC §2: depth >= 10).
-OUTPUT_DEPTH = 10
+#: History depth of output publishers (SPEC §2: depth >= 10). A reliable KEEP_LAST writer
+#: keeps only this many unacknowledged samples per reader: a reader that lags further (a
+#: recorder starved for a moment on a busy machine) loses the oldest. 100 is 1 s at
+#: 100 Hz epochs and 0.25 s at the demo's 400 Hz; at 10 the demo's recorder lost 31
+#: epochs of outputs in one run. It costs a hundred small messages of memory per topic.
+OUTPUT_DEPTH = 100
 
 
 @lru_cache(maxsize=256)
@@ -136,7 +140,8 @@ def measurement_qos(name: str = "reliable") -> QoSProfile:
 
 
 def output_qos() -> QoSProfile:
-    """Return the QoS of output publishers: reliable, keep last 10, volatile (SPEC §2)."""
+    """Return the QoS of output publishers: reliable, keep last :data:`OUTPUT_DEPTH`,
+    volatile (SPEC §2)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=OUTPUT_DEPTH,
