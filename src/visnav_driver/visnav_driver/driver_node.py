@@ -46,7 +46,7 @@ from visnav_msgs_py.builders import diagnostic_array
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet, los_to_pointcloud
 from visnav_msgs_py.node_cli import usage_text, wants_help
-from visnav_msgs_py.ros import measurement_qos, output_qos, to_rclpy
+from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos, to_rclpy
 
 from visnav_driver.calibration import (
     Calibration,
@@ -67,6 +67,8 @@ from visnav_driver.settings import PARAMETERS, DriverSettings, check_parameter, 
 
 NODE_NAME = "driver_node"
 EXIT_BAD_PARAMETER = 2
+#: Longest time the spin loop stays in the executor, so that SIGINT/SIGTERM end the run, s.
+SPIN_SLICE = 0.1
 
 _TYPES = {
     bool: ParameterType.PARAMETER_BOOL,
@@ -367,19 +369,19 @@ class DriverNode(LifecycleNode):
         pub.publish(to_rclpy(msg, "diagnostic_msgs/msg/DiagnosticArray"))
 
 
-def _autostart(node: DriverNode, executor: SingleThreadedExecutor) -> None:
+def _autostart(node: DriverNode, executor: SingleThreadedExecutor, stop: StopSignals) -> None:
     """Configure (retrying until the device is there) and activate."""
     delay = float(node.get_parameter("reconnect_max_delay").value)
-    while rclpy.ok():
+    while stop.running:
         if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
             break
         executor.spin_once(timeout_sec=delay)
     # A new publisher is matched by DDS discovery some time after it is created; what it
     # publishes before that is lost to the late subscribers.
     wanted = int(node.get_parameter("wait_for_subscribers").value)
-    while rclpy.ok() and wanted > 0 and node.los_subscriptions() < wanted:
+    while stop.running and wanted > 0 and node.los_subscriptions() < wanted:
         executor.spin_once(timeout_sec=0.05)
-    if rclpy.ok():
+    if stop.running:
         node.trigger_activate()
 
 
@@ -389,26 +391,27 @@ def main(args: list[str] | None = None) -> int:
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.strip().splitlines()[0] if __doc__ else "", PARAMETERS))
         return 0
-    rclpy.init(args=argv)
     node: DriverNode | None = None
     status = 0
-    try:
-        node = DriverNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        if node.get_parameter("autostart").value:
-            _autostart(node, executor)
-        executor.spin()
-    except DriverParameterError as err:
-        print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-        status = EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals(argv) as stop:
+        try:
+            node = DriverNode()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            if node.get_parameter("autostart").value:
+                _autostart(node, executor, stop)
+            while stop.running:
+                executor.spin_once(timeout_sec=SPIN_SLICE)
+        except DriverParameterError as err:
+            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
+            status = EXIT_BAD_PARAMETER
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 

@@ -47,7 +47,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -59,7 +58,7 @@ from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr, serialize
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import measurement_qos, output_qos
+from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
@@ -519,34 +518,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         docs[SYNC_WAIT_PARAM] = ParamDoc(IMU_SYNC_WAIT, SYNC_WAIT_DOC)
         print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
-    rclpy.init(args=args)
     node: EstimatorNode | None = None
     status = 0
-    try:
-        node = EstimatorNode()
-        executor = _executor()
-        executor.add_node(node)
-        while rclpy.ok():
-            # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
-            executor.spin_once(timeout_sec=SPIN_SLICE)
-    except ConfigError as err:
-        print(f"{NODE_NAME}: invalid parameter: {err}", file=sys.stderr)
-        status = 2
-    except VisnavMsgsError as err:
-        print(f"{NODE_NAME}: {err}", file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        # A callback that was running when SIGINT shut the context down cannot publish
-        # any more; that is the end of the run, not a failure.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals(args) as stop:
+        try:
+            node = EstimatorNode()
+            executor = _executor()
+            executor.add_node(node)
+            while stop.running:
+                # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
+                executor.spin_once(timeout_sec=SPIN_SLICE)
+        except ConfigError as err:
+            print(f"{NODE_NAME}: invalid parameter: {err}", file=sys.stderr)
+            status = 2
+        except VisnavMsgsError as err:
+            print(f"{NODE_NAME}: {err}", file=sys.stderr)
+            status = 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from typing import Any
 
 import numpy as np
 import pytest
+import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.los import LosSet, los_from_pointcloud, los_to_pointcloud
 from visnav_msgs_py.ros import (
+    StopSignals,
     from_rclpy,
     measurement_qos,
     msgtype_of,
@@ -124,3 +128,25 @@ def test_measurement_and_output_qos() -> None:
     assert out.depth >= 10
     with pytest.raises(ValueError, match=r"one of \['reliable', 'sensor_data'\], got 'best'"):
         measurement_qos("best")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_is_latched_not_raised(sig: int) -> None:
+    before = {s: signal.getsignal(s) for s in StopSignals.SIGNALS}
+    try:
+        with StopSignals([]) as stop:
+            assert stop.running and stop.signal is None
+            # A callback that is running when the signal comes finishes; nothing is raised
+            # into it (rclpy's handlers raise KeyboardInterrupt wherever the thread is).
+            os.kill(os.getpid(), sig)
+            finished = sum(range(1000))
+            assert finished == 499500
+            assert stop.signal == sig and not stop.running
+            # rclpy stays up for the clean-up; a second signal is the forced stop.
+            assert rclpy.ok()
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), sig)
+                sum(range(1000))
+    finally:
+        rclpy.try_shutdown()
+    assert {s: signal.getsignal(s) for s in StopSignals.SIGNALS} == before

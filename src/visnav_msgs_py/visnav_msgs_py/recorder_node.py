@@ -21,10 +21,8 @@ Usage::
 
 from __future__ import annotations
 
-import signal
 import sys
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import rclpy
@@ -36,13 +34,18 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.errors import BagError
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import MEASUREMENT_QOS_NAMES, measurement_qos, output_qos, rclpy_class
+from visnav_msgs_py.ros import (
+    MEASUREMENT_QOS_NAMES,
+    StopSignals,
+    measurement_qos,
+    output_qos,
+    rclpy_class,
+)
 from visnav_msgs_py.types import TYPESTORE
 
 NODE_NAME = "recorder_node"
@@ -281,16 +284,6 @@ class RecorderNode(Node):
             self.bag.close()
 
 
-class _Stop:
-    """A SIGINT / SIGTERM latch for the spin loop."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-
-    def __call__(self, signum: int, _frame: FrameType | None) -> None:
-        self.signal = signum
-
-
 def _drain(executor: Executor, node: RecorderNode) -> None:
     """Take the messages already delivered to the subscriptions (bounded)."""
     for _ in range(10_000):
@@ -306,37 +299,32 @@ def main(args: list[str] | None = None) -> int:
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.strip().splitlines()[0] if __doc__ else "", PARAMETERS))
         return 0
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _Stop()
-    previous = {
-        sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)
-    }
     node: RecorderNode | None = None
     status = 0
-    try:
-        node = RecorderNode()
-        # rclpy's events executor dispatches each message from C++: the default executor's
-        # per-callback cost made a recorder of the demo's 4000 messages/s fall more than the
-        # output writers' KEEP_LAST history (ros.OUTPUT_DEPTH) behind, and lose messages.
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while stop.signal is None and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        if stop.signal is not None and rclpy.ok():
-            _drain(executor, node)
-    except RecorderError as err:
-        print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-        status = EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        if node is not None:
-            node.close()
-            node.get_logger().info(node.summary())
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals(argv) as stop:
+        try:
+            node = RecorderNode()
+            # rclpy's events executor dispatches each message from C++: the default
+            # executor's per-callback cost made a recorder of the demo's 4000 messages/s
+            # fall more than the output writers' KEEP_LAST history (ros.OUTPUT_DEPTH)
+            # behind, and lose messages.
+            executor = EventsExecutor()
+            executor.add_node(node)
+            while stop.running:
+                executor.spin_once(timeout_sec=0.1)
+            if stop.signal is not None and rclpy.ok():
+                _drain(executor, node)
+        except RecorderError as err:
+            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
+            status = EXIT_BAD_PARAMETER
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.close()
+                node.get_logger().info(node.summary())
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 

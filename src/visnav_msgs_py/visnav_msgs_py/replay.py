@@ -26,7 +26,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from visnav_msgs_py.ros import StopSignals
 
 DEFAULT_TOPICS = ("/visnav/los", "/visnav/imu", "/visnav/truth/odom")
 
@@ -90,14 +93,27 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
     """Publish the bag's messages; ``reader`` is an open :class:`BagReader`."""
+    from visnav_msgs_py.ros import StopSignals
+
+    wanted = [t for t in args.topics if t in reader.topics]
+    missing = [t for t in args.topics if t not in reader.topics]
+    with StopSignals(["--ros-args", *ros_args[1:]] if ros_args else None) as stop:
+        return _publish(args, reader, wanted, missing, stop)
+
+
+def _publish(
+    args: argparse.Namespace,
+    reader: Any,
+    wanted: list[str],
+    missing: list[str],
+    stop: StopSignals,
+) -> int:
+    """Publish ``wanted`` from ``reader`` until the end or a stop signal; exit status."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    wanted = [t for t in args.topics if t in reader.topics]
-    missing = [t for t in args.topics if t not in reader.topics]
-    rclpy.init(args=["--ros-args", *ros_args[1:]] if ros_args else None)
     node = rclpy.create_node("visnav_replay")
     status = 0
     try:
@@ -113,7 +129,7 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
         clock_pub = None if args.no_clock else node.create_publisher(Clock, "/clock", qos)
         if args.wait_subscribers > 0:
             deadline = time.monotonic() + args.wait_subscribers
-            while time.monotonic() < deadline and any(
+            while stop.running and time.monotonic() < deadline and any(
                 p.get_subscription_count() == 0 for p in pubs.values()
             ):
                 rclpy.spin_once(node, timeout_sec=0.05)
@@ -128,9 +144,11 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
                 first_ns = message.t_ns
             if args.rate > 0:
                 due = wall0 + (message.t_ns - first_ns) * 1e-9 / args.rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                # in slices, so that a stop signal is seen during a long gap of the bag
+                while stop.running and (delay := due - time.monotonic()) > 0:
+                    time.sleep(min(delay, 0.1))
+            if not stop.running:
+                break
             if clock_pub is not None:
                 clock = Clock()
                 clock.clock.sec, clock.clock.nanosec = divmod(message.t_ns, 1_000_000_000)
@@ -141,18 +159,20 @@ def _replay(args: argparse.Namespace, reader: Any, ros_args: list[str]) -> int:
         # every matched reader has every message (or the timeout says it never will).
         deadline = time.monotonic() + args.ack_timeout
         pending = list(pubs.values())
-        while pending and time.monotonic() < deadline:
+        while stop.running and pending and time.monotonic() < deadline:
             pending = [
                 p for p in pending
                 if not p.wait_for_all_acked(rclpy.duration.Duration(seconds=0.2))
             ]
-        if pending:
+        if pending and stop.signal is None:
             node.get_logger().error(
                 f"{len(pending)} topic(s) not acknowledged within {args.ack_timeout} s"
             )
             status = 1
         summary = ", ".join(f"{t}: {n}" for t, n in counts.items())
         node.get_logger().info(f"replayed {summary}")
+        if stop.signal is not None:
+            status = 130
     except (KeyboardInterrupt, ExternalShutdownException):
         status = 130
     finally:

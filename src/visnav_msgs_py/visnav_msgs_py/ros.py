@@ -10,9 +10,13 @@ reliable with depth 100 (:data:`OUTPUT_DEPTH`).
 from __future__ import annotations
 
 import importlib
+import signal
+from collections.abc import Sequence
 from functools import lru_cache
+from types import FrameType, TracebackType
 from typing import Any
 
+import rclpy
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -21,11 +25,13 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.signals import SignalHandlerOptions
 
 from visnav_msgs_py.cdr import deserialize, serialize
 
 __all__ = [
     "MEASUREMENT_QOS_NAMES",
+    "StopSignals",
     "from_rclpy",
     "measurement_qos",
     "msgtype_of",
@@ -148,3 +154,51 @@ def output_qos() -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
     )
+
+
+class StopSignals:
+    """SIGINT / SIGTERM as a request to end a node process's spin loop.
+
+    rclpy's own handlers raise ``KeyboardInterrupt`` wherever the main thread happens to
+    be: in a callback, or inside rclpy's C++ while it builds a message, where pybind11
+    turns it into a ``TypeError`` (a driver stopped with SIGINT while publishing its
+    diagnostics exited 1 this way). Here rclpy is initialised without its handlers, a
+    signal only latches :attr:`signal`, the running callback finishes, and the loop, which
+    spins in slices, ends at the next one. A second signal raises ``KeyboardInterrupt``,
+    for a process that does not stop on the first.
+
+    Use as ``with StopSignals(argv) as stop: ... while stop.running: spin_once(...)``;
+    leaving the block restores the previous handlers (rclpy is shut down by the caller).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, args: Sequence[str] | None = None) -> None:
+        self.args = None if args is None else list(args)
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        rclpy.init(args=self.args, signal_handler_options=SignalHandlerOptions.NO)
+        self._previous = {sig: signal.signal(sig, self._latch) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(
+        self,
+        _type: type[BaseException] | None,
+        _value: BaseException | None,
+        _tb: TracebackType | None,
+    ) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def _latch(self, signum: int, _frame: FrameType | None) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    @property
+    def running(self) -> bool:
+        """No stop signal yet and the default context not shut down."""
+        return self.signal is None and rclpy.ok()

@@ -57,7 +57,7 @@ from sensor_msgs.msg import Imu, PointCloud2
 from visnav_msgs_py.builders import DiagLevel, DiagStatus
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import measurement_qos, output_qos
+from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos
 from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY, msg_class
 
 from visnav_msgs_py import builders
@@ -295,27 +295,27 @@ def main(args: list[str] | None = None) -> int:
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.split("\n\n")[0] if __doc__ else "", PARAMETERS))
         return 0
-    rclpy.init(args=argv)
     node: SimNode | None = None
     status = 0
-    try:
-        node = SimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        end = time.monotonic() + LINGER
-        while rclpy.ok() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-    except SimNodeError as err:
-        print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-        status = EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals(argv) as stop:
+        try:
+            node = SimNode()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while stop.running and not node.finished:
+                executor.spin_once(timeout_sec=0.1)
+            end = time.monotonic() + LINGER
+            while stop.running and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+        except SimNodeError as err:
+            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
+            status = EXIT_BAD_PARAMETER
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 
