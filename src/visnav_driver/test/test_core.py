@@ -96,3 +96,51 @@ def test_outage_counters_and_diagnostics() -> None:
     assert meas["cycles"] == 3 and meas["cycles_incomplete"] == 1 and meas["los_published"] == 3
     beacons = diag["drv: beacons"].values
     assert beacons["beacon_1_level"] == pytest.approx(0.75) and beacons["beacon_1_in_band"]
+
+
+def test_power_loop_through_the_backlog_of_a_port_opened_late() -> None:
+    # The sensor has streamed for 0.6 s when the driver opens the port: the first reads
+    # hand over 60 stale cycles at once, and the clock map learnt from them takes those
+    # samples for fresh ones. Steps still pending must not be sent again: the two beacons
+    # (at 0.45 and 0.95 of saturation) reach the ±5 % band without overshoot, soon after
+    # the backlog is read.
+    gain = np.array([0.45, 0.95])
+    offset = 100.0  # host − sensor, s
+    applied: list[tuple[float, int, float]] = []  # sensor time, beacon index, factor
+    core = _core(orchestrator=OrchestratorSettings())
+    core.link_up(offset + 0.6)
+
+    def cycle(k: int) -> tuple[bytes, np.ndarray]:
+        t = 0.01 * k
+        power = np.ones(2)
+        for at, i, factor in applied:
+            if at <= t:
+                power[i] *= factor
+        level = gain * power
+        out = b""
+        for j in range(2):
+            m = Measurement(10_000 * k + 1000 * j, j + 1, k, j, EOC if j == 1 else 0,
+                            1.0, 1.0, 1.0, 1.0, float(level[j]))  # fmt: skip
+            out += encode(m, (2 * k + j) % 65536)
+        return out, level
+
+    def send(commands: bytes, host: float) -> None:
+        for f in FrameParser().feed(commands):
+            cmd = f.payload
+            assert isinstance(cmd, BeaconCommand)
+            factor = 1.0 + cmd.value if cmd.op == BeaconOp.STEP_UP else 1.0 - cmd.value
+            applied.append((host - offset + 0.001, cmd.beacon_id - 1, factor))
+
+    levels = []
+    for r in range(3):  # the backlog, 20 cycles per read
+        data = b"".join(cycle(k)[0] for k in range(20 * r, 20 * r + 20))
+        host = offset + 0.6 + 0.001 * r
+        send(core.feed(data, host).commands, host)
+    for k in range(60, 120):  # then one fresh cycle per read, 2 ms after it was taken
+        data, level = cycle(k)
+        levels.append(level)
+        host = offset + 0.01 * k + 0.002
+        send(core.feed(data, host).commands, host)
+    lv = np.array(levels)
+    assert lv.max() <= 0.95 and lv.min() >= 0.45  # no overshoot: never past the set point
+    assert np.all(np.abs(lv[5:] - 0.75) <= 0.05 * 0.75)  # settled 50 ms after the backlog

@@ -185,21 +185,29 @@ class DriverCore:
         los: list[LosSet] = []
         commands: list[BeaconCommand] = []
         push = self.assembler.push
+        cycles: list[Cycle] = []
         for frame in self.parser.feed(data):
             payload = frame.payload
             if isinstance(payload, Measurement | MeasurementNormalized):
                 self.counters.samples += 1
-                for cycle in push(payload):
-                    self.clock.observe(int(cycle.t_us[-1]), host_time)
-                    sets, cmds = self._process(cycle, host_time)
-                    los += sets
-                    commands += cmds
+                cycles += push(payload)
             elif isinstance(payload, Status):
                 self.counters.status_frames += 1
                 self.counters.last_status = payload
             elif isinstance(payload, Solution):
                 self.counters.solution_frames += 1
                 self.counters.last_solution = payload
+        # Every cycle of the read bounds the clock offset before any is mapped: in a backlog
+        # (a port opened while the sensor streams, a host that fell behind), the newest
+        # cycle shows that the older ones were taken earlier than their own arrival says,
+        # so the orchestrator sees its steps of the read's first cycles as still pending
+        # in the later ones, and host stamps are as early as the data allows.
+        for cycle in cycles:
+            self.clock.observe(int(cycle.t_us[-1]), host_time)
+        for cycle in cycles:
+            sets, cmds = self._process(cycle, host_time)
+            los += sets
+            commands += cmds
         return CoreOutput(los, self.encode_commands(commands) if commands else b"")
 
     def _process(

@@ -40,8 +40,10 @@ from visnav_driver.errors import OrchestratorError
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Steps remembered per beacon for the pending-step prediction.
-PENDING_SLOTS = 32
+#: Steps remembered per beacon for the pending-step prediction: the prediction covers a
+#: level up to 1.01^128 = 3.6 times off the set point (32 covered only 1.37: stale
+#: samples 0.57 of saturation asked for more steps than it remembered, and got them).
+PENDING_SLOTS = 128
 
 
 @dataclass(frozen=True)
@@ -218,7 +220,8 @@ class BeaconOrchestrator:
                 raise OrchestratorError(
                     f"sample_time must have shape {valid.shape!r}, got {te.shape!r}"
                 )
-            pending = self._sent_t[idx] > te[valid][:, None]
+            # a sample read before the steps went out (taken at or before `now`) is stale
+            pending = self._sent_t[idx] >= te[valid][:, None]
             predicted = e * np.exp(np.sum(np.where(pending, self._sent_lf[idx], 0.0), axis=1))
         power = self._power[idx]
         # An unknown (NaN) power never blocks a step: the sensor clamps it.

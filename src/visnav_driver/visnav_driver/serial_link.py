@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import termios
 from types import TracebackType
 
 import serial
@@ -72,12 +73,21 @@ class SerialLink:
         if self._serial is not None:
             return
         try:
-            self._serial = serial.Serial(
+            ser = serial.Serial(
                 port=self.device, baudrate=self.baud, timeout=self.timeout, write_timeout=0.5,
                 exclusive=True,
             )  # fmt: skip
         except (serial.SerialException, OSError, ValueError) as err:
             raise SerialLinkError(f"cannot open serial port {self.port!r}: {err}") from err
+        # What the port holds from before it was opened is of unknown age: host stamps
+        # would date it to now, and the power loop would answer levels long gone.
+        try:
+            ser.reset_input_buffer()
+        except (serial.SerialException, OSError, termios.error) as err:
+            with contextlib.suppress(serial.SerialException, OSError):
+                ser.close()
+            raise SerialLinkError(f"cannot flush serial port {self.port!r}: {err}") from err
+        self._serial = ser
 
     def close(self) -> None:
         """Close the port (no-op when closed)."""

@@ -279,12 +279,10 @@ def _start(runner: EmulatorRunner) -> threading.Thread:
     return th
 
 
-# Emulator, driver and listener run in real time on a shared 2-core machine; under the
-# full suite's load the power loop has once (1 of 5 clean-clone runs) been 12 % off its
-# set point on one beacon at the first epoch after its 1 s settling window. One rerun is
-# allowed for that; the estimate comparison and the level band still fail every run they
-# are wrong in.
-@pytest.mark.flaky(reruns=1)
+# The emulator holds its first cycle until the driver's start commands arrive, as a sensor
+# powered with its host would. Otherwise its transmit queue holds up to 2 s of cycles when
+# the driver opens the port, and those stale levels, at twice real time, have sent the
+# power loop into saturation past the 1 s settling window (see README, power control).
 def test_end_to_end_estimates_agree_with_direct_los(tmp_path: Path) -> None:
     # Emulator and driver each run as their own process, as on the robot: the emulator
     # 45 s into the approach at twice real time, beacons 20 % below the ideal power.
@@ -298,7 +296,7 @@ def test_end_to_end_estimates_agree_with_direct_los(tmp_path: Path) -> None:
     emu = subprocess.Popen(
         [sys.executable, "-m", "visnav_sim.emulator", "--scenario", str(path), "--seed", "11",
          "--rate-factor", "2", "--link", str(link), "--start-time", "45",
-         "--initial-power", repr(p0)],
+         "--initial-power", repr(p0), "--wait-for-host"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     drv: subprocess.Popen[str] | None = None
