@@ -32,11 +32,10 @@ import threading
 import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
@@ -46,7 +45,13 @@ from visnav_msgs_py.builders import diagnostic_array
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet, los_to_pointcloud
 from visnav_msgs_py.node_cli import usage_text, wants_help
-from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos, to_rclpy
+from visnav_msgs_py.ros import (
+    StopSignals,
+    measurement_qos,
+    output_qos,
+    run_node,
+    to_rclpy,
+)
 
 from visnav_driver.calibration import (
     Calibration,
@@ -66,7 +71,6 @@ from visnav_driver.serial_link import Backoff, SerialLink
 from visnav_driver.settings import PARAMETERS, DriverSettings, check_parameter, settings_from_values
 
 NODE_NAME = "driver_node"
-EXIT_BAD_PARAMETER = 2
 #: Longest time the spin loop stays in the executor, so that SIGINT/SIGTERM end the run, s.
 SPIN_SLICE = 0.1
 
@@ -385,34 +389,23 @@ def _autostart(node: DriverNode, executor: SingleThreadedExecutor, stop: StopSig
         node.trigger_activate()
 
 
+def _spin(node: DriverNode, stop: StopSignals) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    if node.get_parameter("autostart").value:
+        _autostart(node, executor, stop)
+    while stop.running:
+        executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the driver; return the process exit status."""
     argv = sys.argv if args is None else args
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.strip().splitlines()[0] if __doc__ else "", PARAMETERS))
         return 0
-    node: DriverNode | None = None
-    status = 0
-    with StopSignals(argv) as stop:
-        try:
-            node = DriverNode()
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            if node.get_parameter("autostart").value:
-                _autostart(node, executor, stop)
-            while stop.running:
-                executor.spin_once(timeout_sec=SPIN_SLICE)
-        except DriverParameterError as err:
-            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-            status = EXIT_BAD_PARAMETER
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            if node is not None:
-                node.close()
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return status
+    return run_node(argv, NODE_NAME, DriverNode, _spin, {DriverParameterError: "error: "},
+                    close=DriverNode.close)  # fmt: skip
 
 
 if __name__ == "__main__":

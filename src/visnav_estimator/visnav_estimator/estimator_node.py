@@ -42,12 +42,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -58,7 +57,7 @@ from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr, serialize
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos
+from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos, run_node
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
@@ -509,6 +508,14 @@ def _executor() -> Executor:
     return EventsExecutor()
 
 
+def _spin(node: EstimatorNode, stop: StopSignals) -> None:
+    executor = _executor()
+    executor.add_node(node)
+    while stop.running:
+        # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
+        executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the node; exit 2 with one line on invalid parameters."""
     args = list(sys.argv if argv is None else argv)
@@ -518,30 +525,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         docs[SYNC_WAIT_PARAM] = ParamDoc(IMU_SYNC_WAIT, SYNC_WAIT_DOC)
         print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
-    node: EstimatorNode | None = None
-    status = 0
-    with StopSignals(args) as stop:
-        try:
-            node = EstimatorNode()
-            executor = _executor()
-            executor.add_node(node)
-            while stop.running:
-                # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
-                executor.spin_once(timeout_sec=SPIN_SLICE)
-        except ConfigError as err:
-            print(f"{NODE_NAME}: invalid parameter: {err}", file=sys.stderr)
-            status = 2
-        except VisnavMsgsError as err:
-            print(f"{NODE_NAME}: {err}", file=sys.stderr)
-            status = 2
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            if node is not None:
-                node.close()
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return status
+    refused = {ConfigError: "invalid parameter: ", VisnavMsgsError: ""}
+    return run_node(args, NODE_NAME, EstimatorNode, _spin, refused, close=EstimatorNode.close)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidTopicNameException
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -45,6 +45,7 @@ from visnav_msgs_py.ros import (
     measurement_qos,
     output_qos,
     rclpy_class,
+    run_node,
 )
 from visnav_msgs_py.types import TYPESTORE
 
@@ -57,7 +58,6 @@ DISCOVERY_PERIOD = 0.1
 DIAGNOSTICS_PERIOD = 1.0
 
 #: Exit status of a start refused for a bad parameter or output.
-EXIT_BAD_PARAMETER = 2
 
 
 #: The node's parameters, for ``--help``.
@@ -293,39 +293,31 @@ def _drain(executor: Executor, node: RecorderNode) -> None:
             return
 
 
+def _spin(node: RecorderNode, stop: StopSignals) -> None:
+    # rclpy's events executor dispatches each message from C++: the default executor's
+    # per-callback cost made a recorder of the demo's 4000 messages/s fall more than the
+    # output writers' KEEP_LAST history (ros.OUTPUT_DEPTH) behind, and lose messages.
+    executor = EventsExecutor()
+    executor.add_node(node)
+    while stop.running:
+        executor.spin_once(timeout_sec=0.1)
+    if stop.signal is not None and rclpy.ok():
+        _drain(executor, node)
+
+
+def _close(node: RecorderNode) -> None:
+    node.close()
+    node.get_logger().info(node.summary())
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM; return the process exit status."""
     argv = sys.argv if args is None else args
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.strip().splitlines()[0] if __doc__ else "", PARAMETERS))
         return 0
-    node: RecorderNode | None = None
-    status = 0
-    with StopSignals(argv) as stop:
-        try:
-            node = RecorderNode()
-            # rclpy's events executor dispatches each message from C++: the default
-            # executor's per-callback cost made a recorder of the demo's 4000 messages/s
-            # fall more than the output writers' KEEP_LAST history (ros.OUTPUT_DEPTH)
-            # behind, and lose messages.
-            executor = EventsExecutor()
-            executor.add_node(node)
-            while stop.running:
-                executor.spin_once(timeout_sec=0.1)
-            if stop.signal is not None and rclpy.ok():
-                _drain(executor, node)
-        except RecorderError as err:
-            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-            status = EXIT_BAD_PARAMETER
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            if node is not None:
-                node.close()
-                node.get_logger().info(node.summary())
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return status
+    return run_node(argv, NODE_NAME, RecorderNode, _spin, {RecorderError: "error: "},
+                    close=_close)  # fmt: skip
 
 
 if __name__ == "__main__":

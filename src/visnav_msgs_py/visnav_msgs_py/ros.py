@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import importlib
 import signal
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from types import FrameType, TracebackType
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -30,6 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 from visnav_msgs_py.cdr import deserialize, serialize
 
 __all__ = [
+    "EXIT_BAD_PARAMETER",
     "MEASUREMENT_QOS_NAMES",
     "StopSignals",
     "from_rclpy",
@@ -37,6 +40,7 @@ __all__ = [
     "msgtype_of",
     "output_qos",
     "rclpy_class",
+    "run_node",
     "to_rclpy",
 ]
 
@@ -202,3 +206,58 @@ class StopSignals:
     def running(self) -> bool:
         """No stop signal yet and the default context not shut down."""
         return self.signal is None and rclpy.ok()
+
+
+#: Exit status of a node process that refused its parameters.
+EXIT_BAD_PARAMETER = 2
+
+
+class _Destroyable(Protocol):
+    def destroy_node(self) -> Any: ...
+
+
+NodeT = TypeVar("NodeT", bound=_Destroyable)
+
+
+def run_node(
+    args: Sequence[str] | None,
+    name: str,
+    make: Callable[[], NodeT],
+    spin: Callable[[NodeT, StopSignals], None],
+    refused: Mapping[type[Exception], str],
+    close: Callable[[NodeT], None] | None = None,
+) -> int:
+    """The life of a node process: rclpy up, the node made and spun, everything closed.
+
+    Args:
+        args: the process arguments (rclpy takes its ``--ros-args``).
+        name: the executable's name, for the refusal line.
+        make: builds the node; it raises one of ``refused`` for bad parameters.
+        spin: runs the node until ``stop.running`` is false (or its work is done).
+        refused: exception type -> the words before its message on the refusal line
+            (``"error: "``); the process then prints ``name: words message`` on stderr
+            and exits :data:`EXIT_BAD_PARAMETER`. The first matching type wins.
+        close: called with the node before it is destroyed (it may still log).
+
+    Returns:
+        The exit status: 0 after a stop signal or the end of the work.
+    """
+    node: NodeT | None = None
+    status = 0
+    with StopSignals(args) as stop:
+        try:
+            node = make()
+            spin(node, stop)
+        except tuple(refused) as err:
+            words = next(w for kind, w in refused.items() if isinstance(err, kind))
+            print(f"{name}: {words}{err}", file=sys.stderr, flush=True)
+            status = EXIT_BAD_PARAMETER
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                if close is not None:
+                    close(node)
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return status

@@ -43,13 +43,12 @@ import sys
 import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -57,7 +56,12 @@ from sensor_msgs.msg import Imu, PointCloud2
 from visnav_msgs_py.builders import DiagLevel, DiagStatus
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos
+from visnav_msgs_py.ros import (
+    StopSignals,
+    measurement_qos,
+    output_qos,
+    run_node,
+)
 from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY, msg_class
 
 from visnav_msgs_py import builders
@@ -67,7 +71,6 @@ from visnav_sim.scenario import load_scenario
 from visnav_sim.world import World
 
 NODE_NAME = "sim_node"
-EXIT_BAD_PARAMETER = 2
 
 #: Shortest wall-clock timer period, s (faster epochs are published in catch-up batches).
 MIN_TIMER_PERIOD = 0.005
@@ -289,34 +292,23 @@ class SimNode(Node):
         )
 
 
+def _spin(node: SimNode, stop: StopSignals) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    while stop.running and not node.finished:
+        executor.spin_once(timeout_sec=0.1)
+    end = time.monotonic() + LINGER
+    while stop.running and time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the simulator node; return the process exit status."""
     argv = sys.argv if args is None else args
     if wants_help(argv):
         print(usage_text(NODE_NAME, __doc__.split("\n\n")[0] if __doc__ else "", PARAMETERS))
         return 0
-    node: SimNode | None = None
-    status = 0
-    with StopSignals(argv) as stop:
-        try:
-            node = SimNode()
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            while stop.running and not node.finished:
-                executor.spin_once(timeout_sec=0.1)
-            end = time.monotonic() + LINGER
-            while stop.running and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
-        except SimNodeError as err:
-            print(f"{NODE_NAME}: error: {err}", file=sys.stderr, flush=True)
-            status = EXIT_BAD_PARAMETER
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return status
+    return run_node(argv, NODE_NAME, SimNode, _spin, {SimNodeError: "error: "})
 
 
 if __name__ == "__main__":
