@@ -22,6 +22,11 @@ arrived for ``DRAIN`` seconds. A node slower than the epoch rate queues (reliabl
 keep-all QoS), so its latency grows through the block; the table then shows it as a
 large p50 rather than as drops.
 
+All of that runs with both node processes blocking between messages (the estimator's
+default ``spin:=wait``); then the 100 Hz blocks run again with both polling
+(``estimator_node`` ``spin:=busy``, the pass-through ``--busy``), which keeps a core
+busy each and spares them the slow start after an idle wait.
+
 Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
 at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
 measured in this process on the same epochs, back to back and after 10 ms of idle (what
@@ -70,6 +75,7 @@ class Block:
 
     node: str          # "floor" or "estimator"
     mode: str          # estimator mode the block belongs to
+    spin: str          # how both node processes wait: "wait" (block) or "busy" (poll)
     rate: int          # Hz
     latencies: list[float]  # s, matched epochs
     published: int
@@ -294,57 +300,77 @@ class Harness:
         self.rclpy.try_shutdown()
 
 
-def _estimator_argv(mode: str) -> list[str]:
+def _estimator_argv(mode: str, spin: str) -> list[str]:
     return [
         sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
         "-r", "__ns:=/visnav", "--params-file", str(PARAMS), "-p", f"mode:={mode}",
-        "--log-level", "warn",
+        "-p", f"spin:={spin}", "--log-level", "warn",
     ]
+
+
+def _floor_argv(spin: str) -> list[str]:
+    busy = ["--busy"] if spin == "busy" else []
+    return [sys.executable, str(PASSTHROUGH), *busy, "--ros-args",
+            "-r", "__ns:=/visnav_floor", "--log-level", "warn"]  # fmt: skip
 
 
 def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float,
             warmup: float) -> list[Block]:
-    """Run every block; return them in run order."""
-    rates = (100, 1000)
+    """Run every block; return them in run order.
+
+    First with both node processes blocking between messages (the estimator's default
+    ``spin:=wait``), at 100 Hz and 1 kHz; then, at 100 Hz, with both polling
+    (``spin:=busy`` and the pass-through's ``--busy``).
+    """
     per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
     scen = Scenario(per_mode)
-    floor = Child("floor", [sys.executable, str(PASSTHROUGH), "--ros-args",
-                            "-r", "__ns:=/visnav_floor", "--log-level", "warn"])
     blocks: list[Block] = []
     clock = {"floor": 1.0, "estimator": 1.0}  # next stamp per node process, s
+    for spin, rates in (("wait", (100, 1000)), ("busy", (100,))):
+        floor = Child(f"floor_{spin}", _floor_argv(spin))
+        try:
+            harness.wait_matched("floor", floor, with_imu=True)
+            for mode in ("ekf", "ekf_imu"):
+                blocks += _mode_blocks(harness, scen, clock, mode, spin, rates, rounds,
+                                       seconds_100, seconds_1k, warmup)  # fmt: skip
+        finally:
+            floor.stop()
+    return blocks
+
+
+def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode: str,
+                 spin: str, rates: tuple[int, ...], rounds: int, seconds_100: float,
+                 seconds_1k: float, warmup: float) -> list[Block]:
+    """One estimator process's blocks, each beside a floor block of the same epochs."""
+    with_imu = mode == "ekf_imu"
+    blocks: list[Block] = []
+    est = Child(f"estimator_{mode}_{spin}", _estimator_argv(mode, spin))
     try:
-        harness.wait_matched("floor", floor, with_imu=True)
-        for mode in ("ekf", "ekf_imu"):
-            with_imu = mode == "ekf_imu"
-            est = Child(f"estimator_{mode}", _estimator_argv(mode))
-            try:
-                harness.wait_matched("estimator", est, with_imu)
+        harness.wait_matched("estimator", est, with_imu)
+        scen.next = 0
+        clock["estimator"] = 1.0
+        for who in ("floor", "estimator"):  # warm-up: filter initialization
+            n = int(warmup * 100)
+            los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu)
+            harness.run_block(who, los, imu, stamps, 0.01)
+            clock[who] += n * 0.01
+            if who == "floor":
                 scen.next = 0
-                clock["estimator"] = 1.0
-                for who in ("floor", "estimator"):  # warm-up: filter initialization
-                    n = int(warmup * 100)
-                    los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu)
-                    harness.run_block(who, los, imu, stamps, 0.01)
-                    clock[who] += n * 0.01
-                    if who == "floor":
-                        scen.next = 0
-                for _ in range(rounds):
-                    for rate in rates:
-                        period = 1.0 / rate
-                        n = int((seconds_100 if rate == 100 else seconds_1k) * rate)
-                        start_geo = scen.next
-                        for who in ("floor", "estimator"):
-                            scen.next = start_geo
-                            los, imu, stamps = scen.take(n, clock[who], period, with_imu)
-                            lat, dropped = harness.run_block(who, los, imu, stamps, period)
-                            clock[who] = round(clock[who] + n * period + 0.01, 6)
-                            blocks.append(Block(who, mode, rate, lat, n, dropped))
-            finally:
-                rc = est.stop()
-                if rc not in (0, -signal.SIGINT):
-                    print(f"estimator_node ({mode}) exited {rc}", flush=True)
+        for _ in range(rounds):
+            for rate in rates:
+                period = 1.0 / rate
+                n = int((seconds_100 if rate == 100 else seconds_1k) * rate)
+                start_geo = scen.next
+                for who in ("floor", "estimator"):
+                    scen.next = start_geo
+                    los, imu, stamps = scen.take(n, clock[who], period, with_imu)
+                    lat, dropped = harness.run_block(who, los, imu, stamps, period)
+                    clock[who] = round(clock[who] + n * period + 0.01, 6)
+                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped))
     finally:
-        floor.stop()
+        rc = est.stop()
+        if rc not in (0, -signal.SIGINT):
+            print(f"estimator_node ({mode}, spin {spin}) exited {rc}", flush=True)
     return blocks
 
 
@@ -356,27 +382,32 @@ def print_table(blocks: list[Block]) -> None:
     """Estimator figures beside the floor measured in the alternate blocks."""
     print("\nLOS published -> pose received (ms), floor = pass-through node, same run, "
           "alternating blocks")
-    head = (f"{'rate':>6} {'mode':>8} | {'epochs':>6} {'drop':>5} {'p50':>7} {'p99':>7} | "
-            f"{'floor p50':>9} {'p99':>7} {'drop':>5} | {'p50-floor':>9} {'target':>7}")
+    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'p50':>7} "
+            f"{'p99':>7} | {'floor p50':>9} {'p99':>7} {'drop':>5} | {'p50-floor':>9} "
+            f"{'target':>7}")
     print(head)
     print("-" * len(head))
-    for mode in ("ekf", "ekf_imu"):
-        for rate in (100, 1000):
-            est = [b for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == rate]
-            flo = [b for b in blocks if b.node == "floor" and b.mode == mode and b.rate == rate]
-            if not est or not flo:
-                continue
-            e_lat = [x for b in est for x in b.latencies]
-            f_lat = [x for b in flo for x in b.latencies]
-            e_drop = sum(b.dropped for b in est)
-            f_drop = sum(b.dropped for b in flo)
-            n = sum(b.published for b in est)
-            delta = _pct(e_lat, 50) - _pct(f_lat, 50)
-            ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
-            print(f"{rate:>4}Hz {mode:>8} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
-                  f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
-                  f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
+    for spin, mode, rate in [(s, m, r) for s in ("wait", "busy") for m in ("ekf", "ekf_imu")
+                             for r in (100, 1000)]:
+        est = [b for b in blocks if b.node == "estimator" and b.mode == mode
+               and b.rate == rate and b.spin == spin]
+        flo = [b for b in blocks if b.node == "floor" and b.mode == mode
+               and b.rate == rate and b.spin == spin]
+        if not est or not flo:
+            continue
+        e_lat = [x for b in est for x in b.latencies]
+        f_lat = [x for b in flo for x in b.latencies]
+        e_drop = sum(b.dropped for b in est)
+        f_drop = sum(b.dropped for b in flo)
+        n = sum(b.published for b in est)
+        delta = _pct(e_lat, 50) - _pct(f_lat, 50)
+        ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
+        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
+              f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
+              f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
     print("target: 0 dropped and p50 within 0.5 ms of the floor; p99 for information")
+    print("spin: wait = both processes block between messages (the estimator's default); "
+          "busy = both poll (estimator spin:=busy), one core each kept at 100 %")
 
 
 def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[str, str, bytes]]]:
@@ -453,9 +484,9 @@ def budget(blocks: list[Block], medians: dict[str, np.ndarray], publish: float,
     for mode in ("ekf", "ekf_imu"):
         hot, idle = medians.get(mode), medians.get(f"{mode} idle")
         est = [x for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == 100
-               for x in b.latencies]
+               and b.spin == "wait" for x in b.latencies]
         flo = [x for b in blocks if b.node == "floor" and b.mode == mode and b.rate == 100
-               for x in b.latencies]
+               and b.spin == "wait" for x in b.latencies]
         if hot is None or idle is None or not est or not flo:
             continue
         delta = (_pct(est, 50) - _pct(flo, 50)) * 1e3

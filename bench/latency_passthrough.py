@@ -5,14 +5,15 @@ dropped) as raw CDR bytes with the estimator's measurement QoS and republishes e
 message's ``header.stamp`` at once as a ``geometry_msgs/PoseStamped`` on ``pose``
 (output QoS), so one hop through this process costs what the estimator node costs minus
 decoding, estimation and rendering. It spins the estimator node's executor (rclpy's
-events executor, in the same 0.1 s slices), so the floor holds the same dispatch cost.
+events executor, in the same 0.1 s slices, or polling with ``--busy`` like the node's
+``spin:=busy``), so the floor holds the same dispatch cost.
 
 The PoseStamped bytes are a template made once (frame ``visnav_target``, identity
 pose) whose 8 stamp bytes are overwritten with the cloud's: both messages begin with the
 4-byte CDR encapsulation header followed by ``builtin_interfaces/Time`` (int32 ``sec``,
 uint32 ``nanosec``), so bytes 4..12 are the stamp in both.
 
-Run: ``python bench/latency_passthrough.py --ros-args -r __ns:=/visnav_floor``.
+Run: ``python bench/latency_passthrough.py [--busy] --ros-args -r __ns:=/visnav_floor``.
 """
 
 from __future__ import annotations
@@ -68,15 +69,19 @@ class PassThroughNode(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Spin the pass-through node until SIGINT."""
-    rclpy.init(args=list(sys.argv if argv is None else argv))
+    """Spin the pass-through node until SIGINT; ``--busy`` (before ``--ros-args``) polls,
+    as ``estimator_node`` does with ``spin:=busy``."""
+    args = list(sys.argv if argv is None else argv)
+    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
+    timeout = 0.0 if "--busy" in own else 0.1
+    rclpy.init(args=args)
     node: PassThroughNode | None = None
     try:
         node = PassThroughNode()
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=timeout)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -526,8 +526,8 @@ def test_help_lists_every_parameter() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     listed = {line.split()[0] for line in proc.stdout.splitlines() if line.startswith("  ")}
-    # every estimator parameter, plus the node's own sync_wait
-    assert listed == set(CONFIG.to_parameter_dict()) | {"sync_wait"}
+    # every estimator parameter, plus the node's own sync_wait and spin
+    assert listed == set(CONFIG.to_parameter_dict()) | {"sync_wait", "spin"}
 
 
 def test_parameter_type_mismatch_is_refused(harness_factory: Callable[..., Harness]) -> None:
@@ -615,3 +615,13 @@ def test_nonpositive_sync_wait_refused_at_start(value: str) -> None:
     )
     assert proc.returncode == 2
     assert "sync_wait" in proc.stderr and "must be finite and > 0" in proc.stderr
+
+
+def test_unknown_spin_mode_refused_at_start() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
+         "-p", "spin:=spinning"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "spin 'spinning' must be one of ('wait', 'busy')" in proc.stderr

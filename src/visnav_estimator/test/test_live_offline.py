@@ -108,7 +108,8 @@ def _wait_published(ctx: Context, node: Node, want_poses: int, proc: subprocess.
 
 @pytest.mark.ros
 @pytest.mark.timeout(60)
-def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path) -> None:
+@pytest.mark.parametrize("spin", ["wait", "busy"])
+def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path, spin: str) -> None:
     bag = tmp_path / "approach"
     assert sim_cli.main([
         "--scenario", "approach", "--seed", "1", "--duration", str(DURATION), "--out", str(bag),
@@ -131,6 +132,7 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path) -> None:
         # At --rate 0 on a loaded machine a stream can pause longer than the 50 ms a robot
         # waits for the other one; the identity needs every epoch in bag order.
         "-p", "sync_wait:=3.0",
+        "-p", f"spin:={spin}",  # a polling node gives the same answers
     ]
     node_proc = subprocess.Popen(node_cmd, env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT)

@@ -130,6 +130,19 @@ SYNC_WAIT_DOC = (
     "for the los stream, before the other is taken as silent; read-only"
 )
 
+#: The node parameter that chooses how the process waits for its next message.
+SPIN_PARAM = "spin"
+#: ``wait``: the executor blocks until a message arrives (the default; the core idles).
+#: ``busy``: it polls without blocking, so the core never idles. On this machine the same
+#: code runs 3-5 times slower for a while after the process has idled, which is what a
+#: 100 Hz stream makes it do between epochs; ``busy`` keeps it warm, for the price of one
+#: core kept at 100 % (meant for a core given to the estimator).
+SPIN_MODES: tuple[str, ...] = ("wait", "busy")
+SPIN_DOC = (
+    "how the node waits for its next message: wait (block; the default) or busy (poll, "
+    "one core kept at 100 %, lower latency at low epoch rates); read-only"
+)
+
 _MSG_CLASSES: dict[str, Any] = {
     "geometry_msgs/msg/PoseStamped": PoseStamped,
     "geometry_msgs/msg/Twist": Twist,
@@ -166,6 +179,12 @@ class EstimatorNode(Node):
         if not (math.isfinite(self._sync_wait) and self._sync_wait > 0.0):
             raise ConfigError(f"{SYNC_WAIT_PARAM} {self._sync_wait!r} must be finite and > 0")
         self._max_hold = max(MAX_SYNC_HOLD, 20.0 * self._sync_wait)
+        self.declare_parameter(SPIN_PARAM, SPIN_MODES[0], ParameterDescriptor(
+            description=SPIN_DOC, read_only=True
+        ))
+        self.spin_mode = str(self.get_parameter(SPIN_PARAM).value)
+        if self.spin_mode not in SPIN_MODES:
+            raise ConfigError(f"{SPIN_PARAM} {self.spin_mode!r} must be one of {SPIN_MODES!r}")
         warm_up()  # compiled kernels ready before the first epoch arrives
         self._estimator = Estimator(self._config)
         self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
@@ -511,9 +530,11 @@ def _executor() -> Executor:
 def _spin(node: EstimatorNode, stop: StopSignals) -> None:
     executor = _executor()
     executor.add_node(node)
+    # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run; a busy
+    # node polls (SPIN_MODES).
+    timeout = 0.0 if node.spin_mode == "busy" else SPIN_SLICE
     while stop.running:
-        # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run.
-        executor.spin_once(timeout_sec=SPIN_SLICE)
+        executor.spin_once(timeout_sec=timeout)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -523,6 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         defaults = EstimatorConfig().to_parameter_dict()
         docs = {name: ParamDoc(defaults[name], PARAM_DOCS.get(name, "")) for name in defaults}
         docs[SYNC_WAIT_PARAM] = ParamDoc(IMU_SYNC_WAIT, SYNC_WAIT_DOC)
+        docs[SPIN_PARAM] = ParamDoc(SPIN_MODES[0], SPIN_DOC)
         print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
     refused = {ConfigError: "invalid parameter: ", VisnavMsgsError: ""}
