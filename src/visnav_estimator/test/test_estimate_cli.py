@@ -233,3 +233,29 @@ def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
                               str(PARAMS), "--quiet"]) == 2
     epochs = sorted({t for _, t, _ in _messages(out)})
     assert len(epochs) == 9  # the nine epochs before the unpublishable one, all of them
+
+
+def test_ctrl_c_ends_the_run_with_the_epochs_before_it_in_the_bag(
+    bag_in: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from visnav_estimator.estimator import Estimator
+
+    on_los = Estimator.on_los
+    seen = []
+
+    def interrupted(self: Estimator, los: LosSet) -> object:
+        if len(seen) == 20:
+            raise KeyboardInterrupt  # SIGINT while the 21st epoch is being estimated
+        seen.append(los)
+        return on_los(self, los)
+
+    monkeypatch.setattr(Estimator, "on_los", interrupted)
+    out = tmp_path / "out"
+    assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
+                              str(PARAMS), "--quiet"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    epochs = sorted({t for topic, t, _ in _messages(out) if topic == "/visnav/pose"})
+    assert len(epochs) == 20  # every epoch before the interrupt, and a readable bag

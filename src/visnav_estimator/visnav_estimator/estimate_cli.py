@@ -272,6 +272,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (EstimatorError, VisnavMsgsError, OSError) as err:
         print(f"visnav-estimate: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # The output bag is closed on the way out: it holds every epoch before the stop.
+        print(f"visnav-estimate: interrupted; {args.out} holds the epochs estimated before it",
+              file=sys.stderr)
+        return 130
     if not args.quiet:
         print(
             f"visnav-estimate: {summary['los']} epochs, {summary['imu']} IMU samples, "

@@ -320,6 +320,17 @@ def test_writer_closes_on_exception_and_keeps_what_was_written(tmp_path: Path) -
         assert [m.t_ns for m in reader.messages()] == [1]
 
 
+def test_reader_closes_while_a_message_is_still_held(tmp_path: Path) -> None:
+    _write_sample(tmp_path / "bag", count=3)
+    with pytest.raises(KeyboardInterrupt), BagReader(tmp_path / "bag") as bag:
+        reading = bag.messages()  # a loop interrupted half way holds its generator
+        held = next(reading)
+        before = bytes(held.data)
+        raise KeyboardInterrupt  # a Ctrl-C in the reading loop stays what it is
+    assert not bag.is_open
+    assert bytes(held.data) == before  # the held bytes stay valid
+
+
 def test_reader_bad_paths(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r"bag '.*nowhere' does not exist"):
         BagReader(tmp_path / "nowhere")

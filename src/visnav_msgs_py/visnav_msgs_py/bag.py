@@ -18,6 +18,7 @@ themselves.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import io
 import mmap
@@ -886,7 +887,11 @@ class BagReader:
         """Close the bag's files; a no-op when closed."""
         for handle, mapped in self._handles:
             if mapped is not None:
-                mapped.close()
+                # A message's data still held (by the caller, or by the traceback of an
+                # exception out of the loop that read it) keeps the map open until it
+                # goes; closing the reader must not replace that exception with this one.
+                with contextlib.suppress(BufferError):
+                    mapped.close()
             handle.close()
         self._handles = []
         self._is_open = False

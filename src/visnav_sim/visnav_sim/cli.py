@@ -87,6 +87,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SimError, VisnavMsgsError) as err:
         print(f"visnav-sim: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        where = f"; {args.out} holds the epochs written before it" if args.out else ""
+        print(f"visnav-sim: interrupted{where}", file=sys.stderr)
+        return 130
     return 0
 
 
