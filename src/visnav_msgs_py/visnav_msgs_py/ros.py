@@ -255,9 +255,13 @@ def run_node(
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
-            if node is not None:
-                if close is not None:
-                    close(node)
-                node.destroy_node()
-            rclpy.try_shutdown()
+            try:
+                if node is not None:
+                    try:
+                        if close is not None:
+                            close(node)
+                    finally:
+                        node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
     return status
