@@ -387,7 +387,7 @@ def print_table(blocks: list[Block]) -> None:
             f"{'target':>7}")
     print(head)
     print("-" * len(head))
-    for spin, mode, rate in [(s, m, r) for s in ("wait", "busy") for m in ("ekf", "ekf_imu")
+    for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
                              for r in (100, 1000)]:
         est = [b for b in blocks if b.node == "estimator" and b.mode == mode
                and b.rate == rate and b.spin == spin]

@@ -134,7 +134,7 @@ SYNC_WAIT_DOC = (
 SPIN_PARAM = "spin"
 #: ``wait``: the executor blocks until a message arrives (the default; the core idles).
 #: ``busy``: it polls without blocking, so the core never idles. On this machine the same
-#: code runs 3-5 times slower for a while after the process has idled, which is what a
+#: code runs 2-5 times slower for a while after the process has idled, which is what a
 #: 100 Hz stream makes it do between epochs; ``busy`` keeps it warm, for the price of one
 #: core kept at 100 % (meant for a core given to the estimator).
 SPIN_MODES: tuple[str, ...] = ("wait", "busy")
