@@ -11,7 +11,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.monte_carlo import format_monte_carlo, nees_interval, run_monte_carlo
+from visnav_estimator.monte_carlo import (
+    format_monte_carlo,
+    nees_interval,
+    pool_runs,
+    prepare_seed,
+    run_monte_carlo,
+    run_seed,
+)
 from visnav_estimator.report import (
     SEED_TABLE7,
     Track,
@@ -255,3 +262,23 @@ def test_monte_carlo_on_the_flyaround() -> None:
     assert res.glsdc_iterations_le10 > 0.99
     text = format_monte_carlo(res)
     assert "95 % interval" in text and "flyaround" in text
+
+
+def test_a_prepared_seed_runs_again_with_the_same_results() -> None:
+    """A sweep simulates a seed once and runs it through many settings: a run must leave
+    the simulated world as it was, and pooling gives the Monte Carlo's own result."""
+    cfg = EstimatorConfig.from_ros_yaml(PARAMS)
+    prepared = prepare_seed("flyaround", 0)
+    first, _ = run_seed(prepared, cfg, ("ekf",))
+    looser, _ = run_seed(prepared, cfg.with_updates(q_velocity=1.0), ("ekf",))
+    again, _ = run_seed(prepared, cfg, ("ekf",))
+    assert set(first) == {"ekf", "glsdc"}
+    for source in first:
+        for a, b in zip(first[source], again[source], strict=True):
+            assert (a is None and b is None) or np.array_equal(a, b)
+    assert not np.array_equal(first["ekf"].dp, looser["ekf"].dp)
+    pooled = pool_runs("flyaround", [0], [first], prepared.world, ("ekf",), {"ekf": 0.0})
+    direct = run_monte_carlo("flyaround", [0], cfg, modes=("ekf",))
+    assert pooled.nees == direct.nees
+    np.testing.assert_equal(pooled.band_rms, direct.band_rms)  # NaN for the empty bands
+    assert pooled.within_3sigma == direct.within_3sigma

@@ -42,9 +42,13 @@ __all__ = [
     "ModeRun",
     "MonteCarloResult",
     "NeesResult",
+    "SeedWorld",
     "format_monte_carlo",
     "nees_interval",
+    "pool_runs",
+    "prepare_seed",
     "run_monte_carlo",
+    "run_seed",
     "simulate_seed",
 ]
 
@@ -161,6 +165,34 @@ def _errors(
     return nees, dp, sd[:, :3], dth, sd[:, 3:]
 
 
+class SeedWorld(NamedTuple):
+    """One seed's simulated world, prepared once and run through any number of configurations.
+
+    Attributes:
+        scenario: the loaded scenario; seed: the simulator seed.
+        world: the simulator's ``World``; epochs: its epochs, in order.
+        centroid: (3,) beacon centroid, target frame, m.
+    """
+
+    scenario: Any
+    seed: int
+    world: Any
+    epochs: list[Any]
+    centroid: FloatArray
+
+
+def prepare_seed(scenario: str, seed: int) -> SeedWorld:
+    """Simulate every epoch of one seed of ``scenario`` (shipped name or YAML path)."""
+    from visnav_sim.scenario import load_scenario
+    from visnav_sim.world import World
+
+    sc = load_scenario(scenario)
+    world = World(sc, seed=seed)
+    epochs = [world.epoch(k) for k in range(world.n_epochs)]
+    centroid = np.asarray(sc.beacon_positions, dtype=np.float64).mean(axis=0)
+    return SeedWorld(sc, seed, world, epochs, centroid)
+
+
 def simulate_seed(
     scenario: str,
     seed: int,
@@ -178,16 +210,25 @@ def simulate_seed(
     Returns:
         ``(source -> ModeRun, mode -> estimator seconds, the World)``.
     """
+    prepared = prepare_seed(scenario, seed)
+    runs, wall = run_seed(prepared, config, modes)
+    return runs, wall, prepared.world
+
+
+def run_seed(
+    prepared: SeedWorld,
+    config: EstimatorConfig,
+    modes: Sequence[str] = ("ekf", "ekf_imu"),
+) -> tuple[dict[str, ModeRun], dict[str, float]]:
+    """:func:`simulate_seed` on a world already simulated: ``(source -> ModeRun, mode ->
+    estimator seconds)``. The world is not changed, so it can be run again."""
     import time
 
-    from visnav_sim.scenario import load_scenario
     from visnav_sim.trajectory import truth_at
-    from visnav_sim.world import World
 
-    sc = load_scenario(scenario)
-    world = World(sc, seed=seed)
-    epochs = [world.epoch(k) for k in range(world.n_epochs)]
-    centroid = np.asarray(sc.beacon_positions, dtype=np.float64).mean(axis=0)
+    sc, world, epochs, centroid = prepared.scenario, prepared.world, prepared.epochs, (
+        prepared.centroid
+    )
     imu = world.imu_batch
     runs: dict[str, ModeRun] = {}
     wall: dict[str, float] = {}
@@ -259,7 +300,7 @@ def simulate_seed(
                 sth,
                 iterations=np.array([float(o.glsdc.iterations) for o in outs]),
             )
-    return runs, wall, world
+    return runs, wall
 
 
 def _rms(x: FloatArray) -> float:
@@ -290,21 +331,47 @@ def run_monte_carlo(
 
     per_seed: list[dict[str, ModeRun]] = []
     walls: dict[str, float] = {m: 0.0 for m in modes}
-    windows: tuple[Any, ...] = ()
-    amplitudes = np.ones(6)
-    n_epochs = 0
+    prepared: SeedWorld | None = None
     for seed in seeds:
         start = time.perf_counter()
-        runs, wall, world = simulate_seed(scenario, seed, config, modes)
+        prepared = prepare_seed(scenario, seed)
+        runs, wall = run_seed(prepared, config, modes)
         per_seed.append(runs)
         for m in modes:
             walls[m] += wall[m]
-        windows = world.windows
-        imu = world.scenario.imu
-        amplitudes = np.r_[imu.accel.bias_amplitude, imu.gyro.bias_amplitude]
-        n_epochs = world.n_epochs
         if progress is not None:
             progress(seed, time.perf_counter() - start)
+    if prepared is None:
+        raise ValueError("run_monte_carlo needs at least one seed")
+    return pool_runs(
+        scenario, seeds, per_seed, prepared.world, modes, walls, t_min=t_min, bias_time=bias_time
+    )
+
+
+def pool_runs(
+    scenario: str,
+    seeds: Sequence[int],
+    per_seed: Sequence[dict[str, ModeRun]],
+    world: Any,
+    modes: Sequence[str],
+    walls: dict[str, float],
+    t_min: float = 5.0,
+    bias_time: float = 40.0,
+) -> MonteCarloResult:
+    """Pool the per-seed results of :func:`run_seed` into a :class:`MonteCarloResult`.
+
+    Args:
+        scenario: scenario name (reported); seeds: the seeds, in the order of ``per_seed``.
+        per_seed: one ``source -> ModeRun`` dict per seed, all with the sources of ``modes``.
+        world: the simulator ``World`` of any of the seeds (its dropout windows, bias
+            amplitudes and epoch count are the scenario's, the same for every seed).
+        modes: filter modes; walls: mode -> estimator seconds over the seeds.
+        t_min, bias_time: as :func:`run_monte_carlo`.
+    """
+    windows = world.windows
+    imu_model = world.scenario.imu
+    amplitudes = np.r_[imu_model.accel.bias_amplitude, imu_model.gyro.bias_amplitude]
+    n_epochs = world.n_epochs
     sources = ["glsdc", *modes]
     nees: dict[str, NeesResult] = {}
     for m in modes:
