@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( ($$$$ % 100) + 1 )))
 export MPLBACKEND := Agg
 
-.PHONY: setup test lint typecheck pytest demo bench clean
+.PHONY: setup test lint typecheck pytest demo bench sweep clean
 
 setup: $(STAMP)
 
@@ -47,6 +47,12 @@ $(BENCH_STAMP): requirements-bench.txt $(STAMP)
 
 bench: setup $(BENCH_STAMP)
 	$(PY) bench/run_all.py
+
+# The process-noise sweeps behind the accuracy limits in the README (SEEDS=20 for the
+# Monte Carlo size of make bench; 5 take about 6 minutes on 2 cores).
+SEEDS ?= 5
+sweep: setup
+	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)
 
 clean:
 	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache
