@@ -49,7 +49,7 @@ bench: setup $(BENCH_STAMP)
 	$(PY) bench/run_all.py
 
 # The process-noise sweeps behind the accuracy limits in the README (SEEDS=20 for the
-# Monte Carlo size of make bench; 5 take about 6 minutes on 2 cores).
+# Monte Carlo size of make bench: 20 minutes on 2 cores; 5 take about 5).
 SEEDS ?= 5
 sweep: setup
 	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)

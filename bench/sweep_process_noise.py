@@ -22,7 +22,8 @@ A setting is marked ``*`` when it meets the part's target in every band and its 
 inside the interval. The shipped setting is marked ``(shipped)``.
 
 Usage: ``python bench/sweep_process_noise.py [--seeds N] [--jobs J] [--parts 1,2,3]``
-(defaults: 5 seeds, 2 processes, all parts; about 6 minutes on 2 cores); exits 0.
+(defaults: 5 seeds, 2 processes, all parts: about 5 minutes on 2 cores, 20 with
+``--seeds 20``); exits 0.
 """
 
 from __future__ import annotations

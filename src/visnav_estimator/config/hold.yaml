@@ -20,8 +20,8 @@
     # EKF start (eq. 6.1 / 6.3). Zero-acceleration process noise for a nearly still sensor:
     # the approach values (1e-2 / 1e-4) are far above the hold's real accelerations
     # (~5e-4 m/s^2), which leaves the filter conservative (NEES 4.5 for 6 dof) whatever
-    # their size; 5e-6 / 3e-8 let the real motion fill the covariance (NEES 6.0 over 2
-    # seeds) and keep the errors 7x below GLSDC.
+    # their size; 5e-6 / 3e-8 let the real motion fill the covariance (NEES 5.6 over 20
+    # seeds, make sweep) and keep the errors 10x below GLSDC.
     initial_covariance: 1000.0
     initial_accel_bias_std: 0.5   # m/s^2, bias prior of the IMU filter
     initial_gyro_bias_std: 0.05   # rad/s
