@@ -226,9 +226,8 @@ def run_seed(
 
     from visnav_sim.trajectory import truth_at
 
-    sc, world, epochs, centroid = prepared.scenario, prepared.world, prepared.epochs, (
-        prepared.centroid
-    )
+    sc, world, epochs = prepared.scenario, prepared.world, prepared.epochs
+    centroid = prepared.centroid
     imu = world.imu_batch
     runs: dict[str, ModeRun] = {}
     wall: dict[str, float] = {}
