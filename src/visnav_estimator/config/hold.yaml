@@ -31,8 +31,8 @@
     accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
     gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
     # Bias random walks: with the position pinned down at 5 m, 1e-5 / 1e-7 follow Table 6's
-    # bias drift (NEES 6.4 over 4 seeds; approach's 1e-4 / 1e-6 leave the IMU filter
-    # conservative, NEES 4.8, and less accurate than the zero-acceleration filter).
+    # bias drift (NEES 6.3 over 20 seeds; approach's 1e-4 / 1e-6 leave the IMU filter
+    # conservative, NEES 4.8, and 1.3x the zero-acceleration filter's error; make sweep).
     q_accel_bias: 1.0e-5          # m^2/s^5
     q_gyro_bias: 1.0e-7           # rad^2/s^3
     outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
