@@ -101,7 +101,7 @@ def settings(parts: Sequence[int]) -> list[Setting]:
     return out
 
 
-def _run_seed(job: tuple[str, int, list[Setting]]) -> tuple[str, int, list[dict[str, ModeRun]]]:
+def _run_seed(job: tuple[str, int, list[Setting]]) -> tuple[str, list[dict[str, ModeRun]]]:
     scenario, seed, todo = job
     prepared = prepare_seed(scenario, seed)
     base = _config(scenario)
@@ -109,7 +109,7 @@ def _run_seed(job: tuple[str, int, list[Setting]]) -> tuple[str, int, list[dict[
     for s in todo:
         runs, _ = run_seed(prepared, base.with_updates(**dict(s.updates)), (s.mode,))
         results.append(runs)
-    return scenario, seed, results
+    return scenario, results
 
 
 def _bands(mc: MonteCarloResult, source: str) -> dict[str, tuple[float, float]]:
@@ -148,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
         done = pool.map(_run_seed, jobs, chunksize=1)
     per: dict[Setting, list[dict[str, ModeRun]]] = {}
-    for sc, _, results in done:
+    for sc, results in done:
         for s, runs in zip([s for s in todo if s.scenario == sc], results, strict=True):
             per.setdefault(s, []).append(runs)
     worlds = {sc: World(load_scenario(sc), seed=0) for sc in scenarios}
