@@ -1,4 +1,4 @@
-"""The offline tool's I/O path per epoch: read, decode, render, write (issue 4 budget).
+"""The offline tool's time per epoch: the I/O path's parts and the estimator's share.
 
 ``visnav-sim`` writes the 60 s ``approach`` bag (seed 1: 6001 line-of-sight epochs and
 6001 IMU samples at 100 Hz, plus the truth odometry). The estimator runs over it once in
@@ -18,14 +18,20 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
   without ``/diagnostics`` (the live node adds it at 10 Hz);
 * write: :meth:`BagWriter.write` of the rendered messages (35806 of them).
 
-Beside each part the generic path it replaces, on the same data in the same run: the
+Then the estimator's own share, on the same epochs decoded beforehand: a pass of
+:meth:`Estimator.on_imu` and :meth:`Estimator.on_los` over them (a new estimator each
+pass), split into the two calls (wall time around each call), and the real-time factor
+the estimator alone would allow if the I/O cost nothing.
+
+Beside each I/O part the generic path it replaces, on the same data in the same run: the
 mcap reader's log-time merge, rosbags' deserializer (and the general ``los`` decoder of
 a typestore message), the builders with rosbags' serializer, and rosbags' MCAP writer.
 Each figure is the median over ``--repeats`` passes of the pass's mean CPU time per
 epoch, µs.
-Finally the real end-to-end run of ``visnav_estimator.estimate_cli.run`` (the tool's own time,
-opening the input bag to closing the output bag) with the per-epoch total and the
-real-time factor (target >= 100x).
+Finally the sum of the parts beside the real end-to-end run of
+``visnav_estimator.estimate_cli.run`` (the tool's own time, opening the input bag to
+closing the output bag) with the per-epoch total and the real-time factor (target
+>= 100x).
 
 Usage: ``python bench/bench_io.py [--repeats N]``; exits 0.
 """
@@ -140,8 +146,68 @@ def _generic_render(
     return data
 
 
-def parts(bag: Path, tmp: Path, repeats: int) -> None:
-    """Per-epoch µs of each part of the I/O path, fast beside generic, one run."""
+def _decoded(messages: list[BagMessage], config: EstimatorConfig) -> list[tuple[Any, ...]]:
+    """The inputs as the tool hands them to the estimator: IMU ``(stamp, accel, gyro)``
+    and line-of-sight sets, in log-time order."""
+    los = iter(los_from_cdr_many([m.data for m in messages if m.topic == LOS],
+                                 default_sigma=config.default_sigma))
+    inputs: list[tuple[Any, ...]] = []
+    for m in messages:
+        if m.topic == IMU_TOPIC:
+            imu = imu_from_cdr(m.data)
+            inputs.append((imu.stamp, imu.linear_acceleration, imu.angular_velocity))
+        else:
+            inputs.append((next(los),))
+    return inputs
+
+
+def estimator_share(
+    messages: list[BagMessage], config: EstimatorConfig, repeats: int
+) -> float:
+    """Print the estimator's µs per epoch on decoded inputs; return the total."""
+    inputs = _decoded(messages, config)
+    n = sum(len(item) == 1 for item in inputs)
+
+    def whole() -> None:
+        est = Estimator(config)
+        on_imu, on_los = est.on_imu, est.on_los
+        for item in inputs:
+            if len(item) == 3:
+                on_imu(*item)
+            else:
+                on_los(item[0])
+
+    def split() -> tuple[float, float]:
+        est = Estimator(config)
+        on_imu, on_los = est.on_imu, est.on_los
+        clock = time.perf_counter
+        t_imu = t_los = 0.0
+        for item in inputs:
+            start = clock()
+            if len(item) == 3:
+                on_imu(*item)
+                t_imu += clock() - start
+            else:
+                on_los(item[0])
+                t_los += clock() - start
+        return t_imu / n * 1e6, t_los / n * 1e6
+
+    total = _median_pass(repeats, _timed(whole, n))
+    splits = [split() for _ in range(repeats)]
+    imu_us = float(np.median([a for a, _ in splits]))
+    los_us = float(np.median([b for _, b in splits]))
+    print(f"\nestimator on the same epochs decoded beforehand (ekf_imu, {n} epochs); median of "
+          f"{repeats} passes, µs per epoch")
+    print(f"{'on_imu':>32} | {imu_us:>9.1f}")
+    print(f"{'on_los':>32} | {los_us:>9.1f}")
+    print(f"{'estimator total (CPU)':>32} | {total:>9.1f}   alone, with free I/O: "
+          f"{1e6 / total / 100.0:.0f}x real time (100 Hz epochs)")
+    return total
+
+
+def parts(bag: Path, tmp: Path, repeats: int) -> float:
+    """Per-epoch µs of each part of the I/O path, fast beside generic, then the
+    estimator's share, one run; returns their sum."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
     messages, outs = _estimate(bag, config)
     n = len(outs)
@@ -253,10 +319,12 @@ def parts(bag: Path, tmp: Path, repeats: int) -> None:
         print(f"{name:>32} | {f:>9.1f} {g:>9.1f} {g / f:>7.1f}x")
     print(f"{'I/O total (offline tool)':>32} | {total_fast:>9.1f} {total_generic:>9.1f} "
           f"{total_generic / total_fast:>7.1f}x   target <= ~30 us")
+    return total_fast + estimator_share(messages, config, repeats)
 
 
-def end_to_end(bag: Path, tmp: Path) -> None:
-    """The real tool over the bag in ekf_imu mode: its own time and the real-time factor."""
+def end_to_end(bag: Path, tmp: Path, parts_us: float) -> None:
+    """The real tool over the bag in ekf_imu mode: its own time and the real-time factor,
+    beside the sum of the parts (``parts_us`` per epoch)."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
     out = tmp / "est"
     summary = run(bag, out, config)
@@ -265,6 +333,8 @@ def end_to_end(bag: Path, tmp: Path) -> None:
           f"included): {summary['wall_s']:.2f} s for {summary['bag_s']:.1f} s of data, "
           f"{per_epoch:.1f} us per epoch, {summary['realtime_ratio']:.0f}x real time "
           f"(target >= 100x)")
+    print(f"sum of the parts above (I/O + estimator): {parts_us:.1f} us per epoch, "
+          f"{1e6 / parts_us / 100.0:.0f}x real time")
 
 
 def main() -> int:
@@ -274,8 +344,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_io_") as name:
         tmp = Path(name)
         bag = _sim_bag(tmp)
-        parts(bag, tmp, max(1, args.repeats))
-        end_to_end(bag, tmp)
+        parts_us = parts(bag, tmp, max(1, args.repeats))
+        end_to_end(bag, tmp, parts_us)
     return 0
 
 
