@@ -29,9 +29,9 @@ a typestore message), the builders with rosbags' serializer, and rosbags' MCAP w
 Each figure is the median over ``--repeats`` passes of the pass's mean CPU time per
 epoch, µs.
 Finally the sum of the parts beside the real end-to-end run of
-``visnav_estimator.estimate_cli.run`` (the tool's own time, opening the input bag to
-closing the output bag) with the per-epoch total and the real-time factor (target
->= 100x).
+``visnav_estimator.estimate_cli.run`` (median of ``--repeats`` runs of the tool's own
+time, opening the input bag to closing the output bag, and of its CPU time) with the
+per-epoch total and the real-time factor (target >= 100x).
 
 Usage: ``python bench/bench_io.py [--repeats N]``; exits 0.
 """
@@ -294,26 +294,31 @@ def parts(bag: Path, tmp: Path, repeats: int) -> float:
         writer.close()
         shutil.rmtree(path)
 
+    # (part, this path, generic path, whether the offline tool runs it: the live node's
+    # variants are shown beside, not counted in its total)
     rows = [
-        ("read (los + imu)", _timed(read_fast, n), _timed(read_generic, n)),
-        (f"decode los (blocks of {per_block})", _timed(los_block, n), _timed(los_generic, k)),
-        ("decode los (one cloud, live node)", _timed(los_single, n), _timed(los_generic, k)),
-        ("decode imu", _timed(imu_fast, n), _timed(imu_generic, k)),
+        ("read (los + imu)", _timed(read_fast, n), _timed(read_generic, n), True),
+        (f"decode los (blocks of {per_block})", _timed(los_block, n), _timed(los_generic, k),
+         True),
+        ("decode los (one cloud, live node)", _timed(los_single, n), _timed(los_generic, k),
+         False),
+        ("decode imu", _timed(imu_fast, n), _timed(imu_generic, k), True),
         (f"render (blocks of {RENDER_BLOCK})", _timed(render_block, n),
-         _timed(render_generic, k)),
-        ("render (one epoch, live node)", _timed(render_single, k), _timed(render_generic, k)),
+         _timed(render_generic, k), True),
+        ("render (one epoch, live node)", _timed(render_single, k), _timed(render_generic, k),
+         False),
         ("  the same without /diagnostics", _timed(render_single_pose, k),
-         _timed(render_generic_pose, k)),
-        ("write (6 messages)", _timed(write_fast, n), _timed(write_generic, n)),
+         _timed(render_generic_pose, k), False),
+        ("write (6 messages)", _timed(write_fast, n), _timed(write_generic, n), True),
     ]
     print(f"I/O path per line-of-sight epoch, ekf_imu outputs of approach seed 1 ({n} epochs, "
           f"{sum(len(r) for r in rendered)} output messages); median of {repeats} passes, µs")
     print(f"{'part':>32} | {'this path':>9} {'generic':>9} {'speed-up':>8}")
     total_fast = total_generic = 0.0
-    for name, fast, generic in rows:
+    for name, fast, generic, offline in rows:
         f = _median_pass(repeats, fast)
         g = _median_pass(max(1, repeats // 2), generic)
-        if "live node" not in name:
+        if offline:
             total_fast += f
             total_generic += g
         print(f"{name:>32} | {f:>9.1f} {g:>9.1f} {g / f:>7.1f}x")
@@ -322,19 +327,26 @@ def parts(bag: Path, tmp: Path, repeats: int) -> float:
     return total_fast + estimator_share(messages, config, repeats)
 
 
-def end_to_end(bag: Path, tmp: Path, parts_us: float) -> None:
-    """The real tool over the bag in ekf_imu mode: its own time and the real-time factor,
-    beside the sum of the parts (``parts_us`` per epoch)."""
+def end_to_end(bag: Path, tmp: Path, parts_us: float, repeats: int) -> None:
+    """The real tool over the bag in ekf_imu mode (median of ``repeats`` runs): its own
+    time and the real-time factor, beside the sum of the parts (``parts_us`` per epoch)."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
-    out = tmp / "est"
-    summary = run(bag, out, config)
-    per_epoch = summary["wall_s"] / max(summary["los"], 1) * 1e6
+    runs = []
+    for i in range(repeats):
+        cpu = time.process_time()
+        summary = run(bag, tmp / f"est{i}", config)
+        runs.append((summary["wall_s"], time.process_time() - cpu))
+    wall = float(np.median([w for w, _ in runs]))
+    cpu_us = float(np.median([c for _, c in runs])) / max(summary["los"], 1) * 1e6
+    per_epoch = wall / max(summary["los"], 1) * 1e6
     print(f"\nend to end, visnav-estimate --mode ekf_imu (in-process run(), estimator "
-          f"included): {summary['wall_s']:.2f} s for {summary['bag_s']:.1f} s of data, "
-          f"{per_epoch:.1f} us per epoch, {summary['realtime_ratio']:.0f}x real time "
-          f"(target >= 100x)")
+          f"included), median of {repeats} runs: {wall:.2f} s for {summary['bag_s']:.1f} s of "
+          f"data, {per_epoch:.1f} us per epoch ({cpu_us:.1f} us of CPU), "
+          f"{summary['bag_s'] / wall:.0f}x real time (target >= 100x)")
     print(f"sum of the parts above (I/O + estimator): {parts_us:.1f} us per epoch, "
-          f"{1e6 / parts_us / 100.0:.0f}x real time")
+          f"{1e6 / parts_us / 100.0:.0f}x real time; the other {cpu_us - parts_us:.1f} us of "
+          f"CPU are the tool's loop and the parts' running interleaved instead of each in a "
+          f"loop of its own")
 
 
 def main() -> int:
@@ -345,7 +357,7 @@ def main() -> int:
         tmp = Path(name)
         bag = _sim_bag(tmp)
         parts_us = parts(bag, tmp, max(1, args.repeats))
-        end_to_end(bag, tmp, parts_us)
+        end_to_end(bag, tmp, parts_us, max(1, args.repeats))
     return 0
 
 
