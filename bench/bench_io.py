@@ -20,8 +20,9 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
 
 Then the estimator's own share, on the same epochs decoded beforehand: a pass of
 :meth:`Estimator.on_imu` and :meth:`Estimator.on_los` over them (a new estimator each
-pass), split into the two calls (wall time around each call), and the real-time factor
-the estimator alone would allow if the I/O cost nothing.
+pass), split into the two calls and into the compiled kernels they call (wall time
+around each call), and the real-time factor the estimator alone would allow if the I/O
+cost nothing.
 
 Beside each I/O part the generic path it replaces, on the same data in the same run: the
 mcap reader's log-time merge, rosbags' deserializer (and the general ``los`` decoder of
@@ -39,6 +40,7 @@ Usage: ``python bench/bench_io.py [--repeats N]``; exits 0.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import shutil
 import subprocess
@@ -55,7 +57,7 @@ import numpy as np
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
-from visnav_estimator.estimator import Estimator, EstimatorOutput
+from visnav_estimator.estimator import Estimator, EstimatorOutput, warm_up
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
@@ -63,6 +65,7 @@ from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
 from visnav_msgs_py.los import los_from_cdr, los_from_cdr_many, los_from_pointcloud
 from visnav_msgs_py.types import IMU, POINTCLOUD2, TYPESTORE
 
+from visnav_estimator import ekf_kernels, glsdc_kernels
 from visnav_estimator.config import EstimatorConfig
 from visnav_msgs_py import builders
 
@@ -161,6 +164,16 @@ def _decoded(messages: list[BagMessage], config: EstimatorConfig) -> list[tuple[
     return inputs
 
 
+#: The compiled kernels an ekf_imu epoch calls, by the module the estimator calls them
+#: through.
+_KERNELS: dict[str, Any] = {
+    "imu_step": ekf_kernels,
+    "imu_propagate": ekf_kernels,
+    "check_epoch": ekf_kernels,
+    "solve_attempt": glsdc_kernels,
+}
+
+
 def estimator_share(
     messages: list[BagMessage], config: EstimatorConfig, repeats: int
 ) -> float:
@@ -192,7 +205,32 @@ def estimator_share(
                 t_los += clock() - start
         return t_imu / n * 1e6, t_los / n * 1e6
 
+    def kernels() -> dict[str, float]:
+        """A pass with the kernels the epoch calls timed (wall time around each call)."""
+        spent = dict.fromkeys(_KERNELS, 0.0)
+        saved = {name: getattr(module, name) for name, module in _KERNELS.items()}
+        clock = time.perf_counter
+
+        def timed(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+            def call(*args: Any) -> Any:
+                start = clock()
+                try:
+                    return fn(*args)
+                finally:
+                    spent[name] += clock() - start
+            return call
+
+        try:
+            for name, module in _KERNELS.items():
+                setattr(module, name, timed(name, saved[name]))
+            whole()
+        finally:
+            for name, module in _KERNELS.items():
+                setattr(module, name, saved[name])
+        return {name: t / n * 1e6 for name, t in spent.items()}
+
     total = _median_pass(repeats, _timed(whole, n))
+    per_kernel = [kernels() for _ in range(repeats)]
     splits = [split() for _ in range(repeats)]
     imu_us = float(np.median([a for a, _ in splits]))
     los_us = float(np.median([b for _, b in splits]))
@@ -202,6 +240,11 @@ def estimator_share(
     print(f"{'on_los':>32} | {los_us:>9.1f}")
     print(f"{'estimator total (CPU)':>32} | {total:>9.1f}   alone, with free I/O: "
           f"{1e6 / total / 100.0:.0f}x real time (100 Hz epochs)")
+    medians = {name: float(np.median([p[name] for p in per_kernel])) for name in _KERNELS}
+    for name, us in medians.items():
+        print(f"{'kernel ' + name:>32} | {us:>9.1f}")
+    print(f"{'compiled kernels, all':>32} | {sum(medians.values()):>9.1f}   the rest of the "
+          f"estimator's time is the interpreter's")
     return total
 
 
@@ -216,6 +259,10 @@ def parts(bag: Path, tmp: Path, repeats: int) -> float:
     rendered = [render_epoch(out, config) for out in outs]
     names = {rel: rel if rel.startswith("/") else f"/visnav/{rel}" for rel in OUTPUT_TOPICS}
     k = min(GENERIC_EPOCHS, n)
+    # The benchmark's own data (every message, output and rendering of the bag) stays out
+    # of the garbage collector's passes: the tool holds a block at a time, not the bag.
+    gc.collect()
+    gc.freeze()
 
     def read_fast() -> None:
         with BagReader(bag) as reader:
@@ -331,6 +378,7 @@ def end_to_end(bag: Path, tmp: Path, parts_us: float, repeats: int) -> None:
     """The real tool over the bag in ekf_imu mode (median of ``repeats`` runs): its own
     time and the real-time factor, beside the sum of the parts (``parts_us`` per epoch)."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
+    warm_up()  # as run() does before its clock, here before the CPU clock too
     runs = []
     for i in range(repeats):
         cpu = time.process_time()
