@@ -62,7 +62,7 @@ from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
-from visnav_msgs_py.los import los_from_cdr, los_from_cdr_many, los_from_pointcloud
+from visnav_msgs_py.los import los_from_cdr_many, los_from_pointcloud
 from visnav_msgs_py.types import IMU, POINTCLOUD2, TYPESTORE
 
 from visnav_estimator import ekf_kernels, glsdc_kernels
@@ -112,12 +112,11 @@ def _estimate(bag: Path, config: EstimatorConfig) -> tuple[list[BagMessage], lis
         messages = list(reader.messages([LOS, IMU_TOPIC]))
     est = Estimator(config)
     outs: list[EstimatorOutput] = []
-    for m in messages:
-        if m.topic == IMU_TOPIC:
-            imu = imu_from_cdr(m.data)
-            est.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+    for item in _decoded(messages, config):
+        if len(item) == 3:
+            est.on_imu(*item)
         else:
-            outs.append(est.on_los(los_from_cdr(m.data, default_sigma=config.default_sigma)))
+            outs.append(est.on_los(item[0]))
     return messages, outs
 
 
@@ -181,7 +180,7 @@ def estimator_share(
     inputs = _decoded(messages, config)
     n = sum(len(item) == 1 for item in inputs)
 
-    def whole() -> None:
+    def whole() -> None:  # the outputs are dropped as they come, as the tool's are
         est = Estimator(config)
         on_imu, on_los = est.on_imu, est.on_los
         for item in inputs:
