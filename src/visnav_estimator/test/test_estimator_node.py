@@ -46,7 +46,7 @@ from visnav_estimator.outputs import render_epoch
 from visnav_msgs_py.bag import BagReader
 from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.los import LosSet, los_from_cdr, los_to_cdr, los_to_pointcloud
-from visnav_msgs_py.ros import measurement_qos
+from visnav_msgs_py.ros import OUTPUT_DEPTH, measurement_qos
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
@@ -506,6 +506,13 @@ def _run_node(tmp_path: Path, yaml_text: str, *extra: str) -> subprocess.Complet
          "beacon_positions has 24 values; 3 per beacon id (6) expected"),
         ("/**/estimator_node:\n  ros__parameters:\n    mode: ekf\n", ("-p", "mode:=bogus"),
          "mode 'bogus' is not one of"),
+        # a value of the wrong type: refused in one line, as a bad value is
+        ("/**/estimator_node:\n  ros__parameters:\n    q_velocity: fast\n", (),
+         "parameter 'q_velocity' to 'fast' of type 'STRING', expecting type 'DOUBLE'"),
+        ("/**/estimator_node:\n  ros__parameters:\n    mode: ekf\n",
+         ("-p", "output_depth:=5"), "output_depth 5 must be an integer >= 10"),
+        ("/**/estimator_node:\n  ros__parameters:\n    mode: ekf\n",
+         ("-p", "output_depth:=deep"), "'output_depth' to 'deep' of type 'STRING'"),
     ],
 )
 def test_invalid_start_exits_2_with_one_line(
@@ -526,8 +533,20 @@ def test_help_lists_every_parameter() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     listed = {line.split()[0] for line in proc.stdout.splitlines() if line.startswith("  ")}
-    # every estimator parameter, plus the node's own sync_wait and spin
-    assert listed == set(CONFIG.to_parameter_dict()) | {"sync_wait", "spin"}
+    # every estimator parameter, plus the node's own sync_wait, spin and output_depth
+    assert listed == set(CONFIG.to_parameter_dict()) | {"sync_wait", "spin", "output_depth"}
+
+
+@pytest.mark.parametrize(("given", "depth"), [({}, OUTPUT_DEPTH), ({"output_depth": 400}, 400)])
+def test_output_depth_sets_the_output_publishers_history(
+    harness_factory: Callable[..., Harness], given: dict[str, int], depth: int
+) -> None:
+    h = harness_factory(**given)
+    outputs = {t if t.startswith("/") else f"{NS}/{t}"
+               for t in ("pose", "twist", "odom", "pose_cov", "glsdc/pose", "/diagnostics")}
+    depths = {pub.topic_name: (pub.qos_profile.history, pub.qos_profile.depth)
+              for pub in h.node.publishers if pub.topic_name in outputs}
+    assert depths == dict.fromkeys(outputs, (HistoryPolicy.KEEP_LAST, depth))
 
 
 def test_parameter_type_mismatch_is_refused(harness_factory: Callable[..., Harness]) -> None:

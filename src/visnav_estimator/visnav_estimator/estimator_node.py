@@ -46,6 +46,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -57,7 +58,14 @@ from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr, serialize
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
-from visnav_msgs_py.ros import StopSignals, measurement_qos, output_qos, run_node
+from visnav_msgs_py.ros import (
+    MIN_OUTPUT_DEPTH,
+    OUTPUT_DEPTH,
+    StopSignals,
+    measurement_qos,
+    output_qos,
+    run_node,
+)
 from visualization_msgs.msg import MarkerArray
 
 from visnav_estimator.config import EstimatorConfig
@@ -143,6 +151,14 @@ SPIN_DOC = (
     "one core kept at 100 %, lower latency at low epoch rates); read-only"
 )
 
+#: The node parameter that sets the history depth of the output publishers.
+OUTPUT_DEPTH_PARAM = "output_depth"
+OUTPUT_DEPTH_DOC = (
+    f"history depth of the output publishers (reliable, keep last; at least "
+    f"{MIN_OUTPUT_DEPTH}): how many epochs a lagging subscriber may fall behind before it "
+    f"loses the oldest; read-only"
+)
+
 _MSG_CLASSES: dict[str, Any] = {
     "geometry_msgs/msg/PoseStamped": PoseStamped,
     "geometry_msgs/msg/Twist": Twist,
@@ -168,23 +184,29 @@ class EstimatorNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         defaults = EstimatorConfig().to_parameter_dict()
-        for name, value in defaults.items():
-            self.declare_parameter(name, value, _descriptor(name))
-        params = {name: self.get_parameter(name).value for name in defaults}
+        params = {
+            name: self._declare(name, value, _descriptor(name)) for name, value in defaults.items()
+        }
         self._config = EstimatorConfig.from_parameter_dict(params)
-        self.declare_parameter(SYNC_WAIT_PARAM, IMU_SYNC_WAIT, ParameterDescriptor(
+        self._sync_wait = float(self._declare(SYNC_WAIT_PARAM, IMU_SYNC_WAIT, ParameterDescriptor(
             description=SYNC_WAIT_DOC, read_only=True
-        ))
-        self._sync_wait = float(self.get_parameter(SYNC_WAIT_PARAM).value)
+        )))
         if not (math.isfinite(self._sync_wait) and self._sync_wait > 0.0):
             raise ConfigError(f"{SYNC_WAIT_PARAM} {self._sync_wait!r} must be finite and > 0")
         self._max_hold = max(MAX_SYNC_HOLD, 20.0 * self._sync_wait)
-        self.declare_parameter(SPIN_PARAM, SPIN_MODES[0], ParameterDescriptor(
+        self.spin_mode = str(self._declare(SPIN_PARAM, SPIN_MODES[0], ParameterDescriptor(
             description=SPIN_DOC, read_only=True
-        ))
-        self.spin_mode = str(self.get_parameter(SPIN_PARAM).value)
+        )))
         if self.spin_mode not in SPIN_MODES:
             raise ConfigError(f"{SPIN_PARAM} {self.spin_mode!r} must be one of {SPIN_MODES!r}")
+        depth = self._declare(OUTPUT_DEPTH_PARAM, OUTPUT_DEPTH, ParameterDescriptor(
+            description=OUTPUT_DEPTH_DOC, read_only=True
+        ))
+        if depth < MIN_OUTPUT_DEPTH:
+            raise ConfigError(
+                f"{OUTPUT_DEPTH_PARAM} {depth!r} must be an integer >= {MIN_OUTPUT_DEPTH}"
+            )
+        out_qos = output_qos(depth)
         warm_up()  # compiled kernels ready before the first epoch arrives
         self._estimator = Estimator(self._config)
         self._sequencer: MeasurementSequencer[Any] = MeasurementSequencer(
@@ -210,7 +232,7 @@ class EstimatorNode(Node):
 
         qos_in = measurement_qos(self._config.measurement_qos)
         self._pubs = {
-            rel: self.create_publisher(_MSG_CLASSES[msgtype], rel, output_qos())
+            rel: self.create_publisher(_MSG_CLASSES[msgtype], rel, out_qos)
             for rel, msgtype in (
                 ("pose", "geometry_msgs/msg/PoseStamped"),
                 ("twist", "geometry_msgs/msg/Twist"),
@@ -219,7 +241,7 @@ class EstimatorNode(Node):
                 ("glsdc/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
             )
         }
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", output_qos())
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", out_qos)
         latched = QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -244,6 +266,14 @@ class EstimatorNode(Node):
         )
 
     # ------------------------------------------------------------------ parameters
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+        """Declare one parameter and return its value; a value of another type than the
+        default's is refused (ConfigError) instead of raising rclpy's exception."""
+        try:
+            return self.declare_parameter(name, default, descriptor).value
+        except InvalidParameterTypeException as err:
+            raise ConfigError(str(err).rsplit(": ", 1)[0]) from err
+
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         known = set(self._config.to_parameter_dict())
         changes = {p.name: p.value for p in params if p.name in known}
@@ -545,6 +575,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         docs = {name: ParamDoc(defaults[name], PARAM_DOCS.get(name, "")) for name in defaults}
         docs[SYNC_WAIT_PARAM] = ParamDoc(IMU_SYNC_WAIT, SYNC_WAIT_DOC)
         docs[SPIN_PARAM] = ParamDoc(SPIN_MODES[0], SPIN_DOC)
+        docs[OUTPUT_DEPTH_PARAM] = ParamDoc(OUTPUT_DEPTH, OUTPUT_DEPTH_DOC)
         print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
     refused = {ConfigError: "invalid parameter: ", VisnavMsgsError: ""}

@@ -126,6 +126,9 @@ def test_measurement_and_output_qos() -> None:
     assert out.reliability == ReliabilityPolicy.RELIABLE
     assert out.history == HistoryPolicy.KEEP_LAST
     assert out.depth >= 10
+    assert output_qos(400).depth == 400 and output_qos(400).reliability == out.reliability
+    with pytest.raises(ValueError, match=r"output depth 9 is below SPEC's 10"):
+        output_qos(9)
     with pytest.raises(ValueError, match=r"one of \['reliable', 'sensor_data'\], got 'best'"):
         measurement_qos("best")
 

@@ -4,7 +4,7 @@ Pure code builds :data:`visnav_msgs_py.types.TYPESTORE` dataclasses; nodes conve
 to rclpy messages (and back) through their common CDR form, so both sides agree byte for
 byte. QoS follows SPEC §2: measurement topics (``los``, ``imu``) are reliable by default
 with a ``sensor_data`` (best-effort, REP-2003) alternative for subscribers; outputs are
-reliable with depth 100 (:data:`OUTPUT_DEPTH`).
+reliable with depth 100 (:data:`OUTPUT_DEPTH`) unless a node is given another.
 """
 
 from __future__ import annotations
@@ -58,7 +58,10 @@ MEASUREMENT_DEPTH = 100
 #: keeps only this many unacknowledged samples per reader: a reader that lags further (a
 #: recorder starved for a moment on a busy machine) loses the oldest. 100 is 1 s at
 #: 100 Hz epochs and 0.25 s at the demo's 400 Hz; at 10 the demo's recorder lost 31
-#: epochs of outputs in one run. It costs a hundred small messages of memory per topic.
+#: epochs of outputs in one run. Fast DDS reserves the history ahead: depth 1000 on the
+#: estimator's six output writers made its process 54 MB larger (339 against 285 MB), so
+#: a node that publishes faster takes a larger depth as a parameter instead
+#: (``estimator_node``'s ``output_depth``; the demo's is 1 s of its epochs).
 OUTPUT_DEPTH = 100
 
 
@@ -149,12 +152,22 @@ def measurement_qos(name: str = "reliable") -> QoSProfile:
     )
 
 
-def output_qos() -> QoSProfile:
-    """Return the QoS of output publishers: reliable, keep last :data:`OUTPUT_DEPTH`,
-    volatile (SPEC §2)."""
+#: The least output history depth (SPEC §2).
+MIN_OUTPUT_DEPTH = 10
+
+
+def output_qos(depth: int = OUTPUT_DEPTH) -> QoSProfile:
+    """Return the QoS of output publishers: reliable, keep last ``depth`` (by default
+    :data:`OUTPUT_DEPTH`), volatile (SPEC §2).
+
+    Raises:
+        ValueError: ``depth`` is below :data:`MIN_OUTPUT_DEPTH`.
+    """
+    if depth < MIN_OUTPUT_DEPTH:
+        raise ValueError(f"output depth {depth!r} is below SPEC's {MIN_OUTPUT_DEPTH}")
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=OUTPUT_DEPTH,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
     )
