@@ -20,6 +20,7 @@ filter's 3σ bounds.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import random
 import shutil
@@ -211,6 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sim_time = "use_sim_time:=true"
     print(f"visnav demo: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (localhost only), "
           f"rate {args.rate:g}x, {'hardware (serial) path' if args.hardware else 'simulator'}")
+    from visnav_msgs_py.ros import OUTPUT_DEPTH  # and rclpy
+
     from visnav_estimator.estimator import warm_up  # numba loads only when the demo runs
 
     started = time.monotonic()
@@ -235,7 +238,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         procs.append(Proc("recorder_node", _node(
             "visnav_msgs_py.recorder_node", "-p", f"topics:={topics}", "-p", f"output:={bag}",
             "-p", sim_time), env, logs))
-        estimator_args = ["-r", f"__ns:={NAMESPACE}", "--params-file", str(params), "-p", sim_time]
+        # Outputs come at args.rate x 100 Hz: the recorder may lag 1 s of them (ros.OUTPUT_DEPTH
+        # is 1 s at 100 Hz; at 4x, 0.25 s lost epochs on a loaded machine).
+        depth = max(OUTPUT_DEPTH, math.ceil(OUTPUT_DEPTH * args.rate))
+        estimator_args = ["-r", f"__ns:={NAMESPACE}", "--params-file", str(params), "-p", sim_time,
+                          "-p", f"output_depth:={depth}"]
         if args.hardware:
             estimator_args += ["-p", "mode:=ekf"]  # the serial sensor has no IMU
         procs.append(Proc("estimator_node", _node(
