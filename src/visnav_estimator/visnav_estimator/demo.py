@@ -212,7 +212,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sim_time = "use_sim_time:=true"
     print(f"visnav demo: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (localhost only), "
           f"rate {args.rate:g}x, {'hardware (serial) path' if args.hardware else 'simulator'}")
-    from visnav_msgs_py.ros import OUTPUT_DEPTH  # and rclpy
+    from visnav_msgs_py.ros import OUTPUT_DEPTH  # rclpy too loads only when the demo runs
 
     from visnav_estimator.estimator import warm_up  # numba loads only when the demo runs
 
