@@ -31,6 +31,13 @@ samples into state estimates, in the order they arrive:
    propagates and its covariance grows.
 
 Everything is deterministic: the same inputs give the same outputs, bit for bit.
+
+Inputs come one at a time (:meth:`Estimator.on_imu`, :meth:`Estimator.on_los`: the live
+node) or a block at a time (:meth:`Estimator.process_block`: the offline tool), with the
+same results and state either way. A block's epochs of a normally running filter are
+done by one compiled call (:mod:`visnav_estimator.block_kernels`) that releases the GIL;
+the others (rejections, the filter's start and restarts, GLSDC fallbacks) by ``on_imu``
+and ``on_los`` themselves.
 """
 
 from __future__ import annotations
@@ -43,26 +50,34 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import chdtri
+from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet
 
+from visnav_estimator import block_kernels as bk
 from visnav_estimator import ekf_kernels as k
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.ekf import (
+    GATE_WARMUP_UPDATES,
+    SECOND_ORDER_MAX_RELATIVE,
+    SECOND_ORDER_STEP,
+    SECOND_ORDER_THRESHOLD,
+    TIME_GROUP_TOLERANCE,
     EkfSettings,
     EpochStep,
     LosEkf,
     ZeroAccelEkf,
     pose_covariance_second_order,
 )
-from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
+from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings, ImuSample
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
-from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, solve
+from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, _pose_result, _too_few, solve
 
 __all__ = [
     "UNKNOWN_VARIANCE",
     "Estimator",
     "EstimatorOutput",
     "Health",
+    "InputBlock",
     "RejectedMeasurement",
     "StateEstimate",
     "warm_up",
@@ -156,6 +171,112 @@ class EstimatorOutput(NamedTuple):
     message: str
 
 
+class InputBlock(NamedTuple):
+    """A block of inputs in arrival order, decoded, for :meth:`Estimator.process_block`.
+
+    Build it with :meth:`from_inputs`.
+
+    Attributes:
+        kind: (M,) per input: ``0`` an IMU sample, ``1`` a line-of-sight set, ``2`` none
+            (an input that could not be decoded; the estimator skips it).
+        stamps: (M,) stamps, s.
+        imu: (M, 6) specific force (m/s²) and rate (rad/s) of the IMU samples.
+        start, sizes: (M,) each set's rows in the concatenated ``ids``, ``vectors``,
+            ``sigma``, ``t_offset``.
+        ids, vectors, sigma, t_offset: the sets' beacon ids (K,), unit vectors (K, 3),
+            1-sigma (K,) and offsets (K,), concatenated.
+        inputs: (M,) the inputs themselves, as given to :meth:`from_inputs`.
+    """
+
+    kind: NDArray[np.int64]
+    stamps: FloatArray
+    imu: FloatArray
+    start: NDArray[np.int64]
+    sizes: NDArray[np.int64]
+    ids: NDArray[np.int64]
+    vectors: FloatArray
+    sigma: FloatArray
+    t_offset: FloatArray
+    inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+
+    @classmethod
+    def from_inputs(
+        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+    ) -> InputBlock:
+        """The block of ``inputs``: line-of-sight sets, IMU samples ``(stamp, accel,
+        gyro)``, or ``None`` for an input to skip.
+
+        An input whose arrays do not fit (shapes) is marked so that the estimator takes
+        it on its own, and rejects it with its reason.
+        """
+        m = len(inputs)
+        kind = np.full(m, bk.KIND_SKIP, dtype=np.int64)
+        stamps = np.zeros(m)
+        imu = np.zeros((m, 6))
+        count = np.zeros(m, dtype=np.int64)
+        parts: tuple[list[NDArray[np.int64]], list[FloatArray], list[FloatArray],
+                     list[FloatArray]] = ([], [], [], [])
+        for i, item in enumerate(inputs):
+            if item is None:
+                continue
+            if isinstance(item, LosSet):
+                kind[i] = bk.KIND_LOS
+                stamps[i] = item.stamp
+                arrays = (
+                    np.asarray(item.beacon_ids, dtype=np.int64),
+                    np.asarray(item.vectors, dtype=np.float64),
+                    np.asarray(item.sigma, dtype=np.float64),
+                    np.asarray(item.t_offset, dtype=np.float64),
+                )
+                n = arrays[0].shape[0]
+                if arrays[0].shape != (n,) or arrays[1].shape != (n, 3) or (
+                    arrays[2].shape != (n,) or arrays[3].shape != (n,)
+                ):
+                    stamps[i] = math.nan  # never steady-state: the estimator says why
+                    continue
+                count[i] = n
+                for part, array in zip(parts, arrays, strict=True):
+                    part.append(array)  # type: ignore[attr-defined]
+                continue
+            stamp, accel, gyro = item
+            kind[i] = bk.KIND_IMU
+            stamps[i] = stamp
+            try:
+                imu[i, 0:3] = accel
+                imu[i, 3:6] = gyro
+            except (TypeError, ValueError):
+                stamps[i] = math.nan  # the estimator says why
+        start = np.zeros(m, dtype=np.int64)
+        if m > 1:
+            np.cumsum(count[:-1], out=start[1:])
+        if parts[0]:
+            ids = np.concatenate(parts[0])
+            vectors = np.concatenate(parts[1])
+            sigma = np.concatenate(parts[2])
+            t_offset = np.concatenate(parts[3])
+        else:
+            ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+            sigma, t_offset = np.zeros(0), np.zeros(0)
+        return cls(kind, stamps, imu, start, count, ids, vectors, sigma, t_offset, list(inputs))
+
+
+class _BlockState(NamedTuple):
+    """The estimator's state and constants as :func:`block_kernels.run_block` takes them."""
+
+    st: FloatArray
+    x: FloatArray
+    P: FloatArray
+    u: FloatArray
+    held: FloatArray
+    last_glsdc: FloatArray
+    cfg: FloatArray
+    nis_threshold: FloatArray
+
+
+#: The modes whose steady-state epochs :meth:`Estimator.process_block` compiles.
+_BLOCK_MODES = {"ekf": bk.MODE_EKF, "ekf_imu": bk.MODE_EKF_IMU}
+
+
 @lru_cache(maxsize=256)
 def _nis_threshold(dof: int, probability: float) -> float:
     """Chi-square quantile of ``dof`` degrees of freedom (``inf`` for probability 1)."""
@@ -175,6 +296,7 @@ def warm_up() -> None:
     """
     from visnav_estimator import ekf_kernels, glsdc_kernels, los_decode, outputs
 
+    bk.warm_up()
     ekf_kernels.warm_up()
     glsdc_kernels.warm_up()
     outputs.warm_up()
@@ -380,7 +502,7 @@ class Estimator:
         stamp = float(los.stamp)
         self._last_los_stamp = stamp
         n = b.shape[0]
-        glsdc_stamp = stamp + (float(off.sum()) / n if n else 0.0)
+        glsdc_stamp = stamp + bk.mean_offset(off)
         start = self._glsdc_start()  # before the filter update, which may move the filter
         if self._config.mode == "glsdc":
             return self._glsdc_output(stamp, self._solve_glsdc(b, sig, beacons, start),
@@ -469,6 +591,224 @@ class Estimator:
         elif reinitialized:
             health = "reinitialized"
         return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message, est)
+
+    def process_block(
+        self, block: InputBlock
+    ) -> list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]:
+        """Process a block of inputs in order: :meth:`on_imu` and :meth:`on_los` of each.
+
+        The same results, bit for bit, and the same state afterwards as those calls one
+        input at a time. The epochs of a filter running normally in the ``ekf`` and
+        ``ekf_imu`` modes are processed by one compiled call that releases the GIL
+        (:mod:`visnav_estimator.block_kernels`); every other input (a rejected one, the
+        filter's start or restart, a GLSDC fallback, the ``glsdc`` mode) goes through
+        :meth:`on_imu`/:meth:`on_los` as it comes.
+
+        Args:
+            block: the inputs (:meth:`InputBlock.from_inputs`).
+
+        Returns:
+            For each input: its :class:`EstimatorOutput` (a line-of-sight set), ``None``
+            (an IMU sample taken, or an input marked to skip), or the exception that
+            rejected it (:class:`RejectedMeasurement`, or
+            :class:`visnav_msgs_py.errors.VisnavMsgsError` from a set's own checks).
+        """
+        m = block.kind.shape[0]
+        results: list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None] = [None] * m
+        if self._config.mode not in _BLOCK_MODES:
+            for i in range(m):
+                results[i] = self._take(block, i)
+            return results
+        done = np.empty(m, dtype=np.int64)
+        n_los = int(np.count_nonzero(block.kind == bk.KIND_LOS))
+        rec_f = np.empty((n_los, bk.R_SIZE))
+        rec_i = np.empty((n_los, bk.RI_SIZE), dtype=np.int64)
+        first = 0
+        used = 0
+        while first < m:
+            state = self._block_state()
+            nxt, n_rec = bk.run_block(
+                block.kind, block.stamps, block.imu, block.start, block.sizes, block.ids,
+                block.vectors, block.sigma, block.t_offset, first, state.st, state.x, state.P,
+                state.u, state.held, state.last_glsdc, state.cfg, state.nis_threshold,
+                self._sorted_ids, self._sorted_beacons, done, rec_f[used:], rec_i[used:],
+            )
+            last_converged = self._block_outputs(
+                block, first, nxt, done, rec_f[used:used + n_rec], rec_i[used:used + n_rec],
+                results,
+            )
+            self._adopt_block_state(state, last_converged)
+            used += n_rec
+            if nxt < m:
+                results[nxt] = self._take(block, nxt)
+            first = nxt + 1
+        return results
+
+    def _take(
+        self, block: InputBlock, i: int
+    ) -> EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None:
+        """Input ``i`` of ``block`` through :meth:`on_imu`/:meth:`on_los`."""
+        item = block.inputs[i]
+        if item is None:
+            return None
+        try:
+            if isinstance(item, LosSet):
+                return self.on_los(item)
+            self.on_imu(*item)
+        except (RejectedMeasurement, VisnavMsgsError) as err:
+            return err
+        return None
+
+    def _block_state(self) -> _BlockState:
+        """The state arrays and constants of :func:`block_kernels.run_block` (a copy)."""
+        cfg_ = self._config
+        st = np.zeros(bk.ST_SIZE)
+        st[bk.ST_LAST_LOS] = self._last_los_stamp
+        st[bk.ST_LAST_IMU] = self._last_imu_stamp
+        st[bk.ST_LAST_GOOD] = self._last_good_update
+        st[bk.ST_BAD] = self._bad_epochs
+        st[bk.ST_JUST_REINIT] = self._just_reinitialized
+        st[bk.ST_IMU_DT] = math.nan
+        held = np.zeros(7)
+        if self._imu_held is not None:
+            st[bk.ST_HAS_HELD] = 1.0
+            held[0] = self._imu_held[0]
+            held[1:4] = self._imu_held[1]
+            held[4:7] = self._imu_held[2]
+        last = np.zeros(6)
+        if self._last_glsdc is not None and self._last_glsdc.converged:
+            st[bk.ST_HAS_GLSDC] = 1.0
+            last[0:3] = self._last_glsdc.p
+            last[3:6] = self._last_glsdc.sigma
+        c = np.zeros(bk.CFG_SIZE)
+        c[bk.CFG_MODE] = _BLOCK_MODES.get(cfg_.mode, bk.MODE_OTHER)
+        c[bk.CFG_MAX_COAST] = cfg_.max_coast_time
+        c[bk.CFG_DIVERGENCE_EPOCHS] = cfg_.divergence_epochs
+        c[bk.CFG_MAX_POSITION_STD] = cfg_.max_position_std
+        c[bk.CFG_UNIT_TOLERANCE] = _UNIT_TOLERANCE
+        gs = self._glsdc_settings
+        c[bk.CFG_MAX_ITERATIONS] = gs.max_iterations
+        c[bk.CFG_MAX_HALVINGS] = gs.max_halvings
+        c[bk.CFG_TOLERANCE] = gs.tolerance
+        c[bk.CFG_MAX_CONDITION] = gs.max_condition
+        c[bk.CFG_MIN_BEACONS] = gs.min_beacons
+        c[bk.CFG_SO_THRESHOLD] = SECOND_ORDER_THRESHOLD
+        c[bk.CFG_SO_MAX_RELATIVE] = SECOND_ORDER_MAX_RELATIVE
+        c[bk.CFG_SO_STEP] = SECOND_ORDER_STEP
+        c[bk.CFG_GROUP_TOLERANCE] = TIME_GROUP_TOLERANCE
+        c[bk.CFG_GATE_WARMUP] = GATE_WARMUP_UPDATES
+        filt = self._filter
+        if filt is None:
+            x, P, u = np.zeros(15), np.zeros((15, 15)), np.zeros(k.IMU_MODEL_SIZE)
+        else:
+            st[bk.ST_HAS_FILTER] = 1.0
+            st[bk.ST_T] = filt._t
+            st[bk.ST_UPDATES] = filt._updates
+            x, P = (a.copy() for a in filt._state())
+            c[bk.CFG_GATE] = filt.gate
+            if isinstance(filt, ImuEkf):
+                u = filt._u  # the filter's own: the kernel holds each sample in it
+                st[bk.ST_IMU_DT] = filt._imu_dt
+                c[bk.CFG_NG2] = filt._Ng2
+                if filt.imu is not None:
+                    st[bk.ST_FILTER_IMU] = 1.0
+                    st[bk.ST_FILTER_IMU_STAMP] = filt.imu.stamp
+            else:
+                assert isinstance(filt, ZeroAccelEkf)
+                u = np.zeros(k.IMU_MODEL_SIZE)
+                c[bk.CFG_Q_VELOCITY] = filt._qv
+                c[bk.CFG_Q_RATE] = filt._qw
+        n_ids = len(cfg_.beacon_ids)
+        gate = cfg_.outlier_gate
+        thresholds = np.array([_nis_threshold(d, gate) if d else 0.0
+                               for d in range(2 * n_ids + 1)])
+        return _BlockState(st, x, P, u, held, last, c, thresholds)
+
+    def _adopt_block_state(
+        self, state: _BlockState, last_glsdc: GlsdcResult | None
+    ) -> None:
+        """Take back the state :func:`block_kernels.run_block` left in ``state``."""
+        st, x, P, u, held = state.st, state.x, state.P, state.u, state.held
+        self._last_los_stamp = float(st[bk.ST_LAST_LOS])
+        self._last_imu_stamp = float(st[bk.ST_LAST_IMU])
+        self._last_good_update = float(st[bk.ST_LAST_GOOD])
+        self._bad_epochs = int(st[bk.ST_BAD])
+        if st[bk.ST_HAS_HELD] and (self._imu_held is None or self._imu_held[0] != held[0]):
+            self._imu_held = (float(held[0]), held[1:4].copy(), held[4:7].copy())
+        if last_glsdc is not None:
+            self._last_glsdc = last_glsdc
+        filt = self._filter
+        if filt is None:
+            return
+        filt._t = float(st[bk.ST_T])
+        filt._updates = int(st[bk.ST_UPDATES])
+        filt._x = x
+        filt._P = P
+        if isinstance(filt, ImuEkf):
+            filt._imu_dt = float(st[bk.ST_IMU_DT])
+            stamp = float(st[bk.ST_FILTER_IMU_STAMP])
+            if st[bk.ST_FILTER_IMU] and (filt.imu is None or filt.imu.stamp != stamp):
+                filt._imu = ImuSample(stamp, u[k.IMU_ACCEL].copy(), u[k.IMU_GYRO].copy())
+
+    def _block_outputs(
+        self,
+        block: InputBlock,
+        first: int,
+        nxt: int,
+        done: NDArray[np.int64],
+        rec_f: FloatArray,
+        rec_i: NDArray[np.int64],
+        results: list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None],
+    ) -> GlsdcResult | None:
+        """The outputs of the records of inputs ``first:nxt`` into ``results``; returns the
+        last converged GLSDC result among them."""
+        mode = self._config.mode
+        imu_mode = mode == "ekf_imu"
+        settings = self._glsdc_settings
+        last: GlsdcResult | None = None
+        r = 0
+        ints = rec_i.tolist()
+        heads = rec_f[:, : bk.R_OUT].tolist()
+        for i in range(first, nxt):
+            if done[i] != bk.DONE_LOS:
+                continue
+            rf = rec_f[r]
+            n, used, dof, health_code, outcome, iterations, halvings = ints[r]
+            stamp, glsdc_stamp, est_stamp, nis, since, cond, cost = heads[r]
+            r += 1
+            out = rf[bk.R_OUT:bk.R_OUT + 12]
+            P_out = rf[bk.R_P_OUT:bk.R_P_OUT + 144].reshape(12, 12)
+            if imu_mode:
+                bias = rf[bk.R_BIAS:bk.R_BIAS + 6]
+                est = StateEstimate(
+                    est_stamp, out[0:3], out[3:6], out[6:9], out[9:12], P_out, bias[0:3],
+                    bias[3:6], rf[bk.R_P_BIAS:bk.R_P_BIAS + 36].reshape(6, 6),
+                )
+            else:
+                est = StateEstimate(est_stamp, out[0:3], out[3:6], out[6:9], out[9:12], P_out)
+            if outcome == bk.GLSDC_CONVERGED:
+                glsdc = _pose_result(
+                    iterations, cond, cost, n, "warm", halvings,
+                    rf[bk.R_POSE:bk.R_POSE + 42],
+                )
+                last = glsdc
+            else:
+                glsdc = _too_few(n, settings, "warm")
+            health: Health
+            if health_code == bk.HEALTH_OK:
+                health, message = "ok", ""
+            elif health_code == bk.HEALTH_COASTING:
+                health, message = "coasting", "no beacons: propagating"
+            else:
+                health = "degraded"
+                message = (
+                    f"{n - used} of {n} beacons gated; NIS {nis:.1f} for {dof} dof"
+                )
+            results[i] = EstimatorOutput(
+                stamp, mode, est, glsdc, glsdc_stamp, n, used, nis, dof, since, health,
+                message,
+            )
+        return last
 
     # ------------------------------------------------------------------ internals
     def _reinitialize(

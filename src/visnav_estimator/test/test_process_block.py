@@ -1,0 +1,194 @@
+"""Estimator.process_block gives exactly what on_imu/on_los give, input by input."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock
+from visnav_msgs_py.los import LosSet
+
+from visnav_estimator.config import EstimatorConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
+
+N = 560
+DT = 0.01
+IMU_CFG = dict(
+    accel_noise=1e-3 * np.sqrt(DT),
+    gyro_noise=1e-4 * np.sqrt(DT),
+    q_accel_bias=1e-8,
+    q_gyro_bias=1e-10,
+)
+
+
+def _los(stamp: float, b: np.ndarray, ids: np.ndarray, offsets: np.ndarray | None = None,
+         sigma: float = NOISE) -> LosSet:
+    n = len(ids)
+    nan = np.full(n, np.nan)
+    return LosSet(
+        stamp=float(stamp),
+        beacon_ids=np.asarray(ids, dtype=np.uint32),
+        vectors=np.asarray(b, dtype=np.float64),
+        sigma=np.full(n, sigma),
+        v_y=nan,
+        v_z=nan,
+        intensity=nan,
+        t_offset=np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64),
+    )
+
+
+def _rotate(b: np.ndarray, angle: float) -> np.ndarray:
+    """``b`` turned by ``angle`` about an axis across it (still unit vectors)."""
+    axis = np.cross(b, [0.0, 0.0, 1.0])
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    return b * math.cos(angle) + np.cross(axis, b) * math.sin(angle)
+
+
+def _bad_input(
+    k: int, t: float, b: np.ndarray, accel: np.ndarray, gyro: np.ndarray
+) -> LosSet | tuple[float, object, object] | None:
+    """The input of epoch ``k`` (130..139): each an input the estimator rejects."""
+    ids = BEACON_IDS
+    if k == 130:
+        return _los(t, b, np.r_[ids[:7], ids[0]])  # repeated id
+    if k == 131:
+        return _los(t, b, np.r_[ids[:7], 99])  # unknown id
+    if k == 132:
+        return _los(t - DT, b, ids)  # stale stamp
+    if k == 133:
+        return _los(t, np.where(np.arange(8)[:, None] == 1, np.nan, b), ids)
+    if k == 134:
+        return _los(t, b * 1.01, ids)  # not unit vectors
+    if k == 135:
+        return _los(t, b, ids, sigma=0.0)
+    if k == 136:
+        return (t - 1.0, accel, gyro)  # stale IMU stamp
+    if k == 137:
+        return (t + 1e-4, [np.nan, 0.0, 0.0], gyro)
+    if k == 138:
+        return (t + 2e-4, [0.0, 0.0], gyro)  # wrong shape
+    return None  # undecodable
+
+
+def _inputs() -> list[LosSet | tuple[float, object, object] | None]:
+    """IMU samples and line-of-sight sets with every kind of event in them."""
+    run = imu_truth(np.random.default_rng(51), N)
+    rng = np.random.default_rng(52)
+    inputs: list[LosSet | tuple[float, object, object] | None] = []
+    ids = BEACON_IDS
+    multiplexed = np.arange(8) * 1e-3
+    for k in range(N):
+        t = float(run.truth.t[k]) + 50.0
+        if k >= 3:  # the first sets come before any IMU sample
+            inputs.append((t, run.accel[k], run.gyro[k]))
+        b = measure(rng, run.truth.p[k], run.truth.R[k])
+        mask = np.ones(8, bool)
+        off = multiplexed if 40 <= k < 60 else None
+        if 100 <= k < 110:
+            mask[:] = False  # no beacons: coasting
+        elif 110 <= k < 120:
+            mask[3:] = False  # three: too few for GLSDC, still an update
+        elif 120 <= k < 125:
+            mask[2:] = False
+        elif 200 <= k < 204:
+            b[2] = _rotate(b[2], 0.05)  # one outlier: degraded
+        elif 300 <= k < 312:
+            b = _rotate(b, 0.02)  # every beacon off: divergence, then a restart
+        elif 400 <= k < 470:
+            mask[:] = False  # an outage beyond max_coast_time
+        if 130 <= k < 140:
+            bad = _bad_input(k, t, b, run.accel[k], run.gyro[k])
+            inputs.append(bad)
+            if k in (132, 136, 137, 138, 139):
+                inputs.append(_los(t, b, ids))
+            continue
+        inputs.append(_los(t, b[mask], ids[mask], None if off is None else off[mask]))
+    return inputs
+
+
+@pytest.fixture(scope="module")
+def inputs() -> list[LosSet | tuple[float, object, object] | None]:
+    return _inputs()
+
+
+def _config(mode: str) -> EstimatorConfig:
+    return EstimatorConfig(mode=mode, divergence_epochs=5, max_coast_time=0.5, **IMU_CFG)
+
+
+def _one_by_one(est: Estimator, inputs: list) -> list:
+    block = InputBlock.from_inputs(inputs)
+    return [est._take(block, i) for i in range(len(inputs))]
+
+
+def _equal(a: object, b: object) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (
+            isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+            and a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+        )
+    if isinstance(a, tuple) and hasattr(a, "_fields"):
+        return type(a) is type(b) and all(
+            _equal(getattr(a, f), getattr(b, f)) for f in a._fields
+        )
+    if dataclasses.is_dataclass(a):
+        names = [f.name for f in dataclasses.fields(a)]
+        return type(a) is type(b) and all(_equal(getattr(a, n), getattr(b, n)) for n in names)
+    if isinstance(a, Exception):
+        return type(a) is type(b) and str(a) == str(b)
+    if isinstance(a, float) and math.isnan(a):
+        return isinstance(b, float) and math.isnan(b)
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("mode", ["ekf_imu", "ekf", "glsdc"])
+def test_the_same_results_bit_for_bit_whatever_the_block(inputs, mode, monkeypatch) -> None:
+    expected = _one_by_one(Estimator(_config(mode)), inputs)
+    healths = {o.health for o in expected if isinstance(o, EstimatorOutput)}
+    if mode != "glsdc":
+        assert {"initializing", "ok", "coasting", "degraded", "reinitialized"} <= healths
+    if mode == "ekf_imu":
+        assert "no_pose" in healths  # sets before the first IMU sample
+    reasons = {getattr(o, "reason", None) for o in expected} - {None}
+    assert {"duplicate_beacon", "unknown_beacon", "stale_stamp", "non_finite",
+            "bad_shape"} <= reasons
+    on_los = Estimator.on_los
+    slow = []
+
+    def counted(self: Estimator, los: LosSet) -> EstimatorOutput:
+        slow.append(los)
+        return on_los(self, los)
+
+    monkeypatch.setattr(Estimator, "on_los", counted)
+    for size in (1, 7, 64, len(inputs)):
+        slow.clear()
+        est = Estimator(_config(mode))
+        got = []
+        for s in range(0, len(inputs), size):
+            got += est.process_block(InputBlock.from_inputs(inputs[s:s + size]))
+        assert len(got) == len(expected)
+        bad = [i for i, (a, b) in enumerate(zip(expected, got, strict=True)) if not _equal(a, b)]
+        assert bad == [], f"block {size}: inputs {bad[:5]} differ"
+        if mode != "glsdc":
+            # the compiled path took nearly every epoch; the estimator's own the rest
+            assert len(slow) < 0.1 * N, len(slow)
+        ref = Estimator(_config(mode))
+        _one_by_one(ref, inputs)
+        assert _equal(est.estimate(), ref.estimate())
+
+
+def test_the_compiled_path_continues_from_the_estimators_state(inputs) -> None:
+    """Mixing the two paths (live calls, then blocks, then calls) changes nothing."""
+    cfg = _config("ekf_imu")
+    expected = _one_by_one(Estimator(cfg), inputs)
+    est = Estimator(cfg)
+    third = len(inputs) // 3
+    got = _one_by_one(est, inputs[:third])
+    got += est.process_block(InputBlock.from_inputs(inputs[third:2 * third]))
+    got += _one_by_one(est, inputs[2 * third:])
+    assert all(_equal(a, b) for a, b in zip(expected, got, strict=True))
