@@ -215,19 +215,21 @@ def test_malformed_inputs_are_counted_and_skipped(bag_in: Path, tmp_path: Path) 
 def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
     bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from visnav_estimator.estimator import Estimator
+    from visnav_estimator.estimator import Estimator, EstimatorOutput
 
-    on_los = Estimator.on_los
+    process_block = Estimator.process_block
     seen = []
 
-    def corrupting(self: Estimator, los: LosSet) -> object:
-        out = on_los(self, los)
-        seen.append(out)
-        if len(seen) == 10 and out.estimate is not None:
-            out.estimate.P[0, 1] = np.nan  # the 10th epoch cannot be published
-        return out
+    def corrupting(self: Estimator, block: object) -> list[object]:
+        results = process_block(self, block)  # type: ignore[arg-type]
+        for out in results:
+            if isinstance(out, EstimatorOutput):
+                seen.append(out)
+                if len(seen) == 10 and out.estimate is not None:
+                    out.estimate.P[0, 1] = np.nan  # the 10th epoch cannot be published
+        return results
 
-    monkeypatch.setattr(Estimator, "on_los", corrupting)
+    monkeypatch.setattr(Estimator, "process_block", corrupting)
     out = tmp_path / "out"
     assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
                               str(PARAMS), "--quiet"]) == 2
@@ -241,21 +243,48 @@ def test_ctrl_c_ends_the_run_with_the_epochs_before_it_in_the_bag(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from visnav_estimator.estimator import Estimator
-
-    on_los = Estimator.on_los
+    add = estimate_cli._Outputs.add
     seen = []
 
-    def interrupted(self: Estimator, los: LosSet) -> object:
+    def interrupted(self: object, t_ns: int, out: object, rejected: int) -> None:
         if len(seen) == 20:
-            raise KeyboardInterrupt  # SIGINT while the 21st epoch is being estimated
-        seen.append(los)
-        return on_los(self, los)
+            raise KeyboardInterrupt  # SIGINT (the main thread's) as the 21st epoch comes in
+        seen.append(t_ns)
+        add(self, t_ns, out, rejected)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(Estimator, "on_los", interrupted)
+    monkeypatch.setattr(estimate_cli._Outputs, "add", interrupted)
     out = tmp_path / "out"
     assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
                               str(PARAMS), "--quiet"]) == 130
     assert "interrupted" in capsys.readouterr().err
     epochs = sorted({t for topic, t, _ in _messages(out) if topic == "/visnav/pose"})
     assert len(epochs) == 20  # every epoch before the interrupt, and a readable bag
+
+
+def test_an_estimator_failure_in_the_estimating_thread_is_reported(
+    bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from visnav_estimator.errors import EstimatorError
+    from visnav_estimator.estimator import Estimator
+
+    process_block = Estimator.process_block
+    calls = []
+
+    def failing(self: Estimator, block: object) -> list[object]:
+        calls.append(block)
+        if len(calls) == 3:
+            raise EstimatorError("the third block fails")
+        return process_block(self, block)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(estimate_cli, "READ_BLOCK", 10)
+    monkeypatch.setattr(estimate_cli, "RENDER_BLOCK", 1)
+    monkeypatch.setattr(Estimator, "process_block", failing)
+    out = tmp_path / "out"
+    assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
+                              str(PARAMS), "--quiet"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "visnav-estimate: error: the third block fails"
+    )
+    epochs = sorted({t for topic, t, _ in _messages(out) if topic == "/visnav/pose"})
+    assert len(epochs) == 10  # the two blocks before it (5 epochs each), written

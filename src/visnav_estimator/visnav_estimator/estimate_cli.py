@@ -7,7 +7,11 @@ Usage::
 
 Reads ``<ns>/los`` (``sensor_msgs/PointCloud2``, SPEC §3) and ``<ns>/imu``
 (``sensor_msgs/Imu``) from ``IN`` in log-time order and feeds them to one
-:class:`visnav_estimator.estimator.Estimator` (the object the live node wraps). For every
+:class:`visnav_estimator.estimator.Estimator` (the object the live node wraps), a block
+at a time (:meth:`~visnav_estimator.estimator.Estimator.process_block`, the same results
+as input by input). The estimator runs in a thread of its own, one block ahead of the
+main thread, which reads, decodes, renders and writes; its compiled part releases the
+GIL, so on two cores the two overlap. For every
 line-of-sight epoch it writes to ``OUT`` (a new rosbag2 MCAP bag), with the log time of
 the input message:
 
@@ -30,7 +34,9 @@ import math
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from itertools import islice
 from pathlib import Path
 from typing import Any
@@ -39,14 +45,19 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from visnav_msgs_py.bag import BagReader, BagWriter
+from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet, los_from_cdr_many
 
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.estimator import Estimator, EstimatorOutput, RejectedMeasurement
+from visnav_estimator.estimator import (
+    Estimator,
+    EstimatorOutput,
+    InputBlock,
+    RejectedMeasurement,
+)
 from visnav_estimator.estimator import warm_up as warm_up_estimator
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_estimator.outputs import warm_up as warm_up_outputs
@@ -66,8 +77,13 @@ __all__ = [
 RENDER_BLOCK = 64
 
 #: Input messages read ahead, whose line-of-sight sets are decoded together
-#: (:func:`visnav_msgs_py.los.los_from_cdr_many`); the results do not depend on it.
+#: (:func:`visnav_msgs_py.los.los_from_cdr_many`) and estimated together
+#: (:meth:`visnav_estimator.estimator.Estimator.process_block`); the results do not
+#: depend on it.
 READ_BLOCK = 256
+
+#: Blocks the estimating thread may be ahead of the thread that writes the outputs.
+BLOCKS_AHEAD = 1
 
 
 class RunSummary(dict[str, Any]):
@@ -122,6 +138,69 @@ class _Outputs:
                 write(names[msg.topic], t_ns, msg.data)
 
 
+_Input = LosSet | tuple[float, Any, Any] | None
+_Results = list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]
+
+
+def _decode(block: list[BagMessage], imu_topic: str, default_sigma: float | None) -> list[_Input]:
+    """Each message's input: a line-of-sight set, an IMU sample ``(stamp, accel, gyro)``,
+    or ``None`` when it cannot be decoded."""
+    los = iter(los_from_cdr_many([m.data for m in block if m.topic != imu_topic], default_sigma))
+    inputs: list[_Input] = []
+    for msg in block:
+        if msg.topic == imu_topic:
+            try:
+                imu = imu_from_cdr(msg.data)
+            except VisnavMsgsError:
+                inputs.append(None)
+                continue
+            inputs.append((imu.stamp, imu.linear_acceleration, imu.angular_velocity))
+            continue
+        item = next(los)
+        inputs.append(item if isinstance(item, LosSet) else None)
+    return inputs
+
+
+def _estimate(est: Estimator, inputs: list[_Input]) -> _Results:
+    """The estimator's results of a block of inputs (in the estimating thread)."""
+    return est.process_block(InputBlock.from_inputs(inputs))
+
+
+class _Counts:
+    """The run's counts, and the epochs' outputs handed on in order."""
+
+    def __init__(self) -> None:
+        self.los = self.imu = self.poses = self.glsdc = self.n_rejected = 0
+        self.rejected: dict[str, int] = {}
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.n_rejected += 1
+
+    def take(
+        self,
+        block: list[BagMessage],
+        inputs: list[_Input],
+        imu_topic: str,
+        results: _Results,
+        outputs: _Outputs,
+    ) -> None:
+        """Count a block's results and queue its epochs' outputs."""
+        for msg, item, res in zip(block, inputs, results, strict=True):
+            if msg.topic == imu_topic:
+                self.imu += 1
+            else:
+                self.los += 1
+            if isinstance(res, EstimatorOutput):
+                outputs.add(msg.t_ns, res, self.n_rejected)
+                self.poses += res.estimate is not None
+                self.glsdc += res.glsdc.converged
+            elif isinstance(res, RejectedMeasurement):
+                self._reject(res.reason)
+            elif res is not None or item is None:
+                self._reject("malformed")  # undecodable, or refused by the set's checks
+
+
 def run(
     bag_in: Path,
     bag_out: Path,
@@ -130,12 +209,13 @@ def run(
 ) -> RunSummary:
     """Estimate over ``bag_in`` and write the outputs to the new bag ``bag_out``.
 
-    The messages are read :data:`READ_BLOCK` at a time, the block's line-of-sight sets
-    decoded together (:func:`visnav_msgs_py.los.los_from_cdr_many`), then dispatched in
-    log-time order: an IMU sample, decoded from its CDR bytes
-    (:func:`visnav_msgs_py.cdr.imu_from_cdr`), into :meth:`Estimator.on_imu`, a
-    line-of-sight set into :meth:`Estimator.on_los`; the epochs' outputs are rendered
-    :data:`RENDER_BLOCK` at a time and written with the log time of their input message.
+    The messages are read :data:`READ_BLOCK` at a time and decoded (the block's
+    line-of-sight sets together, :func:`visnav_msgs_py.los.los_from_cdr_many`; each IMU
+    sample by :func:`visnav_msgs_py.cdr.imu_from_cdr`); the estimating thread takes the
+    block (:meth:`Estimator.process_block`) while the main thread reads the next; the
+    epochs' outputs are rendered :data:`RENDER_BLOCK` at a time and written with the log
+    time of their input message, in order. An error or Ctrl-C stops the estimating
+    thread after its current block; the epochs handed on before it are written.
 
     Args:
         bag_in: input rosbag2 directory with the ``los`` (and ``imu``) topics.
@@ -158,10 +238,8 @@ def run(
     est = Estimator(config)
     warm_up_estimator()  # kernels loaded (or compiled) before the clock starts
     warm_up_outputs()
-    on_imu, on_los = est.on_imu, est.on_los
     default_sigma = config.default_sigma
-    rejected: dict[str, int] = {}
-    n_rejected = n_los = n_imu = n_pose = n_glsdc = 0
+    counts = _Counts()
     first_ns = last_ns = None
     start = time.perf_counter()
     with BagReader(bag_in) as reader:
@@ -176,59 +254,32 @@ def run(
                 writer.add_topic(names[rel], msgtype)
             outputs = _Outputs(writer, config, names)
             messages = reader.messages([los_topic, imu_topic])
+            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visnav-estimate")
+            pending: deque[tuple[list[BagMessage], list[_Input], Future[_Results]]] = deque()
             try:
                 while block := list(islice(messages, READ_BLOCK)):
-                    decoded = iter(
-                        los_from_cdr_many(
-                            [m.data for m in block if m.topic != imu_topic], default_sigma
-                        )
-                    )
-                    for msg in block:
-                        t_ns = msg.t_ns
-                        if first_ns is None:
-                            first_ns = t_ns
-                        last_ns = t_ns
-                        if msg.topic == imu_topic:
-                            n_imu += 1
-                            try:
-                                imu = imu_from_cdr(msg.data)
-                                on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
-                            except RejectedMeasurement as err:
-                                rejected[err.reason] = rejected.get(err.reason, 0) + 1
-                                n_rejected += 1
-                            except VisnavMsgsError:
-                                rejected["malformed"] = rejected.get("malformed", 0) + 1
-                                n_rejected += 1
-                            continue
-                        n_los += 1
-                        los = next(decoded)
-                        if not isinstance(los, LosSet):
-                            rejected["malformed"] = rejected.get("malformed", 0) + 1
-                            n_rejected += 1
-                            continue
-                        try:
-                            out = on_los(los)
-                        except RejectedMeasurement as err:
-                            rejected[err.reason] = rejected.get(err.reason, 0) + 1
-                            n_rejected += 1
-                            continue
-                        except VisnavMsgsError:
-                            rejected["malformed"] = rejected.get("malformed", 0) + 1
-                            n_rejected += 1
-                            continue
-                        outputs.add(t_ns, out, n_rejected)
-                        n_pose += out.estimate is not None
-                        n_glsdc += out.glsdc.converged
+                    if first_ns is None:
+                        first_ns = block[0].t_ns
+                    last_ns = block[-1].t_ns
+                    inputs = _decode(block, imu_topic, default_sigma)
+                    pending.append((block, inputs, pool.submit(_estimate, est, inputs)))
+                    while len(pending) > BLOCKS_AHEAD:
+                        done, done_inputs, future = pending.popleft()
+                        counts.take(done, done_inputs, imu_topic, future.result(), outputs)
+                while pending:
+                    done, done_inputs, future = pending.popleft()
+                    counts.take(done, done_inputs, imu_topic, future.result(), outputs)
             finally:
+                pool.shutdown(wait=True, cancel_futures=True)
                 outputs.flush()
     wall = time.perf_counter() - start
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None and last_ns is not None else 0.0
     summary = RunSummary(
-        los=n_los,
-        imu=n_imu,
-        poses=n_pose,
-        glsdc_poses=n_glsdc,
-        rejected=dict(sorted(rejected.items())),
+        los=counts.los,
+        imu=counts.imu,
+        poses=counts.poses,
+        glsdc_poses=counts.glsdc,
+        rejected=dict(sorted(counts.rejected.items())),
         wall_s=wall,
         bag_s=span,
         realtime_ratio=span / wall if wall > 0 else math.inf,
