@@ -21,18 +21,21 @@ outputs standing in for the estimator calls, part by part, per line-of-sight epo
 Then the estimator's own share, on the same epochs decoded beforehand: a pass of
 :meth:`Estimator.on_imu` and :meth:`Estimator.on_los` over them (a new estimator each
 pass), split into the two calls and into the compiled kernels they call (wall time
-around each call), and the real-time factor the estimator alone would allow if the I/O
-cost nothing.
+around each call), and :meth:`Estimator.process_block` over blocks of
+:data:`~visnav_estimator.estimate_cli.READ_BLOCK` inputs (the offline tool's path, the
+same results), with the real-time factor the estimator alone would allow if the I/O cost
+nothing.
 
 Beside each I/O part the generic path it replaces, on the same data in the same run: the
 mcap reader's log-time merge, rosbags' deserializer (and the general ``los`` decoder of
 a typestore message), the builders with rosbags' serializer, and rosbags' MCAP writer.
 Each figure is the median over ``--repeats`` passes of the pass's mean CPU time per
 epoch, µs.
-Finally the sum of the parts beside the real end-to-end run of
-``visnav_estimator.estimate_cli.run`` (median of ``--repeats`` runs of the tool's own
-time, opening the input bag to closing the output bag, and of its CPU time) with the
-per-epoch total and the real-time factor (target >= 100x).
+Finally the real end-to-end run of ``visnav_estimator.estimate_cli.run`` (median of
+``--repeats`` runs of the tool's own time, opening the input bag to closing the output
+bag, and of its CPU time) with the per-epoch total and the real-time factor (target >=
+100x), beside the I/O and estimator parts: the tool runs the estimator in a second
+thread, so its wall time is less than their sum.
 
 Usage: ``python bench/bench_io.py [--repeats N]``; exits 0.
 """
@@ -57,7 +60,7 @@ import numpy as np
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
-from visnav_estimator.estimator import Estimator, EstimatorOutput, warm_up
+from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock, warm_up
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
 from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
@@ -228,7 +231,15 @@ def estimator_share(
                 setattr(module, name, saved[name])
         return {name: t / n * 1e6 for name, t in spent.items()}
 
+    block_inputs = [item[0] if len(item) == 1 else item for item in inputs]
+
+    def blocks() -> None:  # the offline tool's path: a block of READ_BLOCK inputs a call
+        est = Estimator(config)
+        for i in range(0, len(block_inputs), READ_BLOCK):
+            est.process_block(InputBlock.from_inputs(block_inputs[i : i + READ_BLOCK]))
+
     total = _median_pass(repeats, _timed(whole, n))
+    block_us = _median_pass(repeats, _timed(blocks, n))
     per_kernel = [kernels() for _ in range(repeats)]
     splits = [split() for _ in range(repeats)]
     imu_us = float(np.median([a for a, _ in splits]))
@@ -244,10 +255,13 @@ def estimator_share(
         print(f"{'kernel ' + name:>32} | {us:>9.1f}")
     print(f"{'compiled kernels, all':>32} | {sum(medians.values()):>9.1f}   the rest of the "
           f"estimator's time is the interpreter's")
-    return total
+    print(f"{'process_block, blocks of ' + str(READ_BLOCK):>32} | {block_us:>9.1f}   the "
+          f"offline tool's path: the same results, {total / block_us:.1f}x less time; alone, "
+          f"with free I/O: {1e6 / block_us / 100.0:.0f}x real time")
+    return block_us
 
 
-def parts(bag: Path, tmp: Path, repeats: int) -> float:
+def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
     """Per-epoch µs of each part of the I/O path, fast beside generic, then the
     estimator's share, one run; returns their sum."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
@@ -370,12 +384,13 @@ def parts(bag: Path, tmp: Path, repeats: int) -> float:
         print(f"{name:>32} | {f:>9.1f} {g:>9.1f} {g / f:>7.1f}x")
     print(f"{'I/O total (offline tool)':>32} | {total_fast:>9.1f} {total_generic:>9.1f} "
           f"{total_generic / total_fast:>7.1f}x   target <= ~30 us")
-    return total_fast + estimator_share(messages, config, repeats)
+    return total_fast, estimator_share(messages, config, repeats)
 
 
-def end_to_end(bag: Path, tmp: Path, parts_us: float, repeats: int) -> None:
+def end_to_end(bag: Path, tmp: Path, parts_us: tuple[float, float], repeats: int) -> None:
     """The real tool over the bag in ekf_imu mode (median of ``repeats`` runs): its own
-    time and the real-time factor, beside the sum of the parts (``parts_us`` per epoch)."""
+    time and the real-time factor, beside the parts (``parts_us``: I/O and estimator µs
+    per epoch)."""
     config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode="ekf_imu")
     warm_up()  # as run() does before its clock, here before the CPU clock too
     runs = []
@@ -390,10 +405,11 @@ def end_to_end(bag: Path, tmp: Path, parts_us: float, repeats: int) -> None:
           f"included), median of {repeats} runs: {wall:.2f} s for {summary['bag_s']:.1f} s of "
           f"data, {per_epoch:.1f} us per epoch ({cpu_us:.1f} us of CPU), "
           f"{summary['bag_s'] / wall:.0f}x real time (target >= 100x)")
-    print(f"sum of the parts above (I/O + estimator): {parts_us:.1f} us per epoch, "
-          f"{1e6 / parts_us / 100.0:.0f}x real time; the other {cpu_us - parts_us:.1f} us of "
-          f"CPU are the tool's loop and the parts' running interleaved instead of each in a "
-          f"loop of its own")
+    io_us, est_us = parts_us
+    print(f"the parts above: I/O {io_us:.1f} us per epoch (main thread) and process_block "
+          f"{est_us:.1f} us (estimating thread), {io_us + est_us:.1f} us together; the run "
+          f"takes {per_epoch:.1f} us of wall time, so {io_us + est_us - per_epoch:.1f} us of "
+          f"the two overlap on the second core")
 
 
 def main() -> int:
