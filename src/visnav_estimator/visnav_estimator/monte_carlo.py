@@ -35,7 +35,7 @@ from scipy.stats import chi2
 from visnav_msgs_py.builders import state_cov_to_ros
 
 from visnav_estimator.config import EstimatorConfig
-from visnav_estimator.estimator import Estimator
+from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock
 from visnav_estimator.report import BANDS, DOCK_SECONDS
 
 __all__ = [
@@ -215,6 +215,32 @@ def simulate_seed(
     return runs, wall, prepared.world
 
 
+#: Inputs per :meth:`Estimator.process_block` call.
+_BLOCK = 256
+
+
+def _estimate(est: Estimator, epochs: Sequence[Any]) -> list[EstimatorOutput]:
+    """Each epoch's output: its IMU samples, then its line-of-sight set, a block of
+    inputs at a time (:meth:`Estimator.process_block`, the results of ``on_imu`` and
+    ``on_los`` one by one).
+
+    Raises:
+        RejectedMeasurement: the estimator rejected an input (simulated inputs are valid).
+    """
+    inputs: list[Any] = []
+    for ep in epochs:
+        inputs += [(smp.stamp, smp.accel, smp.gyro) for smp in ep.imu]
+        inputs.append(ep.los)
+    outs: list[EstimatorOutput] = []
+    for i in range(0, len(inputs), _BLOCK):
+        for res in est.process_block(InputBlock.from_inputs(inputs[i : i + _BLOCK])):
+            if isinstance(res, Exception):
+                raise res
+            if res is not None:
+                outs.append(res)
+    return outs
+
+
 def run_seed(
     prepared: SeedWorld,
     config: EstimatorConfig,
@@ -233,12 +259,8 @@ def run_seed(
     wall: dict[str, float] = {}
     for i, mode in enumerate(modes):
         est = Estimator(config.with_updates(mode=mode))
-        outs = []
         start = time.perf_counter()
-        for ep in epochs:
-            for smp in ep.imu:
-                est.on_imu(smp.stamp, smp.accel, smp.gyro)
-            outs.append(est.on_los(ep.los))
+        outs = _estimate(est, epochs)
         wall[mode] = time.perf_counter() - start
         idx = np.array([k for k, o in enumerate(outs) if o.estimate is not None], dtype=np.intp)
         ests = [outs[k].estimate for k in idx]
