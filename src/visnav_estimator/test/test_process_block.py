@@ -174,9 +174,8 @@ def test_the_same_results_bit_for_bit_whatever_the_block(inputs, mode, monkeypat
         assert len(got) == len(expected)
         bad = [i for i, (a, b) in enumerate(zip(expected, got, strict=True)) if not _equal(a, b)]
         assert bad == [], f"block {size}: inputs {bad[:5]} differ"
-        if mode != "glsdc":
-            # the compiled path took nearly every epoch; the estimator's own the rest
-            assert len(slow) < 0.1 * N, len(slow)
+        # the compiled path took nearly every epoch; the estimator's own the rest
+        assert len(slow) < 0.1 * N, len(slow)
         ref = Estimator(_config(mode))
         _one_by_one(ref, inputs)
         assert _equal(est.estimate(), ref.estimate())

@@ -15,8 +15,8 @@ Anything else stops the call *before* the input changes any state, and the estim
 takes that input through ``on_imu``/``on_los`` itself: an input those would reject, the
 filter's start or restart (no filter yet, a divergence, a numerically failed update, a
 coast beyond ``max_coast_time``), a GLSDC warm start that does not converge (the
-fallback starts are the estimator's), the ``glsdc`` mode. Those are rare; the common
-epoch costs no interpreter time.
+fallback starts are the estimator's), a cold GLSDC start in the ``glsdc`` mode. Those are
+rare; the common epoch costs no interpreter time.
 
 The estimator's state travels in the arrays of :func:`run_block` (layout: the ``ST_*``
 indices); the estimator copies it in before and out after each call.
@@ -57,6 +57,7 @@ DONE_SKIPPED = 2
 MODE_OTHER = 0
 MODE_EKF = 1
 MODE_EKF_IMU = 2
+MODE_GLSDC = 3
 
 # Health codes of a record.
 HEALTH_OK = 0
@@ -247,8 +248,10 @@ def run_block(
                 u[k.IMU_GYRO] = w
             done[i] = DONE_IMU
             continue
-        # ---- a line-of-sight set: only while a filter runs in the ekf modes
-        if mode == MODE_OTHER or st[ST_HAS_FILTER] == 0.0 or st[ST_JUST_REINIT] != 0.0:
+        # ---- a line-of-sight set: in the ekf modes only while a filter runs
+        if mode == MODE_OTHER:
+            return i, n_rec
+        if mode != MODE_GLSDC and (st[ST_HAS_FILTER] == 0.0 or st[ST_JUST_REINIT] != 0.0):
             return i, n_rec
         if not math.isfinite(stamp) or stamp <= st[ST_LAST_LOS]:
             return i, n_rec
@@ -262,6 +265,40 @@ def run_block(
         known, X = _lookup(ids[s0:s0 + n], sorted_ids, sorted_beacons)
         if not known:
             return i, n_rec
+        if mode == MODE_GLSDC:
+            if st[ST_HAS_GLSDC] == 0.0:
+                return i, n_rec  # a cold start: the estimator's
+            status_g, _, iterations, halved, J, cond = g.solve_attempt(
+                b, sg, X, last_glsdc.copy(), int(cfg[CFG_MAX_ITERATIONS]),
+                int(cfg[CFG_MAX_HALVINGS]), cfg[CFG_TOLERANCE], cfg[CFG_MAX_CONDITION],
+                int(cfg[CFG_MIN_BEACONS]), pose,
+            )
+            glsdc_stamp = stamp + mean_offset(of)
+            if status_g == g.CONVERGED:
+                st[ST_LAST_GOOD] = glsdc_stamp
+                last_glsdc[:] = pose[0:6]
+                outcome = GLSDC_CONVERGED
+            elif status_g == g.TOO_FEW_BEACONS:
+                outcome = GLSDC_TOO_FEW
+            else:
+                return i, n_rec  # the estimator's fallback starts
+            st[ST_LAST_LOS] = stamp
+            rf = rec_f[n_rec]
+            ri = rec_i[n_rec]
+            rf[R_STAMP] = stamp
+            rf[R_GLSDC_STAMP] = glsdc_stamp
+            rf[R_SINCE] = stamp - st[ST_LAST_GOOD]
+            rf[R_COND] = cond
+            rf[R_J] = J
+            if outcome == GLSDC_CONVERGED:
+                rf[R_POSE:R_POSE + g.POSE_SIZE] = pose
+            ri[RI_N] = n
+            ri[RI_GLSDC] = outcome
+            ri[RI_ITERATIONS] = iterations
+            ri[RI_HALVINGS] = halved
+            n_rec += 1
+            done[i] = DONE_LOS
+            continue
         if n > 0 and stamp - st[ST_LAST_GOOD] > cfg[CFG_MAX_COAST]:
             return i, n_rec
         # GLSDC's warm start, taken before the filter moves

@@ -274,7 +274,7 @@ class _BlockState(NamedTuple):
 
 
 #: The modes whose steady-state epochs :meth:`Estimator.process_block` compiles.
-_BLOCK_MODES = {"ekf": bk.MODE_EKF, "ekf_imu": bk.MODE_EKF_IMU}
+_BLOCK_MODES = {"ekf": bk.MODE_EKF, "ekf_imu": bk.MODE_EKF_IMU, "glsdc": bk.MODE_GLSDC}
 
 
 @lru_cache(maxsize=256)
@@ -776,6 +776,20 @@ class Estimator:
             n, used, dof, health_code, outcome, iterations, halvings = ints[r]
             stamp, glsdc_stamp, est_stamp, nis, since, cond, cost = heads[r]
             r += 1
+            if mode == "glsdc":
+                if outcome == bk.GLSDC_CONVERGED:
+                    last = _pose_result(
+                        iterations, cond, cost, n, "warm", halvings,
+                        rf[bk.R_POSE:bk.R_POSE + 42],
+                    )
+                    results[i] = self._glsdc_output(stamp, last, glsdc_stamp, n)
+                else:
+                    glsdc = _too_few(n, settings, "warm")
+                    results[i] = EstimatorOutput(
+                        stamp, mode, None, glsdc, glsdc_stamp, n, 0, 0.0, 0,
+                        since if math.isfinite(since) else math.inf, "no_pose", glsdc.reason,
+                    )
+                continue
             out = rf[bk.R_OUT:bk.R_OUT + 12]
             P_out = rf[bk.R_P_OUT:bk.R_P_OUT + 144].reshape(12, 12)
             if imu_mode:
