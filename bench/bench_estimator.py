@@ -3,10 +3,11 @@
 Printed, from one run:
 
 1. Offline speed: ``visnav-sim`` writes the 60 s ``approach`` bag (seed 1), then
-   ``visnav-estimate`` runs over it in ``glsdc``, ``ekf`` and ``ekf_imu`` mode (console
-   script, timed from process start to exit, and the tool's own time from opening the
-   input bag to closing the output bag); the criterion (target >= 100x) is the
-   throughput of ``ekf_imu``, bag data seconds over the tool's own time. The process
+   ``visnav-estimate`` runs over it in ``glsdc``, ``ekf`` and ``ekf_imu`` mode, three
+   times each with the modes interleaved (console script, timed from process start to
+   exit, and the tool's own time from opening the input bag to closing the output bag;
+   medians); the criterion (target >= 100x) is the median throughput of ``ekf_imu``,
+   bag data seconds over the tool's own time. The process
    time adds a fixed start-up (interpreter, numpy, numba and its cached kernels, rosbags'
    type store: about 1.5 s whatever the bag's length), printed beside it.
 2. ``visnav-report`` on those bags: the seed's Table 7 layout beside the seed's values.
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -70,6 +72,12 @@ def _exe(name: str) -> list[str]:
 _MODULES = {"visnav-sim": "visnav_sim.cli", "visnav-estimate": "visnav_estimator.estimate_cli"}
 
 
+#: visnav-estimate runs per mode; the speed is their median.
+SPEED_RUNS = 3
+
+_MODES = ("glsdc", "ekf", "ekf_imu")
+
+
 def speed_and_table(tmp: Path) -> tuple[dict[str, tuple[float, float]], list[str], dict[str, bool]]:
     """Write the approach bag, run visnav-estimate per mode, print the Table 7 layout."""
     bag = tmp / "approach"
@@ -79,37 +87,36 @@ def speed_and_table(tmp: Path) -> tuple[dict[str, tuple[float, float]], list[str
         capture_output=True,
     )
     speed: dict[str, tuple[float, float]] = {}
-    outs = []
-    for mode in ("glsdc", "ekf", "ekf_imu"):
-        out = tmp / f"est_{mode}"
-        start = time.perf_counter()
-        res = subprocess.run(
-            [
-                *_exe("visnav-estimate"),
-                "--bag",
-                str(bag),
-                "--out",
-                str(out),
-                "--params",
-                str(PARAMS),
-                "--mode",
-                mode,
-            ],
-            check=True,
-            capture_output=True,
-            text=True,
+    runs: dict[str, list[tuple[float, float]]] = {mode: [] for mode in _MODES}
+    outs = [tmp / f"est_{mode}" for mode in _MODES]
+    for _ in range(SPEED_RUNS):  # the modes interleaved, so a slow spell hits them alike
+        for mode, out in zip(_MODES, outs, strict=True):
+            shutil.rmtree(out, ignore_errors=True)
+            start = time.perf_counter()
+            res = subprocess.run(
+                [*_exe("visnav-estimate"), "--bag", str(bag), "--out", str(out), "--params",
+                 str(PARAMS), "--mode", mode],
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            wall = time.perf_counter() - start
+            loop = float(res.stdout.split(" s for ")[0].rsplit("; ", 1)[1])
+            runs[mode].append((wall, loop))
+    for mode, timings in runs.items():
+        speed[mode] = (
+            float(np.median([w for w, _ in timings])), float(np.median([lp for _, lp in timings]))
         )
-        wall = time.perf_counter() - start
-        loop = float(res.stdout.split(" s for ")[0].rsplit("; ", 1)[1])
-        speed[mode] = (wall, loop)
-        outs.append(out)
-    print("1. offline visnav-estimate over the 60 s approach bag (6001 epochs, 6001 IMU samples)")
+    print(f"1. offline visnav-estimate over the 60 s approach bag (6001 epochs, 6001 IMU "
+          f"samples), median of {SPEED_RUNS} runs per mode, the modes interleaved")
     print(
         f"   {'mode':8s} {'process wall [s]':>17s} {'loop [s]':>9s} {'x real time':>12s}"
-        f" {'loop x real time':>17s}"
+        f" {'loop x real time':>17s}   loop of each run [s]"
     )
     for mode, (wall, loop) in speed.items():
-        print(f"   {mode:8s} {wall:17.2f} {loop:9.2f} {60.0 / wall:12.1f} {60.0 / loop:17.1f}")
+        each = " ".join(f"{lp:.2f}" for _, lp in runs[mode])
+        print(f"   {mode:8s} {wall:17.2f} {loop:9.2f} {60.0 / wall:12.1f} {60.0 / loop:17.1f}"
+              f"   {each}")
     cfg = EstimatorConfig.from_ros_yaml(PARAMS)
     rep = evaluate(outs[1:], bag, cfg.beacons.mean(axis=0))
     print("\n2. visnav-report, approach seed 1 (GLSDC column from the ekf bag's glsdc/pose)")
