@@ -3,7 +3,8 @@
 Truth follows the filters' own models (random-walk velocity and body rate, or an IMU
 trajectory with known specific force), observed by the SPEC §7 beacons with 2e-3 rad
 tangent-plane noise. Attitude uses scipy's ``Rotation`` as the independent reference:
-``A(σ).T == Rotation.from_mrp(σ).as_matrix()``.
+``A(σ).T == Rotation.from_mrp(σ).as_matrix()``. :func:`los_set` wraps measurements in
+the estimator's input type.
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
+from visnav_msgs_py.los import LosSet
 
 FloatArray = NDArray[np.float64]
 
@@ -176,3 +178,36 @@ def step_matches_update(
     np.testing.assert_array_equal(s.P, a.P)  # type: ignore[attr-defined]
     np.testing.assert_array_equal(got.out, out)
     np.testing.assert_array_equal(got.P_out, P_out)
+
+
+def los_set(
+    stamp: float,
+    b: ArrayLike,
+    ids: ArrayLike = BEACON_IDS,
+    offsets: ArrayLike | None = None,
+    sigma: float = NOISE,
+) -> LosSet:
+    """A line-of-sight set of unit vectors ``b`` (N, 3) seen from beacons ``ids``, each
+    with 1-sigma ``sigma`` and sampled at ``stamp + offsets`` (zero when ``None``)."""
+    n = len(np.asarray(ids))
+    nan = np.full(n, np.nan)
+    return LosSet(
+        stamp=float(stamp),
+        beacon_ids=np.asarray(ids, dtype=np.uint32),
+        vectors=np.asarray(b, dtype=np.float64),
+        sigma=np.full(n, sigma),
+        v_y=nan,
+        v_z=nan,
+        intensity=nan,
+        t_offset=np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64),
+    )
+
+
+#: EstimatorConfig IMU settings matching :func:`imu_truth`'s defaults at 100 Hz (noise
+#: densities = per-sample deviation * sqrt(dt)) with small bias walks.
+IMU_CFG = dict(
+    accel_noise=1e-3 * np.sqrt(0.01),
+    gyro_noise=1e-4 * np.sqrt(0.01),
+    q_accel_bias=1e-8,
+    q_gyro_bias=1e-10,
+)

@@ -10,35 +10,17 @@ import pytest
 from scipy.spatial.transform import Rotation
 from visnav_estimator.errors import ConfigError, EstimatorError
 from visnav_estimator.estimator import UNKNOWN_VARIANCE, Estimator, RejectedMeasurement
-from visnav_msgs_py.los import LosSet
 
 from visnav_estimator.config import EstimatorConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
+from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, los_set, measure
 
 DT = 0.01
-IMU_CFG = dict(
-    accel_noise=1e-3 * np.sqrt(DT),
-    gyro_noise=1e-4 * np.sqrt(DT),
-    q_accel_bias=1e-8,
-    q_gyro_bias=1e-10,
-)
 
 
 def _los(stamp, b, ids=BEACON_IDS, offsets=None):
-    n = len(ids)
-    nan = np.full(n, np.nan)
-    return LosSet(
-        stamp=float(stamp),
-        beacon_ids=np.asarray(ids, dtype=np.uint32),
-        vectors=np.asarray(b, dtype=np.float64),
-        sigma=np.full(n, NOISE),
-        v_y=nan,
-        v_z=nan,
-        intensity=nan,
-        t_offset=np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64),
-    )
+    return los_set(stamp, b, ids, offsets)
 
 
 def _feed(est, run, k0, k1, rng, mask_fn=None, imu=True):

@@ -33,12 +33,7 @@ from visnav_estimator import ekf_kernels as k
 from visnav_estimator import glsdc_kernels as g
 from visnav_estimator._jit import kernel
 
-__all__ = [
-    "HEALTH_COASTING",
-    "HEALTH_DEGRADED",
-    "HEALTH_OK",
-    "run_block",
-]
+__all__ = ["mean_offset", "run_block", "warm_up"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
