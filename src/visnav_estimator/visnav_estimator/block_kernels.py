@@ -3,9 +3,11 @@
 :meth:`visnav_estimator.estimator.Estimator.process_block` hands a block of decoded
 inputs (IMU samples and line-of-sight sets, in arrival order) to :func:`run_block`,
 which does for each what :meth:`~visnav_estimator.estimator.Estimator.on_imu` and
-:meth:`~visnav_estimator.estimator.Estimator.on_los` do while a filter runs normally:
-the same checks, the same kernels called with the same arguments in the same order
-(:func:`visnav_estimator.ekf_kernels.imu_propagate`, :func:`~visnav_estimator.ekf_kernels.imu_step`,
+:meth:`~visnav_estimator.estimator.Estimator.on_los` do while a filter runs normally
+(in the ``glsdc`` mode: while GLSDC starts warm from its last solution): the same
+checks, the same kernels called with the same arguments in the same order
+(:func:`visnav_estimator.ekf_kernels.imu_propagate`,
+:func:`~visnav_estimator.ekf_kernels.imu_step`,
 :func:`~visnav_estimator.ekf_kernels.zero_accel_step`,
 :func:`visnav_estimator.glsdc_kernels.solve_attempt`, ...) and the same health rules, so the
 results are the same bits. It releases the GIL, so the offline tool reads and writes its

@@ -273,7 +273,7 @@ class _BlockState(NamedTuple):
     nis_threshold: FloatArray
 
 
-#: The modes whose steady-state epochs :meth:`Estimator.process_block` compiles.
+#: Each mode's code in :func:`block_kernels.run_block`.
 _BLOCK_MODES = {"ekf": bk.MODE_EKF, "ekf_imu": bk.MODE_EKF_IMU, "glsdc": bk.MODE_GLSDC}
 
 
@@ -598,11 +598,11 @@ class Estimator:
         """Process a block of inputs in order: :meth:`on_imu` and :meth:`on_los` of each.
 
         The same results, bit for bit, and the same state afterwards as those calls one
-        input at a time. The epochs of a filter running normally in the ``ekf`` and
-        ``ekf_imu`` modes are processed by one compiled call that releases the GIL
-        (:mod:`visnav_estimator.block_kernels`); every other input (a rejected one, the
-        filter's start or restart, a GLSDC fallback, the ``glsdc`` mode) goes through
-        :meth:`on_imu`/:meth:`on_los` as it comes.
+        input at a time. The epochs of a filter running normally (in the ``glsdc`` mode:
+        the warm-started GLSDC epochs) are processed by one compiled call that releases
+        the GIL (:mod:`visnav_estimator.block_kernels`); every other input (a rejected
+        one, the filter's start or restart, a cold start or fallback of GLSDC) goes
+        through :meth:`on_imu`/:meth:`on_los` as it comes.
 
         Args:
             block: the inputs (:meth:`InputBlock.from_inputs`).
@@ -615,10 +615,6 @@ class Estimator:
         """
         m = block.kind.shape[0]
         results: list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None] = [None] * m
-        if self._config.mode not in _BLOCK_MODES:
-            for i in range(m):
-                results[i] = self._take(block, i)
-            return results
         done = np.empty(m, dtype=np.int64)
         n_los = int(np.count_nonzero(block.kind == bk.KIND_LOS))
         rec_f = np.empty((n_los, bk.R_SIZE))
@@ -681,7 +677,7 @@ class Estimator:
             last[0:3] = self._last_glsdc.p
             last[3:6] = self._last_glsdc.sigma
         c = np.zeros(bk.CFG_SIZE)
-        c[bk.CFG_MODE] = _BLOCK_MODES.get(cfg_.mode, bk.MODE_OTHER)
+        c[bk.CFG_MODE] = _BLOCK_MODES[cfg_.mode]
         c[bk.CFG_MAX_COAST] = cfg_.max_coast_time
         c[bk.CFG_DIVERGENCE_EPOCHS] = cfg_.divergence_epochs
         c[bk.CFG_MAX_POSITION_STD] = cfg_.max_position_std
