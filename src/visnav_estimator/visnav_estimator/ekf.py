@@ -537,6 +537,21 @@ class LosEkf(abc.ABC):
             raise EstimatorError("filter used before initialize()")
         return self._x, self._P
 
+    def kernel_state(self) -> tuple[float, int, FloatArray, FloatArray]:
+        """Time, updates since the start (the gate's warm-up count) and copies of ``x``,
+        ``P``: the state a compiled block of epochs advances
+        (:func:`visnav_estimator.block_kernels.run_block`)."""
+        x, P = self._state()
+        return self._t, self._updates, x.copy(), P.copy()
+
+    def adopt_kernel_state(self, t: float, updates: int, x: FloatArray, P: FloatArray) -> None:
+        """Take back the state of :meth:`kernel_state`, advanced by this filter's own
+        kernels (so without the checks of :meth:`set_state`)."""
+        self._t = float(t)
+        self._updates = int(updates)
+        self._x = x
+        self._P = P
+
     def set_state(self, t: float, x: ArrayLike, P: ArrayLike) -> None:
         """Replace time, state and covariance (e.g. to start from a known state).
 
@@ -887,6 +902,11 @@ class ZeroAccelEkf(LosEkf):
         x = np.concatenate([np.ravel(p), np.ravel(sigma), np.ravel(v), np.ravel(omega)])
         P = self.settings.initial_covariance * np.eye(12) if P0 is None else P0
         self.set_state(t, x, P)
+
+    @property
+    def process_noise(self) -> tuple[float, float]:
+        """``(q_velocity, q_rate)`` of Q (eq. 6.2)."""
+        return self._qv, self._qw
 
     def _transition(self, x: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         # Exact state; F held at the mid-step attitude, Φ and Q_d by the Van Loan series.

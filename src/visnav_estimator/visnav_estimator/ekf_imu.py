@@ -238,6 +238,23 @@ class ImuEkf(LosEkf):
         self._u[k.IMU_ACCEL] = accel
         self._u[k.IMU_GYRO] = gyro
 
+    def held_model(self) -> tuple[FloatArray, float, FloatArray, float]:
+        """For a compiled block of epochs (:func:`visnav_estimator.block_kernels.run_block`):
+        the IMU model vector (the filter's own array, into which the block writes each
+        sample it takes), the sample interval, the gyro's white-noise variances ``N_g²``
+        and the held sample's stamp (NaN when none)."""
+        stamp = self._imu.stamp if self._imu is not None else math.nan
+        return self._u, self._imu_dt, self._Ng2, stamp
+
+    def adopt_held_model(self, imu_dt: float, stamp: float) -> None:
+        """After a compiled block: its sample interval and the stamp of the sample it left
+        in the model vector (NaN: none held)."""
+        self._imu_dt = float(imu_dt)
+        if not math.isnan(stamp) and (self._imu is None or self._imu.stamp != stamp):
+            self._imu = ImuSample(
+                float(stamp), self._u[k.IMU_ACCEL].copy(), self._u[k.IMU_GYRO].copy()
+            )
+
     def _held(self) -> FloatArray:
         """The IMU model vector with the held sample (``ekf_kernels.IMU_*`` layout)."""
         if self._imu is None:

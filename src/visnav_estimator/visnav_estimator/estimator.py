@@ -68,9 +68,15 @@ from visnav_estimator.ekf import (
     ZeroAccelEkf,
     pose_covariance_second_order,
 )
-from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings, ImuSample
+from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
-from visnav_estimator.glsdc import GlsdcResult, GlsdcSettings, _pose_result, _too_few, solve
+from visnav_estimator.glsdc import (
+    GlsdcResult,
+    GlsdcSettings,
+    pose_result,
+    solve,
+    too_few_result,
+)
 
 __all__ = [
     "UNKNOWN_VARIANCE",
@@ -698,22 +704,17 @@ class Estimator:
             x, P, u = np.zeros(15), np.zeros((15, 15)), np.zeros(k.IMU_MODEL_SIZE)
         else:
             st[bk.ST_HAS_FILTER] = 1.0
-            st[bk.ST_T] = filt._t
-            st[bk.ST_UPDATES] = filt._updates
-            x, P = (a.copy() for a in filt._state())
+            st[bk.ST_T], st[bk.ST_UPDATES], x, P = filt.kernel_state()
             c[bk.CFG_GATE] = filt.gate
             if isinstance(filt, ImuEkf):
-                u = filt._u  # the filter's own: the kernel holds each sample in it
-                st[bk.ST_IMU_DT] = filt._imu_dt
-                c[bk.CFG_NG2] = filt._Ng2
-                if filt.imu is not None:
+                u, st[bk.ST_IMU_DT], c[bk.CFG_NG2], held_stamp = filt.held_model()
+                if not math.isnan(held_stamp):
                     st[bk.ST_FILTER_IMU] = 1.0
-                    st[bk.ST_FILTER_IMU_STAMP] = filt.imu.stamp
+                    st[bk.ST_FILTER_IMU_STAMP] = held_stamp
             else:
                 assert isinstance(filt, ZeroAccelEkf)
                 u = np.zeros(k.IMU_MODEL_SIZE)
-                c[bk.CFG_Q_VELOCITY] = filt._qv
-                c[bk.CFG_Q_RATE] = filt._qw
+                c[bk.CFG_Q_VELOCITY], c[bk.CFG_Q_RATE] = filt.process_noise
         n_ids = len(cfg_.beacon_ids)
         gate = cfg_.outlier_gate
         thresholds = np.array([_nis_threshold(d, gate) if d else 0.0
@@ -724,7 +725,7 @@ class Estimator:
         self, state: _BlockState, last_glsdc: GlsdcResult | None
     ) -> None:
         """Take back the state :func:`block_kernels.run_block` left in ``state``."""
-        st, x, P, u, held = state.st, state.x, state.P, state.u, state.held
+        st, held = state.st, state.held
         self._last_los_stamp = float(st[bk.ST_LAST_LOS])
         self._last_imu_stamp = float(st[bk.ST_LAST_IMU])
         self._last_good_update = float(st[bk.ST_LAST_GOOD])
@@ -736,15 +737,12 @@ class Estimator:
         filt = self._filter
         if filt is None:
             return
-        filt._t = float(st[bk.ST_T])
-        filt._updates = int(st[bk.ST_UPDATES])
-        filt._x = x
-        filt._P = P
+        filt.adopt_kernel_state(float(st[bk.ST_T]), int(st[bk.ST_UPDATES]), state.x, state.P)
         if isinstance(filt, ImuEkf):
-            filt._imu_dt = float(st[bk.ST_IMU_DT])
-            stamp = float(st[bk.ST_FILTER_IMU_STAMP])
-            if st[bk.ST_FILTER_IMU] and (filt.imu is None or filt.imu.stamp != stamp):
-                filt._imu = ImuSample(stamp, u[k.IMU_ACCEL].copy(), u[k.IMU_GYRO].copy())
+            filt.adopt_held_model(
+                float(st[bk.ST_IMU_DT]),
+                float(st[bk.ST_FILTER_IMU_STAMP]) if st[bk.ST_FILTER_IMU] else math.nan,
+            )
 
     def _block_outputs(
         self,
@@ -774,13 +772,13 @@ class Estimator:
             r += 1
             if mode == "glsdc":
                 if outcome == bk.GLSDC_CONVERGED:
-                    last = _pose_result(
+                    last = pose_result(
                         iterations, cond, cost, n, "warm", halvings,
                         rf[bk.R_POSE:bk.R_POSE + 42],
                     )
                     results[i] = self._glsdc_output(stamp, last, glsdc_stamp, n)
                 else:
-                    glsdc = _too_few(n, settings, "warm")
+                    glsdc = too_few_result(n, settings, "warm")
                     results[i] = EstimatorOutput(
                         stamp, mode, None, glsdc, glsdc_stamp, n, 0, 0.0, 0,
                         since if math.isfinite(since) else math.inf, "no_pose", glsdc.reason,
@@ -797,13 +795,13 @@ class Estimator:
             else:
                 est = StateEstimate(est_stamp, out[0:3], out[3:6], out[6:9], out[9:12], P_out)
             if outcome == bk.GLSDC_CONVERGED:
-                glsdc = _pose_result(
+                glsdc = pose_result(
                     iterations, cond, cost, n, "warm", halvings,
                     rf[bk.R_POSE:bk.R_POSE + 42],
                 )
                 last = glsdc
             else:
-                glsdc = _too_few(n, settings, "warm")
+                glsdc = too_few_result(n, settings, "warm")
             health: Health
             if health_code == bk.HEALTH_OK:
                 health, message = "ok", ""

@@ -116,7 +116,9 @@ __all__ = [
     "TABLE5_SIGMA",
     "GlsdcResult",
     "GlsdcSettings",
+    "pose_result",
     "solve",
+    "too_few_result",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -254,7 +256,7 @@ class GlsdcResult:
 _new_result = object.__new__
 
 
-def _pose_result(
+def pose_result(
     iterations: int, cond: float, J: float, n: int, start: Start, halvings: int,
     pose: FloatArray,
 ) -> GlsdcResult:
@@ -375,7 +377,8 @@ def _reason(status: int, cfg: GlsdcSettings, J: float, cond: float, x: FloatArra
     raise GlsdcError(f"unknown GLSDC kernel status {status!r}")
 
 
-def _too_few(n: int, cfg: GlsdcSettings, start: Start) -> GlsdcResult:
+def too_few_result(n: int, cfg: GlsdcSettings, start: Start) -> GlsdcResult:
+    """The result of a solve refused for fewer than ``cfg.min_beacons`` beacons (``n``)."""
     return GlsdcResult(
         converged=False,
         reason=f"too few beacons: {n} measured, min_beacons={cfg.min_beacons}",
@@ -438,7 +441,7 @@ def solve(
             if start == first:
                 _check_values(b_arr, s_arr, X)
                 if n < cfg.min_beacons:
-                    return _too_few(n, cfg, first)
+                    return too_few_result(n, cfg, first)
             try:
                 p_init, s_init = initial_pose(b_arr, X)
             except InitializerError as err:
@@ -450,11 +453,11 @@ def solve(
             cfg.max_condition, cfg.min_beacons, pose,
         )
         if status == _k.CONVERGED:
-            return _pose_result(total + iterations, cond, J, n, start, halvings + halved, pose)
+            return pose_result(total + iterations, cond, J, n, start, halvings + halved, pose)
         if status >= _k.LOS_NOT_FINITE:
             raise _input_error(status, b_arr, s_arr, X)
         if status == _k.TOO_FEW_BEACONS:
-            return _too_few(n, cfg, first)
+            return too_few_result(n, cfg, first)
         if status == _k.START_NOT_FINITE and start == "warm":
             raise GlsdcError(f"x0 must be finite, got p={x_start[0:3]!r}, sigma={x_start[3:6]!r}")
         total += iterations
