@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from mcap_ros2.reader import read_ros2_messages
-from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
+from visnav_msgs_py.bag import MESSAGE_HEAD_SIZE, BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.errors import BagError, BagTruncatedWarning
 from visnav_msgs_py.los import LosSet, los_from_cdr, los_to_cdr
@@ -510,3 +510,87 @@ def test_writer_rejects_bad_data_and_times(tmp_path: Path) -> None:
         assert bag.message_counts == {"/a": 2}
     with BagReader(tmp_path / "bag") as reader:
         assert [deserialize(m.data, IMU).header.stamp.sec for m in reader.messages()] == [2, 3]
+
+
+def _framed(datas: list[bytes]) -> tuple[bytearray, np.ndarray]:
+    """``datas`` laid out as :meth:`BagWriter.write_block` takes them (room for each head
+    filled with junk, which the writer must overwrite)."""
+    gap = b"\xa5" * MESSAGE_HEAD_SIZE
+    buffer = bytearray(gap.join([b"", *datas]))
+    ends = np.cumsum([len(d) + MESSAGE_HEAD_SIZE for d in datas], dtype=np.int64)
+    return buffer, ends
+
+
+@pytest.mark.parametrize("block", [1, 7, 300, 5000])
+def test_write_block_writes_the_file_write_does(tmp_path: Path, block: int) -> None:
+    """Blocks of any size, crossing chunk boundaries (a chunk closes inside a block, or a
+    block starts a fresh chunk), give the same file byte for byte as write() per message."""
+    messages = _chunked_bag(tmp_path / "ref" / "bag")  # the same name: it is in the file
+    topics = ["/visnav/los", "/visnav/imu"]
+    with BagWriter(tmp_path / "blocks" / "bag") as bag:
+        bag.add_topic("/visnav/los", POINTCLOUD2)
+        bag.add_topic("/visnav/imu", IMU)
+        bag.add_topic("/clock", CLOCK)
+        for i in range(0, len(messages), block):
+            part = messages[i : i + block]
+            buffer, ends = _framed([m.data for m in part])
+            which = np.array([topics.index(m.topic) for m in part])
+            bag.write_block(topics, which, np.array([m.t_ns for m in part]), buffer, ends)
+    ref = (tmp_path / "ref" / "bag" / "bag.mcap").read_bytes()
+    assert (tmp_path / "blocks" / "bag" / "bag.mcap").read_bytes() == ref
+    assert (tmp_path / "blocks" / "bag" / "metadata.yaml").read_text() == (
+        (tmp_path / "ref" / "bag" / "metadata.yaml").read_text()
+    )
+
+
+def test_write_block_mixes_with_write_and_takes_large_times(tmp_path: Path) -> None:
+    datas = [serialize(_imu(i), IMU) for i in range(6)]
+    times = [0, 5, 2**64 - 1, 7, 7, 2**63]
+    for name in ("ref", "mixed"):
+        with BagWriter(tmp_path / name / "bag") as bag:
+            bag.add_topic("/a", IMU)
+            bag.add_topic("/b", IMU)
+            if name == "ref":
+                for i, (t, d) in enumerate(zip(times, datas, strict=True)):
+                    bag.write("/b" if i % 3 == 1 else "/a", t, d)
+                continue
+            bag.write("/a", times[0], datas[0])
+            buffer, ends = _framed(datas[1:5])
+            bag.write_block(["/b", "/a"], np.array([0, 1, 1, 0]),
+                            np.array(times[1:5], dtype=np.uint64), buffer, ends)
+            bag.write("/a", times[5], datas[5])
+            assert bag.message_counts == {"/a": 4, "/b": 2}
+    assert (tmp_path / "mixed" / "bag" / "bag.mcap").read_bytes() == (
+        (tmp_path / "ref" / "bag" / "bag.mcap").read_bytes()
+    )
+
+
+def test_write_block_refuses_bad_blocks_and_writes_nothing(tmp_path: Path) -> None:
+    data = serialize(_imu(1), IMU)
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/a", IMU)
+        buffer, ends = _framed([data, data])
+        cases: list[tuple[Any, str]] = [
+            ((["/x"], [0, 0], [1, 2], buffer, ends), "was not added"),
+            ((["/a", "/a"], [0, 1], [1, 2], buffer, ends), "distinct topics"),
+            ((["/a"], [0, 1], [1, 2], buffer, ends), "within 0..0"),
+            ((["/a"], [0], [1, 2], buffer, ends), "shapes"),
+            ((["/a"], [0, 0], [1, -2], buffer, ends), "non-negative"),
+            ((["/a"], [0, 0], [1.0, 2.0], buffer, ends), "integer arrays"),
+            ((["/a"], [0, 0], [1, 2], bytes(buffer), ends), "bytearray"),
+            ((["/a"], [0, 0], [1, 2], buffer, ends - 1), "end at the buffer"),
+            ((["/a"], [0, 0], [1, 2], buffer, np.array([10, ends[1]])), "at least 31"),
+            ((["/a"], [], [], bytearray(b"x"), np.zeros(0, dtype=np.int64)), "no messages"),
+        ]
+        for args, match in cases:
+            with pytest.raises(BagError, match=match):
+                bag.write_block(*args)
+        assert bag.message_counts == {"/a": 0}
+        bag.write_block(["/a"], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                        bytearray(), np.zeros(0, dtype=np.int64))
+        bag.write_block(["/a"], [0, 0], [1, 2], buffer, ends)
+    with BagReader(tmp_path / "bag") as reader:
+        assert [m.t_ns for m in reader.messages()] == [1, 2]
+    closed = BagWriter(tmp_path / "other")
+    with pytest.raises(BagError, match="not open"):
+        closed.write_block(["/a"], [0], [1], *_framed([data]))

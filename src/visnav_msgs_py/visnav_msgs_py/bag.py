@@ -31,6 +31,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, NamedTuple
 
+import numpy as np
+import numpy.typing as npt
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -43,7 +45,14 @@ from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.errors import BagError, BagTruncatedWarning
 from visnav_msgs_py.types import TYPESTORE
 
-__all__ = ["BagError", "BagMessage", "BagReader", "BagTruncatedWarning", "BagWriter"]
+__all__ = [
+    "MESSAGE_HEAD_SIZE",
+    "BagError",
+    "BagMessage",
+    "BagReader",
+    "BagTruncatedWarning",
+    "BagWriter",
+]
 
 #: rosbag2 metadata format version written (read by ROS 2 Jazzy and later).
 ROSBAG2_VERSION = 8
@@ -106,6 +115,14 @@ CHUNK_SIZE = 2**20
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _pack_message_head = _MESSAGE_HEAD.pack
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # body bytes before the payload
+#: Bytes of a message record before the message's data (opcode, record length, channel
+#: id, sequence, log and publish time): the room :meth:`BagWriter.write_block` fills.
+MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
+#: The same head as a numpy record, for a block of messages.
+_HEAD_DTYPE = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+     ("log_time", "<u8"), ("publish_time", "<u8")]
+)
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
@@ -351,6 +368,112 @@ class BagWriter:
         chunk += data
         if len(chunk) > CHUNK_SIZE:
             self._close_chunk()
+
+    def write_block(
+        self,
+        topics: list[str],
+        which: npt.ArrayLike,
+        t_ns: npt.ArrayLike,
+        buffer: bytearray,
+        ends: npt.ArrayLike,
+    ) -> None:
+        """Write M messages laid out in one buffer: the same file as M :meth:`write` calls.
+
+        Message ``i``'s record is ``buffer[ends[i - 1]:ends[i]]`` (from 0 for the first):
+        :data:`MESSAGE_HEAD_SIZE` bytes of room for the record's head, which this method
+        writes into ``buffer``, then the message's CDR data. A renderer that lays out a
+        block of messages this way hands them over in one call instead of one per message.
+
+        Args:
+            topics: the topics the block writes to, each added with :meth:`add_topic`.
+            which: (M,) index into ``topics`` of each message's topic.
+            t_ns: (M,) log time of each message, integer nanoseconds in ``[0, 2**64)``.
+            buffer: the records, ``ends[-1]`` bytes (the heads are written in place).
+            ends: (M,) end offset of each record in ``buffer``, increasing by at least
+                :data:`MESSAGE_HEAD_SIZE` from one record to the next.
+
+        Raises:
+            BagError: the bag is not open, a topic is unknown, or the arrays do not
+                describe the buffer as above; nothing of the block is written then.
+        """
+        if self._file is None:
+            raise BagError(f"bag {str(self.path)!r} is not open")
+        if len(set(topics)) != len(topics):
+            raise BagError(f"write_block needs distinct topics, got {topics!r}")
+        entries = []
+        for topic in topics:
+            entry = self._topics.get(topic)
+            if entry is None:
+                raise BagError(f"topic {topic!r} was not added to bag {str(self.path)!r}")
+            entries.append(entry)
+        idx, times, stops = np.asarray(which), np.asarray(t_ns), np.asarray(ends)
+        m = stops.shape[0] if stops.ndim == 1 else -1
+        if m < 0 or idx.shape != (m,) or times.shape != (m,):
+            raise BagError(
+                f"write_block needs (M,) which, t_ns and ends, got shapes {idx.shape!r}, "
+                f"{times.shape!r}, {stops.shape!r}"
+            )
+        if not isinstance(buffer, bytearray):
+            raise BagError(f"write_block needs a bytearray buffer, got {type(buffer).__name__}")
+        if m == 0:
+            if buffer:
+                raise BagError(f"no messages, but a buffer of {len(buffer)} bytes")
+            return
+        if any(a.dtype.kind not in "iu" for a in (idx, times, stops)):
+            raise BagError(
+                f"which, t_ns and ends must be integer arrays, got {idx.dtype}, {times.dtype}, "
+                f"{stops.dtype}"
+            )
+        if int(idx.min()) < 0 or int(idx.max()) >= len(entries):
+            raise BagError(f"topic indexes must be within 0..{len(entries) - 1}")
+        if times.dtype.kind == "i" and int(times.min()) < 0:
+            raise BagError(f"t_ns must be non-negative, got {int(times.min())}")
+        stops = stops.astype(np.int64)
+        starts = np.zeros(m, dtype=np.int64)
+        starts[1:] = stops[:-1]
+        sizes = stops - starts
+        if int(sizes.min()) < MESSAGE_HEAD_SIZE or int(stops[-1]) != len(buffer):
+            raise BagError(
+                f"record ends must grow by at least {MESSAGE_HEAD_SIZE} bytes and end at the "
+                f"buffer's {len(buffer)} bytes"
+            )
+        times = times.astype(np.uint64)
+        channels = np.array([entry.channel_id for entry in entries], dtype=np.uint16)
+        heads = np.zeros(m, dtype=_HEAD_DTYPE)
+        heads["op"] = _OP_MESSAGE
+        heads["length"] = sizes - _RECORD_PREFIX.size
+        heads["channel"] = channels[idx]
+        heads["log_time"] = times
+        heads["publish_time"] = times
+        view = np.frombuffer(buffer, dtype=np.uint8)
+        view[starts[:, None] + np.arange(MESSAGE_HEAD_SIZE)] = heads.view(np.uint8).reshape(
+            m, MESSAGE_HEAD_SIZE
+        )
+        data = memoryview(buffer)
+        pos = 0
+        while pos < m:
+            # The records pos..stop-1 go into this chunk: up to the first whose end takes
+            # the chunk past CHUNK_SIZE, after which write() would close it.
+            base = int(starts[pos])
+            c0 = len(self._chunk)
+            j = int(np.searchsorted(stops, CHUNK_SIZE - c0 + base, side="right"))
+            stop = min(j + 1, m)
+            sel = idx[pos:stop]
+            offsets = (starts[pos:stop] - base + c0).astype(np.uint64)
+            kinds, first = np.unique(sel, return_index=True)
+            for k in kinds[np.argsort(first)].tolist():
+                entry = entries[k]
+                if not entry.index:
+                    self._held.append(entry)
+                mask = sel == k
+                pairs = np.empty((int(np.count_nonzero(mask)), 2), dtype=np.uint64)
+                pairs[:, 0] = times[pos:stop][mask]
+                pairs[:, 1] = offsets[mask]
+                entry.index += pairs.ravel().tolist()
+            self._chunk += data[base : int(stops[stop - 1])]
+            if len(self._chunk) > CHUNK_SIZE:
+                self._close_chunk()
+            pos = stop
 
     def write_msg(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize a typestore message of the topic's type and write it.
