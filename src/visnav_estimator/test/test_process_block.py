@@ -170,3 +170,99 @@ def test_the_compiled_path_continues_from_the_estimators_state(inputs) -> None:
     got += est.process_block(InputBlock.from_inputs(inputs[third:2 * third]))
     got += _one_by_one(est, inputs[2 * third:])
     assert all(_equal(a, b) for a, b in zip(expected, got, strict=True))
+
+
+@pytest.mark.parametrize("mode", ["ekf_imu", "ekf"])
+def test_records_render_to_the_bytes_of_their_outputs(inputs, mode) -> None:
+    """process_block_records leaves the estimator where process_block does, and its
+    records render (render_records) to the messages render_epochs makes of the outputs:
+    every health, GLSDC converged or too few beacons, any rejected count."""
+    from visnav_estimator import block_kernels as bk
+    from visnav_estimator.outputs import OUTPUT_TOPICS, render_epochs, render_records
+    from visnav_msgs_py.bag import MESSAGE_HEAD_SIZE
+
+    cfg = _config(mode)
+    a, b = Estimator(cfg), Estimator(cfg)
+    topics = list(OUTPUT_TOPICS)
+    healths, outcomes, n_messages = set(), set(), 0
+    for s in range(0, len(inputs), 64):
+        block = InputBlock.from_inputs(inputs[s:s + 64])
+        results = a.process_block(block)
+        records = b.process_block_records(block)
+        assert records.mode == mode
+        rows = np.flatnonzero(records.done == bk.DONE_LOS)
+        assert rows.shape[0] == records.rec_f.shape[0] == records.rec_i.shape[0]
+        for i, res in records.taken.items():
+            assert records.done[i] == bk.DONE_TAKEN and _equal(res, results[i])
+        outs = [results[i] for i in rows.tolist()]
+        assert all(isinstance(o, EstimatorOutput) for o in outs)
+        healths |= {o.health for o in outs}
+        outcomes |= {o.glsdc.converged for o in outs}
+        rejected = np.arange(len(outs), dtype=np.int64) * 3 + s
+        got = render_records((records.rec_f, records.rec_i), mode, cfg, b.glsdc_settings,
+                             rejected, MESSAGE_HEAD_SIZE)
+        assert got is not None
+        buffer, which, ends = got
+        starts = np.r_[0, ends[:-1]] + MESSAGE_HEAD_SIZE
+        flat = [m for msgs in render_epochs(outs, cfg, rejected.tolist()) for m in msgs]
+        assert len(flat) == which.shape[0] and int(ends[-1] if len(ends) else 0) == len(buffer)
+        for k, msg in enumerate(flat):
+            assert topics[which[k]] == msg.topic
+            assert bytes(buffer[starts[k]:ends[k]]) == msg.data, (s, k, msg.topic)
+        n_messages += len(flat)
+    assert _equal(a.estimate(), b.estimate())
+    assert {"ok", "coasting", "degraded"} <= healths and outcomes == {True, False}
+    assert n_messages > 5 * N // 2
+
+
+def test_records_that_cannot_be_rendered_as_they_are_are_left_to_the_outputs(inputs) -> None:
+    from visnav_estimator import block_kernels as bk
+    from visnav_estimator.outputs import render_records
+
+    cfg = _config("ekf_imu")
+    est = Estimator(cfg)
+    records = est.process_block_records(InputBlock.from_inputs(inputs[:200]))
+    rec = (records.rec_f, records.rec_i)
+    zero = np.zeros(records.rec_f.shape[0], dtype=np.int64)
+    assert render_records(rec, "ekf_imu", cfg, est.glsdc_settings, zero, 31) is not None
+    for column, value in ((bk.R_P_OUT + 13, np.nan), (bk.R_OUT + 2, np.inf),
+                          (bk.R_P_OUT, -1.0), (bk.R_BIAS + 1, np.nan), (bk.R_POSE + 6, np.nan),
+                          (bk.R_EST_STAMP, 2.0**31), (bk.R_STAMP, -1.0)):
+        bad = records.rec_f.copy()
+        bad[5, column] = value
+        if column == bk.R_POSE + 6:
+            assert records.rec_i[5, bk.RI_GLSDC] == bk.GLSDC_CONVERGED
+        assert render_records((bad, records.rec_i), "ekf_imu", cfg, est.glsdc_settings,
+                              zero, 31) is None, column
+    with pytest.raises(ValueError, match="not mode 'glsdc'"):
+        render_records(rec, "glsdc", cfg, est.glsdc_settings, zero, 31)
+    with pytest.raises(ValueError, match="shapes"):
+        render_records(rec, "ekf_imu", cfg, est.glsdc_settings, zero[1:], 31)
+    empty = (records.rec_f[:0], records.rec_i[:0])
+    buffer, which, ends = render_records(empty, "ekf", cfg, est.glsdc_settings, zero[:0], 31)
+    assert buffer == bytearray() and which.shape == ends.shape == (0,)
+
+
+def test_exact_ns_rounds_as_the_builders() -> None:
+    """The compiled stamp conversion equals builders.stamp_to_ns (exact, ties to even)."""
+    from visnav_estimator.render_kernels import exact_ns, stamps_ns
+    from visnav_msgs_py import builders
+
+    rng = np.random.default_rng(7)
+    values = np.concatenate((
+        rng.uniform(0.0, 2.0**31, 20000),
+        rng.uniform(0.0, 100.0, 20000),
+        10.0 ** rng.uniform(-12, 9, 20000),
+        np.arange(1, 20001) / 1024.0,  # exact half-nanosecond ties: k / 1024 s
+        np.arange(1, 20001) * 0.01 + 1.7e9,  # wall-clock stamps, ulp ~ 240 ns
+        rng.integers(0, 2**31, 2000) + 0.5e-9,
+        [0.0, 1e-10, 4.9e-10, 5e-10, 5.1e-10, 1.5e-9, 2.5e-9, 2.0**31 - 2.0**-22, 1.0, 0.1],
+    ))
+    got = np.array([exact_ns(float(v)) for v in values])
+    expected = np.array([builders.stamp_to_ns(float(v)) for v in values])
+    assert np.array_equal(got, expected)
+    for v in (-1e-300, -1.0, 2.0**31, math.inf, math.nan):
+        assert exact_ns(v) == -1
+    out = np.empty(2, dtype=np.int64)
+    assert stamps_ns(np.array([1.0, 2.5]), out) and out.tolist() == [10**9, 2500000000]
+    assert not stamps_ns(np.array([1.0, math.nan]), out)

@@ -49,6 +49,7 @@ KIND_SKIP = 2  # not an input (malformed): the estimator never sees it
 DONE_IMU = 0
 DONE_LOS = 1
 DONE_SKIPPED = 2
+DONE_TAKEN = 3  # not written by run_block: the estimator took the input itself
 
 # Modes (``cfg[CFG_MODE]``).
 MODE_OTHER = 0

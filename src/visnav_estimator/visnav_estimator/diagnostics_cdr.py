@@ -23,7 +23,9 @@ import numpy.typing as npt
 from visnav_estimator._jit import kernel
 from visnav_estimator.reprs import MAX_REPR_LENGTH, _write_repr
 
-__all__ = ["FLOAT", "INT", "STRING", "KvLayout", "kv_blocks", "kv_layout", "warm_up"]
+__all__ = [
+    "FLOAT", "INT", "STRING", "KvLayout", "kv_blocks", "kv_epoch", "kv_layout", "warm_up",
+]
 
 #: Value kinds of a key.
 FLOAT, INT, STRING = 0, 1, 2
@@ -98,6 +100,61 @@ def _write_int(value: int, out: npt.NDArray[np.uint8], at: int) -> int:
 
 
 @kernel
+def kv_epoch(
+    keys: npt.NDArray[np.uint8],
+    key_offsets: npt.NDArray[np.int64],
+    kinds: npt.NDArray[np.int64],
+    columns: npt.NDArray[np.int64],
+    floats: npt.NDArray[np.float64],
+    float_bits: npt.NDArray[np.uint64],
+    ints: npt.NDArray[np.int64],
+    strings: npt.NDArray[np.uint8],
+    string_offsets: npt.NDArray[np.int64],
+    string_ids: npt.NDArray[np.int64],
+    e: int,
+    out: npt.NDArray[np.uint8],
+    at: int,
+    scratch: npt.NDArray[np.uint8],
+) -> int:
+    """Write row ``e``'s key/value list at ``out[at:]`` (the arguments of
+    :func:`kv_blocks`' kernel, ``scratch`` 20 bytes); returns its end offset.
+
+    The padding is relative to ``at``, which must be 4-aligned in the message.
+    """
+    n_keys = kinds.shape[0]
+    start = at
+    for j in range(n_keys):
+        for b in range(key_offsets[j], key_offsets[j + 1]):
+            out[at] = keys[b]
+            at += 1
+        text = at + 4
+        kind = kinds[j]
+        col = columns[j]
+        if kind == 0:
+            end = _write_repr(floats[e, col], float_bits[e, col], out, text, scratch)
+        elif kind == 1:
+            end = _write_int(ints[e, col], out, text)
+        else:
+            sid = string_ids[e, col]
+            end = text
+            for b in range(string_offsets[sid], string_offsets[sid + 1]):
+                out[end] = strings[b]
+                end += 1
+        size = end - text + 1
+        out[at] = size & 0xFF
+        out[at + 1] = (size >> 8) & 0xFF
+        out[at + 2] = (size >> 16) & 0xFF
+        out[at + 3] = (size >> 24) & 0xFF
+        out[end] = 0
+        at = end + 1
+        if j < n_keys - 1:
+            while (at - start) % 4:
+                out[at] = 0
+                at += 1
+    return at
+
+
+@kernel
 def _kv_blocks(
     keys: npt.NDArray[np.uint8],
     key_offsets: npt.NDArray[np.int64],
@@ -113,38 +170,12 @@ def _kv_blocks(
     ends: npt.NDArray[np.int64],
 ) -> None:
     scratch = np.empty(20, dtype=np.uint8)
-    n_keys = kinds.shape[0]
     at = 0
     for e in range(ends.shape[0]):
-        start = at
-        for j in range(n_keys):
-            for b in range(key_offsets[j], key_offsets[j + 1]):
-                out[at] = keys[b]
-                at += 1
-            text = at + 4
-            kind = kinds[j]
-            col = columns[j]
-            if kind == 0:
-                end = _write_repr(floats[e, col], float_bits[e, col], out, text, scratch)
-            elif kind == 1:
-                end = _write_int(ints[e, col], out, text)
-            else:
-                sid = string_ids[e, col]
-                end = text
-                for b in range(string_offsets[sid], string_offsets[sid + 1]):
-                    out[end] = strings[b]
-                    end += 1
-            size = end - text + 1
-            out[at] = size & 0xFF
-            out[at + 1] = (size >> 8) & 0xFF
-            out[at + 2] = (size >> 16) & 0xFF
-            out[at + 3] = (size >> 24) & 0xFF
-            out[end] = 0
-            at = end + 1
-            if j < n_keys - 1:
-                while (at - start) % 4:
-                    out[at] = 0
-                    at += 1
+        at = kv_epoch(
+            keys, key_offsets, kinds, columns, floats, float_bits, ints, strings,
+            string_offsets, string_ids, e, out, at, scratch,
+        )
         ends[e] = at
 
 

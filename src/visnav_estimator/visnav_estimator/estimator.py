@@ -79,7 +79,9 @@ from visnav_estimator.glsdc import (
 )
 
 __all__ = [
+    "DONE_TAKEN",
     "UNKNOWN_VARIANCE",
+    "BlockRecords",
     "Estimator",
     "EstimatorOutput",
     "Health",
@@ -264,6 +266,32 @@ class InputBlock(NamedTuple):
             ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
             sigma, t_offset = np.zeros(0), np.zeros(0)
         return cls(kind, stamps, imu, start, count, ids, vectors, sigma, t_offset, list(inputs))
+
+
+#: ``done`` of an input the estimator took through :meth:`Estimator.on_imu` /
+#: :meth:`Estimator.on_los` (its result is in :attr:`BlockRecords.taken`).
+DONE_TAKEN = bk.DONE_TAKEN
+
+
+class BlockRecords(NamedTuple):
+    """What :meth:`Estimator.process_block_records` makes of a block of M inputs.
+
+    Attributes:
+        mode: the estimator mode the block ran in.
+        done: (M,) what became of each input: ``block_kernels.DONE_LOS`` (an epoch of the
+            compiled call, with a record), ``DONE_IMU`` (an IMU sample it took),
+            ``DONE_SKIPPED`` (an input marked to skip) or :data:`DONE_TAKEN`.
+        rec_f, rec_i: the records of the ``DONE_LOS`` inputs, in input order
+            (``block_kernels.R_*`` and ``RI_*`` layouts).
+        taken: the result of each :data:`DONE_TAKEN` input, by its index (as
+            :meth:`Estimator.process_block` gives it).
+    """
+
+    mode: str
+    done: NDArray[np.int64]
+    rec_f: FloatArray
+    rec_i: NDArray[np.int64]
+    taken: dict[int, EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]
 
 
 class _BlockState(NamedTuple):
@@ -511,8 +539,10 @@ class Estimator:
         glsdc_stamp = stamp + bk.mean_offset(off)
         start = self._glsdc_start()  # before the filter update, which may move the filter
         if self._config.mode == "glsdc":
-            return self._glsdc_output(stamp, self._solve_glsdc(b, sig, beacons, start),
-                                      glsdc_stamp, n)
+            result = self._solve_glsdc(b, sig, beacons, start)
+            if result.converged:
+                self._last_good_update = glsdc_stamp
+            return self._glsdc_output(stamp, result, glsdc_stamp, n)
         health: Health = "ok"
         message = ""
         reinitialized = self._just_reinitialized
@@ -619,12 +649,29 @@ class Estimator:
             rejected it (:class:`RejectedMeasurement`, or
             :class:`visnav_msgs_py.errors.VisnavMsgsError` from a set's own checks).
         """
+        records = self.process_block_records(block)
+        results = [records.taken.get(i) for i in range(block.kind.shape[0])]
+        outs = self.record_outputs(records.mode, records.rec_f, records.rec_i)
+        for i, out in zip(np.flatnonzero(records.done == bk.DONE_LOS).tolist(), outs,
+                          strict=True):
+            results[i] = out
+        return results
+
+    def process_block_records(self, block: InputBlock) -> BlockRecords:
+        """:meth:`process_block`, with the compiled epochs' outputs left as records.
+
+        The same processing and state afterwards; an output of the compiled call is a
+        row of :attr:`BlockRecords.rec_f` and :attr:`BlockRecords.rec_i` instead of an
+        :class:`EstimatorOutput` (:meth:`process_block` makes those of them), for a
+        caller that renders the records as they are
+        (:func:`visnav_estimator.outputs.render_records`).
+        """
         m = block.kind.shape[0]
-        results: list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None] = [None] * m
         done = np.empty(m, dtype=np.int64)
         n_los = int(np.count_nonzero(block.kind == bk.KIND_LOS))
         rec_f = np.empty((n_los, bk.R_SIZE))
         rec_i = np.empty((n_los, bk.RI_SIZE), dtype=np.int64)
+        taken: dict[int, EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None] = {}
         first = 0
         used = 0
         while first < m:
@@ -635,16 +682,27 @@ class Estimator:
                 state.u, state.held, state.last_glsdc, state.cfg, state.nis_threshold,
                 self._sorted_ids, self._sorted_beacons, done, rec_f[used:], rec_i[used:],
             )
-            last_converged = self._block_outputs(
-                block, first, nxt, done, rec_f[used:used + n_rec], rec_i[used:used + n_rec],
-                results,
-            )
-            self._adopt_block_state(state, last_converged)
+            self._adopt_block_state(state, self._last_converged(rec_f[used:used + n_rec],
+                                                                rec_i[used:used + n_rec]))
             used += n_rec
             if nxt < m:
-                results[nxt] = self._take(block, nxt)
+                done[nxt] = DONE_TAKEN
+                taken[nxt] = self._take(block, nxt)
             first = nxt + 1
-        return results
+        return BlockRecords(self._config.mode, done, rec_f[:used], rec_i[:used], taken)
+
+    @staticmethod
+    def _last_converged(rec_f: FloatArray, rec_i: NDArray[np.int64]) -> GlsdcResult | None:
+        """The GLSDC result of the last record whose GLSDC converged (None: none did)."""
+        hits = np.flatnonzero(rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED)
+        if hits.size == 0:
+            return None
+        r = int(hits[-1])
+        n, _, _, _, _, iterations, halvings = rec_i[r].tolist()
+        return pose_result(
+            iterations, float(rec_f[r, bk.R_COND]), float(rec_f[r, bk.R_J]), n, "warm",
+            halvings, rec_f[r, bk.R_POSE:bk.R_POSE + 42].copy(),
+        )
 
     def _take(
         self, block: InputBlock, i: int
@@ -744,45 +802,38 @@ class Estimator:
                 float(st[bk.ST_FILTER_IMU_STAMP]) if st[bk.ST_FILTER_IMU] else math.nan,
             )
 
-    def _block_outputs(
-        self,
-        block: InputBlock,
-        first: int,
-        nxt: int,
-        done: NDArray[np.int64],
-        rec_f: FloatArray,
-        rec_i: NDArray[np.int64],
-        results: list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None],
-    ) -> GlsdcResult | None:
-        """The outputs of the records of inputs ``first:nxt`` into ``results``; returns the
-        last converged GLSDC result among them."""
-        mode = self._config.mode
+    @property
+    def glsdc_settings(self) -> GlsdcSettings:
+        """The GLSDC settings the estimator solves with (from its configuration)."""
+        return self._glsdc_settings
+
+    def record_outputs(
+        self, mode: str, rec_f: FloatArray, rec_i: NDArray[np.int64]
+    ) -> list[EstimatorOutput]:
+        """The :class:`EstimatorOutput` of each record of :meth:`process_block_records`
+        made in ``mode`` (the estimator's state is not read: the records hold it all)."""
         imu_mode = mode == "ekf_imu"
         settings = self._glsdc_settings
-        last: GlsdcResult | None = None
-        r = 0
+        results: list[EstimatorOutput] = []
         ints = rec_i.tolist()
         heads = rec_f[:, : bk.R_OUT].tolist()
-        for i in range(first, nxt):
-            if done[i] != bk.DONE_LOS:
-                continue
+        for r in range(rec_f.shape[0]):
             rf = rec_f[r]
             n, used, dof, health_code, outcome, iterations, halvings = ints[r]
             stamp, glsdc_stamp, est_stamp, nis, since, cond, cost = heads[r]
-            r += 1
             if mode == "glsdc":
                 if outcome == bk.GLSDC_CONVERGED:
-                    last = pose_result(
+                    glsdc = pose_result(
                         iterations, cond, cost, n, "warm", halvings,
                         rf[bk.R_POSE:bk.R_POSE + 42],
                     )
-                    results[i] = self._glsdc_output(stamp, last, glsdc_stamp, n)
+                    results.append(self._glsdc_output(stamp, glsdc, glsdc_stamp, n))
                 else:
                     glsdc = too_few_result(n, settings, "warm")
-                    results[i] = EstimatorOutput(
+                    results.append(EstimatorOutput(
                         stamp, mode, None, glsdc, glsdc_stamp, n, 0, 0.0, 0,
                         since if math.isfinite(since) else math.inf, "no_pose", glsdc.reason,
-                    )
+                    ))
                 continue
             out = rf[bk.R_OUT:bk.R_OUT + 12]
             P_out = rf[bk.R_P_OUT:bk.R_P_OUT + 144].reshape(12, 12)
@@ -799,7 +850,6 @@ class Estimator:
                     iterations, cond, cost, n, "warm", halvings,
                     rf[bk.R_POSE:bk.R_POSE + 42],
                 )
-                last = glsdc
             else:
                 glsdc = too_few_result(n, settings, "warm")
             health: Health
@@ -812,11 +862,11 @@ class Estimator:
                 message = (
                     f"{n - used} of {n} beacons gated; NIS {nis:.1f} for {dof} dof"
                 )
-            results[i] = EstimatorOutput(
+            results.append(EstimatorOutput(
                 stamp, mode, est, glsdc, glsdc_stamp, n, used, nis, dof, since, health,
                 message,
-            )
-        return last
+            ))
+        return results
 
     # ------------------------------------------------------------------ internals
     def _reinitialize(
@@ -943,7 +993,6 @@ class Estimator:
             omega=np.zeros(3),
             P=P,
         )
-        self._last_good_update = glsdc_stamp
         return EstimatorOutput(
             stamp=stamp,
             mode="glsdc",

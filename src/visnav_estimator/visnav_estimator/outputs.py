@@ -26,9 +26,12 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from visnav_estimator import block_kernels as bk
 from visnav_estimator import diagnostics_cdr, render_kernels
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import EstimatorOutput, StateEstimate
+from visnav_estimator.glsdc import GlsdcSettings, too_few_result
+from visnav_estimator.reprs import MAX_REPR_LENGTH
 from visnav_msgs_py import builders
 
 __all__ = [
@@ -38,6 +41,7 @@ __all__ = [
     "diagnostic_status",
     "render_epoch",
     "render_epochs",
+    "render_records",
     "warm_up",
 ]
 
@@ -382,6 +386,140 @@ def render_epochs(
             msgs.append(new(OutputMessage, (*_DIAG, next(diag))))
         rendered.append(msgs)
     return rendered
+
+
+_HEALTHS = ("ok", "coasting", "degraded")  # by block_kernels.HEALTH_* code
+_COASTING_MESSAGE = "coasting: no beacons: propagating"
+
+
+def render_records(
+    records: tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]],
+    mode: str,
+    config: EstimatorConfig,
+    glsdc_settings: GlsdcSettings,
+    rejected: npt.NDArray[np.int64],
+    head_room: int,
+) -> tuple[bytearray, npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
+    """:func:`render_epochs` of K filter epochs given as the compiled block's records.
+
+    The messages are those :func:`render_epochs` gives for the outputs
+    :meth:`~visnav_estimator.estimator.Estimator.process_block` makes of the same
+    records, byte for byte, laid out as :meth:`visnav_msgs_py.bag.BagWriter.write_block`
+    takes them (one compiled call, :func:`render_kernels.frame_records`).
+
+    Args:
+        records: ``(rec_f, rec_i)`` of :class:`~visnav_estimator.estimator.BlockRecords`
+            (``ekf`` or ``ekf_imu`` mode).
+        mode: the records' mode.
+        config: the estimator parameters (frame ids).
+        glsdc_settings: the estimator's GLSDC settings (the too-few-beacons reason).
+        rejected: (K,) inputs rejected before each epoch.
+        head_room: free bytes to leave before each message.
+
+    Returns:
+        ``(buffer, which, ends)``: the messages, each after ``head_room`` bytes; the index
+        in :data:`OUTPUT_TOPICS` of each message's topic; each message's end in
+        ``buffer``. ``None`` when an epoch cannot be rendered so (a value that is not
+        finite, a stamp beyond ``builtin_interfaces/Time``): :func:`render_epochs` of
+        the outputs then renders them, or raises the builders' error.
+
+    Raises:
+        ValueError: a mode without filter records, or arrays of the wrong shapes.
+        visnav_msgs_py.errors.MessageBuildError: a frame id the builders refuse.
+    """
+    rec_f, rec_i = records
+    count = rec_f.shape[0]
+    if mode not in ("ekf", "ekf_imu"):
+        raise ValueError(f"render_records renders filter records, not mode {mode!r}")
+    if rec_f.shape != (count, bk.R_SIZE) or rec_i.shape != (count, bk.RI_SIZE) or (
+        np.shape(rejected) != (count,)
+    ):
+        raise ValueError(
+            f"records of shapes {rec_f.shape!r}, {rec_i.shape!r} and {np.shape(rejected)!r} "
+            f"rejected counts"
+        )
+    pose_tail, odom_tail = builders.frame_tails(config.target_frame, config.sensor_frame)
+    no_room = np.zeros(0, dtype=np.int64)
+    if count == 0:
+        return bytearray(), no_room, no_room
+    t_ns = np.empty(3 * count, dtype=np.int64)
+    stamps = rec_f[:, [bk.R_STAMP, bk.R_GLSDC_STAMP, bk.R_EST_STAMP]].T.copy()
+    if not render_kernels.stamps_ns(stamps.ravel(), t_ns):
+        return None
+    converged = rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED
+    biases = mode == "ekf_imu"
+    floats = np.empty((count, 4 + 12 * biases))
+    floats[:, 0] = np.where(converged, rec_f[:, bk.R_COND], math.inf)
+    floats[:, 1] = np.where(converged, rec_f[:, bk.R_J], 0.0)
+    floats[:, 2] = rec_f[:, bk.R_NIS]
+    floats[:, 3] = rec_f[:, bk.R_SINCE]
+    keys: tuple[str, ...] = _HEAD_KEYS
+    kinds: tuple[int, ...] = _HEAD_KINDS
+    if biases:
+        keys, kinds = keys + _BIAS_KEYS, kinds + (_F,) * len(_BIAS_KEYS)
+        floats[:, 4::2] = rec_f[:, bk.R_BIAS:bk.R_BIAS + 6]
+        var = rec_f[:, bk.R_P_BIAS + 7 * np.arange(6)]
+        floats[:, 5::2] = np.sqrt(np.where(var < 0.0, 0.0, var))
+        if not np.isfinite(floats[:, 4:]).all():
+            return None
+    n = rec_i[:, bk.RI_N]
+    used = rec_i[:, bk.RI_USED]
+    dof = rec_i[:, bk.RI_DOF]
+    health = rec_i[:, bk.RI_HEALTH]
+    ints = np.column_stack(
+        (n, used, np.where(converged, rec_i[:, bk.RI_ITERATIONS], 0), dof, rejected)
+    ).astype(np.int64)
+    # strings: mode, the healths, str(converged), "converged", the too-few reasons
+    texts = [mode, *_HEALTHS, "True", "False", "converged"]
+    too_few = sorted(set(n[~converged].tolist()))
+    texts += [too_few_result(k, glsdc_settings, "warm").reason for k in too_few]
+    reason = np.full(count, 6, dtype=np.int64)
+    if too_few:
+        reason[~converged] = 7 + np.searchsorted(np.array(too_few), n[~converged])
+    string_ids = np.column_stack(
+        (np.zeros(count, dtype=np.int64), 1 + health, np.where(converged, 4, 5), reason)
+    ).astype(np.int64)
+    raw = [t.encode() for t in texts]
+    string_offsets = np.zeros(len(raw) + 1, dtype=np.int64)
+    string_offsets[1:] = np.cumsum([len(r) for r in raw])
+    # status heads: level and message of each health; a degraded epoch's message is its own
+    heads = [
+        _status_head(int(_LEVELS["ok"]), "ok", len(keys)),
+        _status_head(int(_LEVELS["coasting"]), _COASTING_MESSAGE, len(keys)),
+    ]
+    status_id = np.where(health == bk.HEALTH_COASTING, 1, 0).astype(np.int64)
+    for e in np.flatnonzero(health == bk.HEALTH_DEGRADED).tolist():
+        ne, ue = int(n[e]), int(used[e])
+        message = (f"degraded: {ne - ue} of {ne} beacons gated; "
+                   f"NIS {float(rec_f[e, bk.R_NIS]):.1f} for {int(dof[e])} dof")
+        status_id[e] = len(heads)
+        heads.append(_status_head(int(_LEVELS["degraded"]), message, len(keys)))
+    status_offsets = np.zeros(len(heads) + 1, dtype=np.int64)
+    status_offsets[1:] = np.cumsum([len(h) for h in heads])
+    layout = diagnostics_cdr.kv_layout(keys, kinds)
+    longest = max(len(r) for r in raw)
+    per_epoch = (
+        6 * head_room + 5 * 12 + 4 + len(pose_tail) * 3 + len(odom_tail)
+        + 8 * (7 + 6 + 85 + 43 + 43)
+        + max(len(h) for h in heads) + int(layout.key_offsets[-1])
+        + sum(k == _F for k in kinds) * (MAX_REPR_LENGTH + 8)
+        + sum(k == _I for k in kinds) * (20 + 8) + sum(k == _S for k in kinds) * (longest + 8)
+    )
+    buffer = bytearray(count * per_epoch)
+    which = np.empty(6 * count, dtype=np.int64)
+    ends = np.empty(6 * count, dtype=np.int64)
+    written = render_kernels.frame_records(
+        rec_f, rec_i, t_ns[:count], t_ns[count:2 * count], t_ns[2 * count:],
+        np.frombuffer(pose_tail, dtype=np.uint8), np.frombuffer(odom_tail, dtype=np.uint8),
+        np.frombuffer(b"".join(heads), dtype=np.uint8), status_offsets, status_id,
+        layout.keys, layout.key_offsets, layout.kinds, layout.columns, floats, ints,
+        np.frombuffer(b"".join(raw), dtype=np.uint8), string_offsets, string_ids, head_room,
+        np.frombuffer(buffer, dtype=np.uint8), which, ends,
+    )
+    if written < 0:
+        return None
+    del buffer[int(ends[written - 1]):]
+    return buffer, which[:written], ends[:written]
 
 
 def warm_up() -> None:

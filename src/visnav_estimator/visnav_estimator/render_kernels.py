@@ -25,14 +25,18 @@ element, is refused (``False``): the builders raise their error for it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from visnav_msgs_py.builders import COVARIANCE_FLOOR
 
+from visnav_estimator import block_kernels as bk
 from visnav_estimator._jit import kernel
+from visnav_estimator.diagnostics_cdr import kv_epoch
 from visnav_estimator.ekf_kernels import all_finite
 
-__all__ = ["filter_values", "pose_values", "warm_up"]
+__all__ = ["exact_ns", "filter_values", "frame_records", "pose_values", "stamps_ns", "warm_up"]
 
 FloatArray = NDArray[np.float64]
 
@@ -179,6 +183,224 @@ def pose_values(p: FloatArray, s: FloatArray, P: FloatArray, out: FloatArray) ->
         return False
     _pose_into(p, s, P, out, np.empty((3, 3)))
     return True
+
+
+# ------------------------------------------------------------------ stamps
+_SPLIT = 134217729.0  # 2**27 + 1: Veltkamp's splitting constant for float64
+_NS_HI = _SPLIT * 1e9 - (_SPLIT * 1e9 - 1e9)  # 1e9 = _NS_HI + _NS_LO, each 26 bits
+_NS_LO = 1e9 - _NS_HI
+_TWO52 = 4503599627370496.0
+_STAMP_LIMIT = 2147483648.0  # builtin_interfaces/Time.sec is int32
+
+
+@kernel
+def exact_ns(value: float) -> int:
+    """``round(value · 10⁹)`` exactly, ties to even (``builders.stamp_to_ns``), or ``-1``
+    when ``value`` is not within ``[0, 2³¹)``.
+
+    ``value · 10⁹ = hi + lo`` exactly (Dekker's product: both factors split into 26-bit
+    halves, every partial product exact), ``hi`` the rounded product and
+    ``|lo| <= ulp(hi)/2``; the nearest integer follows from the fractional part of ``hi``
+    and the sign of ``lo``, or, once ``hi >= 2⁵²`` is an integer, from ``lo`` alone.
+    """
+    if not 0.0 <= value < _STAMP_LIMIT:
+        return -1
+    if value < 1e-10:  # below 0.1 ns (and clear of underflow in the split)
+        return 0
+    hi = value * 1e9
+    c = _SPLIT * value
+    vh = c - (c - value)
+    vl = value - vh
+    lo = ((vh * _NS_HI - hi) + vh * _NS_LO + vl * _NS_HI) + vl * _NS_LO
+    f = math.floor(hi)
+    q = int(f)
+    if hi < _TWO52:
+        d = hi - f  # exact; a multiple of ulp(hi), as 0.5 is
+        if d > 0.5 or (d == 0.5 and (lo > 0.0 or (lo == 0.0 and q & 1))):
+            q += 1
+        return q
+    lf = math.floor(lo)
+    k = int(lf)
+    ld = lo - lf
+    if ld > 0.5 or (ld == 0.5 and (q + k) & 1):
+        k += 1
+    return q + k
+
+
+@kernel
+def stamps_ns(stamps: FloatArray, out: NDArray[np.int64]) -> bool:
+    """:func:`exact_ns` of each stamp into ``out``; False when one is not a valid
+    ``builtin_interfaces/Time`` (``out`` then partly written)."""
+    for i in range(stamps.shape[0]):
+        t = exact_ns(stamps[i])
+        if t < 0 or t > _MAX_NS:
+            return False
+        out[i] = t
+    return True
+
+
+_MAX_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
+
+
+# ------------------------------------------------------------------ record rendering
+#: Topic index of each message :func:`frame_records` lays out (``outputs.OUTPUT_TOPICS``
+#: order).
+T_POSE, T_TWIST, T_ODOM, T_POSE_COV, T_GLSDC, T_DIAG = 0, 1, 2, 3, 4, 5
+
+
+@kernel
+def _put_head(out: NDArray[np.uint8], at: int, t_ns: int) -> int:
+    """CDR encapsulation (little-endian) and ``header.stamp`` of ``t_ns``; the end."""
+    sec = t_ns // 1_000_000_000
+    nsec = t_ns - sec * 1_000_000_000
+    out[at] = 0
+    out[at + 1] = 1
+    out[at + 2] = 0
+    out[at + 3] = 0
+    for b in range(4):
+        out[at + 4 + b] = (sec >> (8 * b)) & 0xFF
+        out[at + 8 + b] = (nsec >> (8 * b)) & 0xFF
+    return at + 12
+
+
+@kernel
+def _put_bytes(out: NDArray[np.uint8], at: int, src: NDArray[np.uint8]) -> int:
+    """``src`` at ``out[at:]``; the end."""
+    n: int = src.shape[0]
+    for b in range(n):
+        out[at + b] = src[b]
+    return at + n
+
+
+@kernel
+def _put_f8(out: NDArray[np.uint8], at: int, bits: NDArray[np.uint64], lo: int, hi: int) -> int:
+    """The float64 values ``lo:hi`` (their bit patterns ``bits``), little-endian."""
+    for i in range(lo, hi):
+        v = bits[i]
+        for b in range(8):
+            out[at + b] = (v >> np.uint64(8 * b)) & np.uint64(0xFF)
+        at += 8
+    return at
+
+
+@kernel
+def frame_records(
+    rec_f: FloatArray,
+    rec_i: NDArray[np.int64],
+    t_los: NDArray[np.int64],
+    t_glsdc: NDArray[np.int64],
+    t_est: NDArray[np.int64],
+    pose_tail: NDArray[np.uint8],
+    odom_tail: NDArray[np.uint8],
+    status: NDArray[np.uint8],
+    status_offsets: NDArray[np.int64],
+    status_id: NDArray[np.int64],
+    keys: NDArray[np.uint8],
+    key_offsets: NDArray[np.int64],
+    kinds: NDArray[np.int64],
+    columns: NDArray[np.int64],
+    floats: FloatArray,
+    ints: NDArray[np.int64],
+    strings: NDArray[np.uint8],
+    string_offsets: NDArray[np.int64],
+    string_ids: NDArray[np.int64],
+    head_room: int,
+    out: NDArray[np.uint8],
+    which: NDArray[np.int64],
+    ends: NDArray[np.int64],
+) -> int:
+    """Every output message of K filter epochs' records, laid out for a bag writer.
+
+    Per epoch, in publication order: ``pose``, ``twist``, ``odom``, ``pose_cov`` (the
+    values of :func:`filter_values`), ``glsdc/pose`` when its GLSDC converged
+    (:func:`pose_values`) and the ``/diagnostics`` array (stamp, the status head
+    ``status[status_offsets[s]:status_offsets[s + 1]]`` of ``s = status_id[e]``, then
+    the key/value list of row ``e``, :func:`diagnostics_cdr.kv_epoch`). The bytes are
+    those of ``outputs.render_epochs`` for the same epochs. Each message is preceded by
+    ``head_room`` free bytes (a record head the writer fills).
+
+    Args:
+        rec_f, rec_i: (K, R_SIZE), (K, RI_SIZE) records (``block_kernels`` layouts).
+        t_los, t_glsdc, t_est: (K,) nanoseconds of the epoch's stamp (diagnostics), of
+            its GLSDC pose and of its estimate.
+        pose_tail, odom_tail: the bytes after ``header.stamp`` up to the first value
+            (``builders._frames_tail``) of the stamped poses and of the odometry.
+        keys ... string_ids: the key/value lists (``kv_blocks``' arguments).
+        out: the output buffer; which, ends: (6K,) topic index (``T_*``) and end offset of
+            each message written.
+
+    Returns:
+        The number of messages written, or ``-(e + 1)`` when epoch ``e`` cannot be
+        rendered (values that are not finite, a negative variance): the caller renders
+        the epochs another way, and the builders say what is wrong with it.
+    """
+    values = np.empty(121)
+    bits = values.view(np.uint64)
+    gvals = np.empty(43)
+    gbits = gvals.view(np.uint64)
+    fbits = floats.view(np.uint64)
+    scratch = np.empty(20, dtype=np.uint8)
+    at = 0
+    m = 0
+    for e in range(rec_f.shape[0]):
+        rf = rec_f[e]
+        o = bk.R_OUT
+        P = rf[bk.R_P_OUT:bk.R_P_OUT + 144].reshape((12, 12))
+        if not filter_values(rf[o:o + 3], rf[o + 3:o + 6], rf[o + 6:o + 9], rf[o + 9:o + 12],
+                             P, values):
+            return -(e + 1)
+        converged = rec_i[e, bk.RI_GLSDC] == bk.GLSDC_CONVERGED
+        if converged:
+            g = bk.R_POSE
+            if not pose_values(rf[g:g + 3], rf[g + 3:g + 6],
+                               rf[g + 6:g + 42].reshape((6, 6)), gvals):
+                return -(e + 1)
+        # pose: stamp, frame, position and orientation (values 0:7)
+        at += head_room
+        at = _put_head(out, at, t_est[e])
+        at = _put_bytes(out, at, pose_tail)
+        at = _put_f8(out, at, bits, 0, 7)
+        which[m], ends[m] = T_POSE, at
+        m += 1
+        # twist: no header (values 43:49)
+        at += head_room
+        out[at], out[at + 1], out[at + 2], out[at + 3] = 0, 1, 0, 0
+        at = _put_f8(out, at + 4, bits, 43, 49)
+        which[m], ends[m] = T_TWIST, at
+        m += 1
+        # odom: stamp, frames, pose, covariance, twist, covariance (values 0:85)
+        at += head_room
+        at = _put_head(out, at, t_est[e])
+        at = _put_bytes(out, at, odom_tail)
+        at = _put_f8(out, at, bits, 0, 85)
+        which[m], ends[m] = T_ODOM, at
+        m += 1
+        # pose_cov: stamp, frame, pose (0:7) and its own covariance (85:121)
+        at += head_room
+        at = _put_head(out, at, t_est[e])
+        at = _put_bytes(out, at, pose_tail)
+        at = _put_f8(out, at, bits, 0, 7)
+        at = _put_f8(out, at, bits, 85, 121)
+        which[m], ends[m] = T_POSE_COV, at
+        m += 1
+        if converged:
+            at += head_room
+            at = _put_head(out, at, t_glsdc[e])
+            at = _put_bytes(out, at, pose_tail)
+            at = _put_f8(out, at, gbits, 0, 43)
+            which[m], ends[m] = T_GLSDC, at
+            m += 1
+        at += head_room
+        at = _put_head(out, at, t_los[e])
+        s = status_id[e]
+        for b in range(status_offsets[s], status_offsets[s + 1]):
+            out[at] = status[b]
+            at += 1
+        at = kv_epoch(keys, key_offsets, kinds, columns, floats, fbits, ints, strings,
+                      string_offsets, string_ids, e, out, at, scratch)
+        which[m], ends[m] = T_DIAG, at
+        m += 1
+    return m
 
 
 def warm_up() -> None:

@@ -64,6 +64,7 @@ __all__ = [
     "filter_messages_cdr",
     "filter_messages_cdr_many",
     "filter_messages_from_values",
+    "frame_tails",
     "header",
     "imu",
     "ns_to_time",
@@ -1003,6 +1004,20 @@ def _filter_bytes(
         head + odom_tail + values[:680],
         head + pose_tail + pose + values[680:],
     )
+
+
+def frame_tails(frame_id: str, child_frame_id: str) -> tuple[bytes, bytes]:
+    """The bytes after ``header.stamp`` up to the first value of a stamped pose message
+    (``PoseStamped``, ``PoseWithCovarianceStamped``) and of an ``Odometry``.
+
+    They are the frame ids as :func:`filter_messages_from_values` and
+    :func:`pose_values_cdr` write them, for a caller that lays out many messages itself.
+
+    Raises:
+        MessageBuildError: a frame id those functions refuse.
+    """
+    _, frame, child = _checked_head(0.0, frame_id, child_frame_id)
+    return _frames_tail(frame, None), _frames_tail(frame, child)
 
 
 def pose_values_cdr(stamp: float, frame_id: str, values: bytes) -> bytes:
