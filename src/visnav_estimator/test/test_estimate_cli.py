@@ -175,7 +175,7 @@ def _reference_run(bag: Path, mode: str) -> list[tuple[str, int, bytes]]:
     return out_msgs
 
 
-@pytest.mark.parametrize("mode", ["glsdc", "ekf_imu"])
+@pytest.mark.parametrize("mode", ["glsdc", "ekf", "ekf_imu"])
 def test_output_is_the_epoch_by_epoch_rendering_whatever_the_block(
     bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str
 ) -> None:
@@ -212,39 +212,59 @@ def test_malformed_inputs_are_counted_and_skipped(bag_in: Path, tmp_path: Path) 
     assert summary["los"] == N_EPOCHS and summary["poses"] == N_EPOCHS - 2
 
 
+@pytest.mark.parametrize("mode", ["glsdc", "ekf_imu"])
 def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
-    bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    bag_in: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str
 ) -> None:
-    from visnav_estimator.estimator import Estimator, EstimatorOutput
+    """Through the outputs (glsdc) and through the records (ekf_imu): the records that
+    cannot be rendered as they are go the outputs' way, which raises for the bad one."""
+    from visnav_estimator import block_kernels as bk
+    from visnav_estimator.estimator import BlockRecords, Estimator, EstimatorOutput
 
     process_block = Estimator.process_block
+    process_block_records = Estimator.process_block_records
     seen = []
 
     def corrupting(self: Estimator, block: object) -> list[object]:
         results = process_block(self, block)  # type: ignore[arg-type]
         for out in results:
-            if isinstance(out, EstimatorOutput):
+            if isinstance(out, EstimatorOutput) and out.estimate is not None:
                 seen.append(out)
-                if len(seen) == 10 and out.estimate is not None:
+                if len(seen) == 10:
                     out.estimate.P[0, 1] = np.nan  # the 10th epoch cannot be published
         return results
 
-    monkeypatch.setattr(Estimator, "process_block", corrupting)
+    def corrupting_records(self: Estimator, block: object) -> BlockRecords:
+        records = process_block_records(self, block)  # type: ignore[arg-type]
+        for r in range(records.rec_f.shape[0]):
+            seen.append(r)
+            if len(seen) == 9:  # the 10th epoch: the filter's start came before the records
+                records.rec_f[r, bk.R_P_OUT + 1] = np.nan
+        return records
+
+    if mode == "glsdc":
+        monkeypatch.setattr(Estimator, "process_block", corrupting)
+    else:
+        monkeypatch.setattr(Estimator, "process_block_records", corrupting_records)
     out = tmp_path / "out"
     assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
-                              str(PARAMS), "--quiet"]) == 2
+                              str(PARAMS), "--mode", mode, "--quiet"]) == 2
     epochs = sorted({t for _, t, _ in _messages(out)})
-    assert len(epochs) == 9  # the nine epochs before the unpublishable one, all of them
+    with BagReader(bag_in) as reader:
+        los = [m.t_ns for m in reader.messages(["/visnav/los"])]
+    assert epochs == los[:9]  # the nine epochs before the unpublishable one, all of them
 
 
+@pytest.mark.parametrize("mode", ["glsdc", "ekf_imu"])
 def test_ctrl_c_ends_the_run_with_the_epochs_before_it_in_the_bag(
     bag_in: Path,
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
+    mode: str,
 ) -> None:
-    add = estimate_cli._Outputs.add
-    seen = []
+    add, add_records = estimate_cli._Outputs.add, estimate_cli._Outputs.add_records
+    seen: list[int] = []
 
     def interrupted(self: object, t_ns: int, out: object, rejected: int) -> None:
         if len(seen) == 20:
@@ -252,13 +272,22 @@ def test_ctrl_c_ends_the_run_with_the_epochs_before_it_in_the_bag(
         seen.append(t_ns)
         add(self, t_ns, out, rejected)  # type: ignore[arg-type]
 
+    def interrupted_records(self: object, est: object, mode: str, log_times: list[int],
+                            *args: object) -> None:
+        if len(seen) >= 20:
+            raise KeyboardInterrupt  # as the epochs after the 20th come in
+        seen.extend(log_times)
+        add_records(self, est, mode, log_times, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(estimate_cli, "READ_BLOCK", 10)  # 5 epochs a block
     monkeypatch.setattr(estimate_cli._Outputs, "add", interrupted)
+    monkeypatch.setattr(estimate_cli._Outputs, "add_records", interrupted_records)
     out = tmp_path / "out"
     assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
-                              str(PARAMS), "--quiet"]) == 130
+                              str(PARAMS), "--mode", mode, "--quiet"]) == 130
     assert "interrupted" in capsys.readouterr().err
     epochs = sorted({t for topic, t, _ in _messages(out) if topic == "/visnav/pose"})
-    assert len(epochs) == 20  # every epoch before the interrupt, and a readable bag
+    assert epochs == sorted(seen) and len(epochs) == 20  # every epoch before the interrupt
 
 
 def test_an_estimator_failure_in_the_estimating_thread_is_reported(
@@ -268,18 +297,18 @@ def test_an_estimator_failure_in_the_estimating_thread_is_reported(
     from visnav_estimator.errors import EstimatorError
     from visnav_estimator.estimator import Estimator
 
-    process_block = Estimator.process_block
+    process_block_records = Estimator.process_block_records
     calls = []
 
-    def failing(self: Estimator, block: object) -> list[object]:
+    def failing(self: Estimator, block: object) -> object:
         calls.append(block)
         if len(calls) == 3:
             raise EstimatorError("the third block fails")
-        return process_block(self, block)  # type: ignore[arg-type]
+        return process_block_records(self, block)  # type: ignore[arg-type]
 
     monkeypatch.setattr(estimate_cli, "READ_BLOCK", 10)
     monkeypatch.setattr(estimate_cli, "RENDER_BLOCK", 1)
-    monkeypatch.setattr(Estimator, "process_block", failing)
+    monkeypatch.setattr(Estimator, "process_block_records", failing)
     out = tmp_path / "out"
     assert estimate_cli.main(["--bag", str(bag_in), "--out", str(out), "--params",
                               str(PARAMS), "--quiet"]) == 2

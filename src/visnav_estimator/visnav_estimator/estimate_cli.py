@@ -45,21 +45,32 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
+import numpy as np
+import numpy.typing as npt
+from visnav_msgs_py.bag import MESSAGE_HEAD_SIZE, BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import imu_from_cdr
 from visnav_msgs_py.errors import VisnavMsgsError
 from visnav_msgs_py.los import LosSet, los_from_cdr_many
 
+from visnav_estimator import block_kernels as bk
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
 from visnav_estimator.estimator import (
+    DONE_TAKEN,
+    BlockRecords,
     Estimator,
     EstimatorOutput,
     InputBlock,
     RejectedMeasurement,
 )
 from visnav_estimator.estimator import warm_up as warm_up_estimator
-from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
+from visnav_estimator.outputs import (
+    OUTPUT_TOPICS,
+    diagnostic_status,
+    render_epoch,
+    render_epochs,
+    render_records,
+)
 from visnav_estimator.outputs import warm_up as warm_up_outputs
 
 __all__ = [
@@ -85,6 +96,11 @@ READ_BLOCK = 256
 #: Blocks the estimating thread may be ahead of the thread that writes the outputs.
 BLOCKS_AHEAD = 1
 
+#: Modes whose compiled epochs are rendered from their records
+#: (:meth:`Estimator.process_block_records`, :func:`render_records`); the bytes are the
+#: same as through their outputs.
+RECORD_MODES = ("ekf", "ekf_imu")
+
 
 class RunSummary(dict[str, Any]):
     """Counts of one run: epochs, imu, outputs, rejected (by reason), wall time, ratio."""
@@ -101,9 +117,40 @@ class _Outputs:
         self.writer = writer
         self.config = config
         self.names = names
+        self.topic_list = [names[rel] for rel in OUTPUT_TOPICS]
         self.log_times: list[int] = []
         self.outs: list[EstimatorOutput] = []
         self.rejected: list[int] = []
+
+    def add_records(
+        self,
+        est: Estimator,
+        mode: str,
+        log_times: list[int],
+        rec_f: npt.NDArray[np.float64],
+        rec_i: npt.NDArray[np.int64],
+        rejected: int,
+    ) -> None:
+        """Write consecutive epochs given as the compiled block's records (log times of
+        their inputs, rejected inputs so far), after the epochs queued before them.
+
+        They are rendered in one compiled call (:func:`render_records`) and written in one
+        :meth:`BagWriter.write_block`; records that cannot be rendered so are made into
+        outputs (:meth:`Estimator.record_outputs`) and queued as any other epoch.
+        """
+        self.flush()
+        got = render_records((rec_f, rec_i), mode, self.config, est.glsdc_settings,
+                             np.full(len(log_times), rejected, dtype=np.int64),
+                             MESSAGE_HEAD_SIZE)
+        if got is None:
+            for t_ns, out in zip(log_times, est.record_outputs(mode, rec_f, rec_i),
+                                 strict=True):
+                self.add(t_ns, out, rejected)
+            return
+        buffer, which, ends = got
+        per_epoch = 5 + (rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED)
+        times = np.repeat(np.array(log_times, dtype=np.uint64), per_epoch)
+        self.writer.write_block(self.topic_list, which, times, buffer, ends)
 
     def add(self, t_ns: int, out: EstimatorOutput, rejected: int) -> None:
         """Queue one epoch (log time of its input, output, rejected inputs so far)."""
@@ -161,9 +208,13 @@ def _decode(block: list[BagMessage], imu_topic: str, default_sigma: float | None
     return inputs
 
 
-def _estimate(est: Estimator, inputs: list[_Input]) -> _Results:
-    """The estimator's results of a block of inputs (in the estimating thread)."""
-    return est.process_block(InputBlock.from_inputs(inputs))
+def _estimate(est: Estimator, inputs: list[_Input]) -> _Results | BlockRecords:
+    """The estimator's results of a block of inputs (in the estimating thread): in the
+    filter modes its records (rendered as they are), else its outputs."""
+    block = InputBlock.from_inputs(inputs)
+    if est.mode in RECORD_MODES:
+        return est.process_block_records(block)
+    return est.process_block(block)
 
 
 class _Counts:
@@ -182,23 +233,53 @@ class _Counts:
         block: list[BagMessage],
         inputs: list[_Input],
         imu_topic: str,
-        results: _Results,
+        results: _Results | BlockRecords,
         outputs: _Outputs,
+        est: Estimator,
     ) -> None:
         """Count a block's results and queue its epochs' outputs."""
-        for msg, item, res in zip(block, inputs, results, strict=True):
-            if msg.topic == imu_topic:
-                self.imu += 1
-            else:
-                self.los += 1
-            if isinstance(res, EstimatorOutput):
-                outputs.add(msg.t_ns, res, self.n_rejected)
-                self.poses += res.estimate is not None
-                self.glsdc += res.glsdc.converged
-            elif isinstance(res, RejectedMeasurement):
-                self._reject(res.reason)
-            elif res is not None or item is None:
-                self._reject("malformed")  # undecodable, or refused by the set's checks
+        n_imu = sum(msg.topic == imu_topic for msg in block)
+        self.imu += n_imu
+        self.los += len(block) - n_imu
+        if not isinstance(results, BlockRecords):
+            for msg, item, res in zip(block, inputs, results, strict=True):
+                self._count(msg, item, res, outputs)
+            return
+        # Runs of compiled epochs between the inputs the estimator took itself (or skipped)
+        done = results.done
+        records_to = np.cumsum(done == bk.DONE_LOS)  # records of inputs 0..i
+        r = start = 0
+        for i in [*np.flatnonzero(done >= bk.DONE_SKIPPED).tolist(), len(block)]:
+            r_end = int(records_to[i - 1]) if i > 0 else 0
+            if r_end > r:
+                rows = np.flatnonzero(done[start:i] == bk.DONE_LOS) + start
+                rec_f, rec_i = results.rec_f[r:r_end], results.rec_i[r:r_end]
+                outputs.add_records(est, results.mode, [block[j].t_ns for j in rows.tolist()],
+                                    rec_f, rec_i, self.n_rejected)
+                self.poses += r_end - r  # a filter mode's record always holds an estimate
+                self.glsdc += int(np.count_nonzero(rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED))
+                r = r_end
+            if i < len(block):
+                assert done[i] in (bk.DONE_SKIPPED, DONE_TAKEN)
+                self._count(block[i], inputs[i], results.taken.get(i), outputs)
+            start = i + 1
+
+    def _count(
+        self,
+        msg: BagMessage,
+        item: _Input,
+        res: EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None,
+        outputs: _Outputs,
+    ) -> None:
+        """Count one input's result and queue its epoch's output."""
+        if isinstance(res, EstimatorOutput):
+            outputs.add(msg.t_ns, res, self.n_rejected)
+            self.poses += res.estimate is not None
+            self.glsdc += res.glsdc.converged
+        elif isinstance(res, RejectedMeasurement):
+            self._reject(res.reason)
+        elif res is not None or item is None:
+            self._reject("malformed")  # undecodable, or refused by the set's checks
 
 
 def run(
@@ -255,7 +336,9 @@ def run(
             outputs = _Outputs(writer, config, names)
             messages = reader.messages([los_topic, imu_topic])
             pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visnav-estimate")
-            pending: deque[tuple[list[BagMessage], list[_Input], Future[_Results]]] = deque()
+            pending: deque[
+                tuple[list[BagMessage], list[_Input], Future[_Results | BlockRecords]]
+            ] = deque()
             try:
                 while block := list(islice(messages, READ_BLOCK)):
                     if first_ns is None:
@@ -265,10 +348,10 @@ def run(
                     pending.append((block, inputs, pool.submit(_estimate, est, inputs)))
                     while len(pending) > BLOCKS_AHEAD:
                         done, done_inputs, future = pending.popleft()
-                        counts.take(done, done_inputs, imu_topic, future.result(), outputs)
+                        counts.take(done, done_inputs, imu_topic, future.result(), outputs, est)
                 while pending:
                     done, done_inputs, future = pending.popleft()
-                    counts.take(done, done_inputs, imu_topic, future.result(), outputs)
+                    counts.take(done, done_inputs, imu_topic, future.result(), outputs, est)
             finally:
                 pool.shutdown(wait=True, cancel_futures=True)
                 outputs.flush()
