@@ -218,8 +218,9 @@ def test_an_unpublishable_epoch_ends_the_run_after_the_epochs_before_it(
 ) -> None:
     """Through the outputs (glsdc) and through the records (ekf_imu): the records that
     cannot be rendered as they are go the outputs' way, which raises for the bad one."""
-    from visnav_estimator import block_kernels as bk
     from visnav_estimator.estimator import BlockRecords, Estimator, EstimatorOutput
+
+    from visnav_estimator import block_kernels as bk
 
     process_block = Estimator.process_block
     process_block_records = Estimator.process_block_records

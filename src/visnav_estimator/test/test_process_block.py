@@ -177,9 +177,10 @@ def test_records_render_to_the_bytes_of_their_outputs(inputs, mode) -> None:
     """process_block_records leaves the estimator where process_block does, and its
     records render (render_records) to the messages render_epochs makes of the outputs:
     every health, GLSDC converged or too few beacons, any rejected count."""
-    from visnav_estimator import block_kernels as bk
     from visnav_estimator.outputs import OUTPUT_TOPICS, render_epochs, render_records
     from visnav_msgs_py.bag import MESSAGE_HEAD_SIZE
+
+    from visnav_estimator import block_kernels as bk
 
     cfg = _config(mode)
     a, b = Estimator(cfg), Estimator(cfg)
@@ -216,8 +217,9 @@ def test_records_render_to_the_bytes_of_their_outputs(inputs, mode) -> None:
 
 
 def test_records_that_cannot_be_rendered_as_they_are_are_left_to_the_outputs(inputs) -> None:
-    from visnav_estimator import block_kernels as bk
     from visnav_estimator.outputs import render_records
+
+    from visnav_estimator import block_kernels as bk
 
     cfg = _config("ekf_imu")
     est = Estimator(cfg)
@@ -246,6 +248,7 @@ def test_records_that_cannot_be_rendered_as_they_are_are_left_to_the_outputs(inp
 def test_exact_ns_rounds_as_the_builders() -> None:
     """The compiled stamp conversion equals builders.stamp_to_ns (exact, ties to even)."""
     from visnav_estimator.render_kernels import exact_ns, stamps_ns
+
     from visnav_msgs_py import builders
 
     rng = np.random.default_rng(7)
@@ -266,3 +269,24 @@ def test_exact_ns_rounds_as_the_builders() -> None:
     out = np.empty(2, dtype=np.int64)
     assert stamps_ns(np.array([1.0, 2.5]), out) and out.tolist() == [10**9, 2500000000]
     assert not stamps_ns(np.array([1.0, math.nan]), out)
+
+
+def test_from_inputs_takes_the_decoders_blocks_in_a_few_array_operations(inputs) -> None:
+    """Blocks of well-formed inputs take the array path, others the input-by-input one;
+    both give the same block."""
+    taken = 0
+    for size in (1, 7, 64):
+        for s in range(0, len(inputs), size):
+            part = inputs[s:s + size]
+            fast = InputBlock._from_decoded(part)
+            slow = InputBlock._from_any(part)
+            if fast is None:
+                continue
+            taken += 1
+            for name in InputBlock._fields[:-1]:
+                a, b = getattr(fast, name), getattr(slow, name)
+                assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    assert taken > 0.8 * (len(inputs) + len(inputs) // 7 + len(inputs) // 64)
+    odd = [(1.0, [0.0, 0.0], [0.0, 0.0, 0.0]), (1.01, 0.5, [0.0, 0.0, 0.0])]
+    assert InputBlock._from_decoded(odd[:1]) is None and InputBlock._from_decoded(odd) is None
+    assert math.isnan(InputBlock.from_inputs(odd).stamps[0])  # the estimator says why

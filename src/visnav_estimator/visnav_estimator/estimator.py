@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import lru_cache
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -217,6 +217,74 @@ class InputBlock(NamedTuple):
         An input whose arrays do not fit (shapes) is marked so that the estimator takes
         it on its own, and rejects it with its reason.
         """
+        fast = cls._from_decoded(inputs)
+        if fast is not None:
+            return fast
+        return cls._from_any(inputs)
+
+    @classmethod
+    def _from_decoded(
+        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+    ) -> InputBlock | None:
+        """:meth:`from_inputs` of the decoders' inputs, a few array operations per block:
+        sets and samples whose arrays have the shapes the estimator takes. ``None`` when
+        one does not (:meth:`_from_any` takes the block then)."""
+        m = len(inputs)
+        kind = np.full(m, bk.KIND_SKIP, dtype=np.int64)
+        stamps = np.zeros(m)
+        imu = np.zeros((m, 6))
+        count = np.zeros(m, dtype=np.int64)
+        los_rows = [i for i, item in enumerate(inputs) if item.__class__ is LosSet]
+        imu_rows = [i for i, item in enumerate(inputs) if item.__class__ is tuple]
+        if len(los_rows) + len(imu_rows) + inputs.count(None) != m:
+            return None
+        sets = cast(list[LosSet], [inputs[i] for i in los_rows])
+        samples = cast(list[tuple[float, ArrayLike, ArrayLike]], [inputs[i] for i in imu_rows])
+        try:
+            if samples:
+                stamps[imu_rows] = [s[0] for s in samples]
+                accel = np.array([s[1] for s in samples], dtype=np.float64)
+                gyro = np.array([s[2] for s in samples], dtype=np.float64)
+                if accel.shape != (len(samples), 3) or gyro.shape != accel.shape:
+                    return None
+                imu[imu_rows, 0:3] = accel
+                imu[imu_rows, 3:6] = gyro
+            if sets:
+                sizes = [len(s.beacon_ids) for s in sets]
+                columns = (
+                    [s.beacon_ids for s in sets], [s.vectors for s in sets],
+                    [s.sigma for s in sets], [s.t_offset for s in sets],
+                )
+                if any(list(map(len, part)) != sizes for part in columns[1:]):
+                    return None
+                ids = np.concatenate(columns[0]).astype(np.int64, copy=False)
+                vectors = np.concatenate(columns[1]).astype(np.float64, copy=False)
+                sigma = np.concatenate(columns[2]).astype(np.float64, copy=False)
+                t_offset = np.concatenate(columns[3]).astype(np.float64, copy=False)
+                stamps[los_rows] = [s.stamp for s in sets]
+                count[los_rows] = sizes
+            else:
+                ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+                sigma, t_offset = np.zeros(0), np.zeros(0)
+        except (TypeError, ValueError):
+            return None
+        n = ids.shape[0]
+        if ids.shape != (n,) or vectors.shape != (n, 3) or sigma.shape != (n,) or (
+            t_offset.shape != (n,)
+        ) or any(s.vectors.ndim != 2 or s.beacon_ids.ndim != 1 for s in sets):
+            return None
+        kind[los_rows] = bk.KIND_LOS
+        kind[imu_rows] = bk.KIND_IMU
+        start = np.zeros(m, dtype=np.int64)
+        if m > 1:
+            np.cumsum(count[:-1], out=start[1:])
+        return cls(kind, stamps, imu, start, count, ids, vectors, sigma, t_offset, list(inputs))
+
+    @classmethod
+    def _from_any(
+        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+    ) -> InputBlock:
+        """:meth:`from_inputs`, input by input (any input)."""
         m = len(inputs)
         kind = np.full(m, bk.KIND_SKIP, dtype=np.int64)
         stamps = np.zeros(m)

@@ -533,3 +533,12 @@ def warm_up() -> None:
     reprs.warm_up()
     diagnostics_cdr.warm_up()
     render_kernels.warm_up()
+    # render_records' kernels, with the argument types of a real block
+    rec_f = np.zeros((1, bk.R_SIZE))
+    rec_f[0, bk.R_P_OUT:bk.R_P_OUT + 144] = np.eye(12).ravel()
+    rec_f[0, bk.R_POSE + 6:bk.R_POSE + 42] = np.eye(6).ravel()
+    rec_f[0, bk.R_P_BIAS:bk.R_P_BIAS + 36] = np.eye(6).ravel()
+    rec_i = np.zeros((1, bk.RI_SIZE), dtype=np.int64)
+    got = render_records((rec_f, rec_i), "ekf_imu", EstimatorConfig(), GlsdcSettings(),
+                         np.zeros(1, dtype=np.int64), 1)
+    assert got is not None
