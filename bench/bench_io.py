@@ -59,11 +59,18 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
+from visnav_estimator.block_kernels import DONE_IMU, DONE_LOS, GLSDC_CONVERGED, RI_GLSDC
 from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
 from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock, warm_up
 from visnav_estimator.los_decode import decode_los
-from visnav_estimator.outputs import OUTPUT_TOPICS, diagnostic_status, render_epoch, render_epochs
-from visnav_msgs_py.bag import BagMessage, BagReader, BagWriter
+from visnav_estimator.outputs import (
+    OUTPUT_TOPICS,
+    diagnostic_status,
+    render_epoch,
+    render_epochs,
+    render_records,
+)
+from visnav_msgs_py.bag import MESSAGE_HEAD_SIZE, BagMessage, BagReader, BagWriter
 from visnav_msgs_py.cdr import deserialize, imu_from_cdr, serialize
 from visnav_msgs_py.los import los_from_cdr_many, los_from_pointcloud
 from visnav_msgs_py.types import IMU, POINTCLOUD2, TYPESTORE
@@ -233,13 +240,19 @@ def estimator_share(
 
     block_inputs = [item[0] if len(item) == 1 else item for item in inputs]
 
-    def blocks() -> None:  # the offline tool's path: a block of READ_BLOCK inputs a call
+    def blocks() -> None:  # a block of READ_BLOCK inputs a call
         est = Estimator(config)
         for i in range(0, len(block_inputs), READ_BLOCK):
             est.process_block(InputBlock.from_inputs(block_inputs[i : i + READ_BLOCK]))
 
+    def records() -> None:  # the offline tool's path in the filter modes
+        est = Estimator(config)
+        for i in range(0, len(block_inputs), READ_BLOCK):
+            est.process_block_records(InputBlock.from_inputs(block_inputs[i : i + READ_BLOCK]))
+
     total = _median_pass(repeats, _timed(whole, n))
     block_us = _median_pass(repeats, _timed(blocks, n))
+    records_us = _median_pass(repeats, _timed(records, n))
     per_kernel = [kernels() for _ in range(repeats)]
     splits = [split() for _ in range(repeats)]
     imu_us = float(np.median([a for a, _ in splits]))
@@ -256,9 +269,11 @@ def estimator_share(
     print(f"{'compiled kernels, all':>32} | {sum(medians.values()):>9.1f}   the rest of the "
           f"estimator's time is the interpreter's")
     print(f"{'process_block, blocks of ' + str(READ_BLOCK):>32} | {block_us:>9.1f}   the "
-          f"offline tool's path: the same results, {total / block_us:.1f}x less time; alone, "
-          f"with free I/O: {1e6 / block_us / 100.0:.0f}x real time")
-    return block_us
+          f"same results, {total / block_us:.1f}x less time")
+    print(f"{'process_block_records':>32} | {records_us:>9.1f}   the offline tool's path: the "
+          f"same processing, outputs left as records; alone, with free I/O: "
+          f"{1e6 / records_us / 100.0:.0f}x real time")
+    return records_us
 
 
 def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
@@ -342,6 +357,41 @@ def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
                     writer.write(names[m.topic], t, m.data)
         shutil.rmtree(path)
 
+    # The offline tool's path for the filter modes: the compiled block's records, rendered
+    # and written a run at a time (the epochs the estimator takes itself, here the first,
+    # go through render_epochs and write instead).
+    est = Estimator(config)
+    decoded = [item[0] if len(item) == 1 else item for item in _decoded(messages, config)]
+    los_times = [m.t_ns for m in messages if m.topic == LOS]
+    runs: list[tuple[Any, Any, Any]] = []
+    at = 0
+    for i in range(0, len(decoded), READ_BLOCK):
+        recs = est.process_block_records(InputBlock.from_inputs(decoded[i : i + READ_BLOCK]))
+        rows = np.flatnonzero(recs.done[recs.done != DONE_IMU] == DONE_LOS) + at
+        at += int(np.count_nonzero(recs.done != DONE_IMU))
+        per_epoch = 5 + (recs.rec_i[:, RI_GLSDC] == GLSDC_CONVERGED)
+        times = np.repeat(np.array(los_times, dtype=np.uint64)[rows], per_epoch)
+        runs.append((recs.rec_f, recs.rec_i, times))
+    topic_list = [names[rel] for rel in OUTPUT_TOPICS]
+    zeros = np.zeros(READ_BLOCK, dtype=np.int64)
+
+    def render_records_only() -> None:
+        for rec_f, rec_i, _ in runs:
+            render_records((rec_f, rec_i), "ekf_imu", config, est.glsdc_settings,
+                           zeros[: rec_f.shape[0]], MESSAGE_HEAD_SIZE)
+
+    def records_written() -> None:
+        path = tmp / f"w{next(counter)}"
+        with BagWriter(path) as writer:
+            for rel, msgtype in OUTPUT_TOPICS.items():
+                writer.add_topic(names[rel], msgtype)
+            for rec_f, rec_i, times in runs:
+                got = render_records((rec_f, rec_i), "ekf_imu", config, est.glsdc_settings,
+                                     zeros[: rec_f.shape[0]], MESSAGE_HEAD_SIZE)
+                assert got is not None
+                writer.write_block(topic_list, got[1], times, *got[::2])
+        shutil.rmtree(path)
+
     def write_generic() -> None:
         path = tmp / f"w{next(counter)}"
         writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
@@ -363,13 +413,18 @@ def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
         ("decode los (one cloud, live node)", _timed(los_single, n), _timed(los_generic, k),
          False),
         ("decode imu", _timed(imu_fast, n), _timed(imu_generic, k), True),
-        (f"render (blocks of {RENDER_BLOCK})", _timed(render_block, n),
-         _timed(render_generic, k), True),
+        ("render from records", _timed(render_records_only, n), _timed(render_generic, k),
+         False),
+        ("render + write from records", _timed(records_written, n),
+         _timed(lambda: (render_generic(), write_generic()), k), True),
+        (f"render outputs (blocks of {RENDER_BLOCK})", _timed(render_block, n),
+         _timed(render_generic, k), False),
         ("render (one epoch, live node)", _timed(render_single, k), _timed(render_generic, k),
          False),
         ("  the same without /diagnostics", _timed(render_single_pose, k),
          _timed(render_generic_pose, k), False),
-        ("write (6 messages)", _timed(write_fast, n), _timed(write_generic, n), True),
+        ("write outputs (6 messages)", _timed(write_fast, n), _timed(write_generic, n),
+         False),
     ]
     print(f"I/O path per line-of-sight epoch, ekf_imu outputs of approach seed 1 ({n} epochs, "
           f"{sum(len(r) for r in rendered)} output messages); median of {repeats} passes, µs")
@@ -406,7 +461,8 @@ def end_to_end(bag: Path, tmp: Path, parts_us: tuple[float, float], repeats: int
           f"data, {per_epoch:.1f} us per epoch ({cpu_us:.1f} us of CPU), "
           f"{summary['bag_s'] / wall:.0f}x real time (target >= 100x)")
     io_us, est_us = parts_us
-    print(f"the parts above: I/O {io_us:.1f} us per epoch (main thread) and process_block "
+    print(f"the parts above: I/O {io_us:.1f} us per epoch (main thread) and "
+          f"process_block_records "
           f"{est_us:.1f} us (estimating thread), {io_us + est_us:.1f} us together; the run "
           f"takes {per_epoch:.1f} us of wall time, so {io_us + est_us - per_epoch:.1f} us of "
           f"the two overlap on the second core")
