@@ -284,6 +284,15 @@ def _put_f8(out: NDArray[np.uint8], at: int, bits: NDArray[np.uint64], lo: int, 
 
 
 @kernel
+def _stamped(
+    out: NDArray[np.uint8], at: int, t_ns: int, tail: NDArray[np.uint8],
+    bits: NDArray[np.uint64], lo: int, hi: int,
+) -> int:
+    """A stamped message at ``out[at:]``: header, frame ids ``tail``, values ``lo:hi``."""
+    return _put_f8(out, _put_bytes(out, _put_head(out, at, t_ns), tail), bits, lo, hi)
+
+
+@kernel
 def frame_records(
     rec_f: FloatArray,
     rec_i: NDArray[np.int64],
@@ -356,38 +365,23 @@ def frame_records(
                                rf[g + 6:g + 42].reshape((6, 6)), gvals):
                 return -(e + 1)
         # pose: stamp, frame, position and orientation (values 0:7)
-        at += head_room
-        at = _put_head(out, at, t_est[e])
-        at = _put_bytes(out, at, pose_tail)
-        at = _put_f8(out, at, bits, 0, 7)
+        at = _stamped(out, at + head_room, t_est[e], pose_tail, bits, 0, 7)
         which[m], ends[m] = T_POSE, at
-        m += 1
         # twist: no header (values 43:49)
         at += head_room
         out[at], out[at + 1], out[at + 2], out[at + 3] = 0, 1, 0, 0
         at = _put_f8(out, at + 4, bits, 43, 49)
-        which[m], ends[m] = T_TWIST, at
-        m += 1
+        which[m + 1], ends[m + 1] = T_TWIST, at
         # odom: stamp, frames, pose, covariance, twist, covariance (values 0:85)
-        at += head_room
-        at = _put_head(out, at, t_est[e])
-        at = _put_bytes(out, at, odom_tail)
-        at = _put_f8(out, at, bits, 0, 85)
-        which[m], ends[m] = T_ODOM, at
-        m += 1
+        at = _stamped(out, at + head_room, t_est[e], odom_tail, bits, 0, 85)
+        which[m + 2], ends[m + 2] = T_ODOM, at
         # pose_cov: stamp, frame, pose (0:7) and its own covariance (85:121)
-        at += head_room
-        at = _put_head(out, at, t_est[e])
-        at = _put_bytes(out, at, pose_tail)
-        at = _put_f8(out, at, bits, 0, 7)
+        at = _stamped(out, at + head_room, t_est[e], pose_tail, bits, 0, 7)
         at = _put_f8(out, at, bits, 85, 121)
-        which[m], ends[m] = T_POSE_COV, at
-        m += 1
+        which[m + 3], ends[m + 3] = T_POSE_COV, at
+        m += 4
         if converged:
-            at += head_room
-            at = _put_head(out, at, t_glsdc[e])
-            at = _put_bytes(out, at, pose_tail)
-            at = _put_f8(out, at, gbits, 0, 43)
+            at = _stamped(out, at + head_room, t_glsdc[e], pose_tail, gbits, 0, 43)
             which[m], ends[m] = T_GLSDC, at
             m += 1
         at += head_room
