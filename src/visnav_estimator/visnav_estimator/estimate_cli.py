@@ -11,7 +11,11 @@ Reads ``<ns>/los`` (``sensor_msgs/PointCloud2``, SPEC §3) and ``<ns>/imu``
 at a time (:meth:`~visnav_estimator.estimator.Estimator.process_block`, the same results
 as input by input). The estimator runs in a thread of its own, one block ahead of the
 main thread, which reads, decodes, renders and writes; its compiled part releases the
-GIL, so on two cores the two overlap. For every
+GIL, so on two cores the two overlap. In the filter modes the compiled epochs come as
+records (:meth:`~visnav_estimator.estimator.Estimator.process_block_records`), rendered
+a run at a time in one compiled call (:func:`visnav_estimator.outputs.render_records`)
+and written in one :meth:`~visnav_msgs_py.bag.BagWriter.write_block`: the same bytes as
+through their outputs. For every
 line-of-sight epoch it writes to ``OUT`` (a new rosbag2 MCAP bag), with the log time of
 the input message:
 
