@@ -96,8 +96,10 @@ RENDER_BLOCK = 64
 #: Input messages read ahead, whose line-of-sight sets are decoded together
 #: (:func:`visnav_msgs_py.los.los_from_cdr_many`) and estimated together
 #: (:meth:`visnav_estimator.estimator.Estimator.process_block`); the results do not
-#: depend on it.
-READ_BLOCK = 256
+#: depend on it. 512 rather than 256 shares each block's fixed costs (the compiled calls'
+#: dispatch, the writer's and decoder's array operations) among twice the epochs: 0.574
+#: against 0.642 s over the approach bag (medians of 10 interleaved runs; 1024: 0.582).
+READ_BLOCK = 512
 
 #: Blocks the estimating thread may be ahead of the thread that writes the outputs.
 BLOCKS_AHEAD = 1
