@@ -24,7 +24,8 @@ from visnav_estimator._jit import kernel
 from visnav_estimator.reprs import MAX_REPR_LENGTH, _write_repr
 
 __all__ = [
-    "FLOAT", "INT", "STRING", "KvLayout", "kv_blocks", "kv_epoch", "kv_layout", "warm_up",
+    "FLOAT", "INT", "STRING", "KvArrays", "KvLayout", "kv_arrays", "kv_blocks", "kv_epoch",
+    "kv_layout", "warm_up",
 ]
 
 #: Value kinds of a key.
@@ -99,28 +100,26 @@ def _write_int(value: int, out: npt.NDArray[np.uint8], at: int) -> int:
     return at
 
 
+#: The key/value lists' arrays as the kernels take them: ``keys``, ``key_offsets``,
+#: ``kinds``, ``columns`` (the :class:`KvLayout`), ``floats`` and their bit patterns
+#: ``float_bits``, ``ints``, the string bytes ``strings`` with their ``string_offsets``,
+#: and ``string_ids`` (:func:`kv_arrays`).
+KvArrays = tuple[
+    npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64],
+    npt.NDArray[np.float64], npt.NDArray[np.uint64], npt.NDArray[np.int64], npt.NDArray[np.uint8],
+    npt.NDArray[np.int64], npt.NDArray[np.int64],
+]
+
+
 @kernel
 def kv_epoch(
-    keys: npt.NDArray[np.uint8],
-    key_offsets: npt.NDArray[np.int64],
-    kinds: npt.NDArray[np.int64],
-    columns: npt.NDArray[np.int64],
-    floats: npt.NDArray[np.float64],
-    float_bits: npt.NDArray[np.uint64],
-    ints: npt.NDArray[np.int64],
-    strings: npt.NDArray[np.uint8],
-    string_offsets: npt.NDArray[np.int64],
-    string_ids: npt.NDArray[np.int64],
-    e: int,
-    out: npt.NDArray[np.uint8],
-    at: int,
-    scratch: npt.NDArray[np.uint8],
+    kv: KvArrays, e: int, out: npt.NDArray[np.uint8], at: int, scratch: npt.NDArray[np.uint8]
 ) -> int:
-    """Write row ``e``'s key/value list at ``out[at:]`` (the arguments of
-    :func:`kv_blocks`' kernel, ``scratch`` 20 bytes); returns its end offset.
-
-    The padding is relative to ``at``, which must be 4-aligned in the message.
-    """
+    """Write row ``e``'s key/value list at ``out[at:]`` (``scratch``: 20 bytes); returns
+    its end offset. The padding is relative to ``at``, which must be 4-aligned in the
+    message."""
+    (keys, key_offsets, kinds, columns, floats, float_bits, ints, strings, string_offsets,
+     string_ids) = kv
     n_keys = kinds.shape[0]
     start = at
     for j in range(n_keys):
@@ -155,28 +154,52 @@ def kv_epoch(
 
 
 @kernel
-def _kv_blocks(
-    keys: npt.NDArray[np.uint8],
-    key_offsets: npt.NDArray[np.int64],
-    kinds: npt.NDArray[np.int64],
-    columns: npt.NDArray[np.int64],
-    floats: npt.NDArray[np.float64],
-    float_bits: npt.NDArray[np.uint64],
-    ints: npt.NDArray[np.int64],
-    strings: npt.NDArray[np.uint8],
-    string_offsets: npt.NDArray[np.int64],
-    string_ids: npt.NDArray[np.int64],
-    out: npt.NDArray[np.uint8],
-    ends: npt.NDArray[np.int64],
-) -> None:
+def _kv_blocks(kv: KvArrays, out: npt.NDArray[np.uint8], ends: npt.NDArray[np.int64]) -> None:
     scratch = np.empty(20, dtype=np.uint8)
     at = 0
     for e in range(ends.shape[0]):
-        at = kv_epoch(
-            keys, key_offsets, kinds, columns, floats, float_bits, ints, strings,
-            string_offsets, string_ids, e, out, at, scratch,
-        )
+        at = kv_epoch(kv, e, out, at, scratch)
         ends[e] = at
+
+
+def kv_arrays(
+    layout: KvLayout,
+    floats: npt.NDArray[np.float64],
+    ints: npt.NDArray[np.int64],
+    string_ids: npt.NDArray[np.int64],
+    strings: Sequence[bytes],
+) -> tuple[KvArrays, int]:
+    """The kernels' arrays of the key/value lists of K rows, and the most bytes a row's
+    list can take (:func:`kv_blocks` describes the arguments).
+
+    Raises:
+        ValueError: arrays of the wrong shape or a string id out of range.
+    """
+    count = floats.shape[0]
+    n_kind = [int((layout.kinds == kind).sum()) for kind in (FLOAT, INT, STRING)]
+    for name, arr, width in (("floats", floats, n_kind[0]), ("ints", ints, n_kind[1]),
+                             ("string_ids", string_ids, n_kind[2])):
+        if arr.shape != (count, width):
+            raise ValueError(f"{name} must have shape ({count}, {width}), got {arr.shape!r}")
+    if string_ids.size and not 0 <= int(string_ids.min()) <= int(string_ids.max()) < len(strings):
+        raise ValueError(f"string ids must be within 0..{len(strings) - 1}")
+    offsets = np.zeros(len(strings) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(s) for s in strings])
+    blob = np.frombuffer(b"".join(strings) or b"\x00", dtype=np.uint8)
+    longest = max((len(s) for s in strings), default=0)
+    per_row = (
+        int(layout.key_offsets[-1])
+        + n_kind[0] * (MAX_REPR_LENGTH + 8)
+        + n_kind[1] * (20 + 8)
+        + n_kind[2] * (longest + 8)
+    )
+    f = np.ascontiguousarray(floats, dtype=np.float64)
+    kv = (
+        layout.keys, layout.key_offsets, layout.kinds, layout.columns, f, f.view(np.uint64),
+        np.ascontiguousarray(ints, dtype=np.int64), blob, offsets,
+        np.ascontiguousarray(string_ids, dtype=np.int64),
+    )
+    return kv, per_row
 
 
 def kv_blocks(
@@ -202,34 +225,13 @@ def kv_blocks(
     Raises:
         ValueError: arrays of the wrong shape or a string id out of range.
     """
+    kv, per_row = kv_arrays(layout, floats, ints, string_ids, strings)
     count = floats.shape[0]
-    n_kind = [int((layout.kinds == kind).sum()) for kind in (FLOAT, INT, STRING)]
-    for name, arr, width in (("floats", floats, n_kind[0]), ("ints", ints, n_kind[1]),
-                             ("string_ids", string_ids, n_kind[2])):
-        if arr.shape != (count, width):
-            raise ValueError(f"{name} must have shape ({count}, {width}), got {arr.shape!r}")
-    if string_ids.size and not 0 <= int(string_ids.min()) <= int(string_ids.max()) < len(strings):
-        raise ValueError(f"string ids must be within 0..{len(strings) - 1}")
     if count == 0:
         return []
-    offsets = np.zeros(len(strings) + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(s) for s in strings])
-    blob = np.frombuffer(b"".join(strings) or b"\x00", dtype=np.uint8)
-    longest = max((len(s) for s in strings), default=0)
-    per_epoch = (
-        layout.key_offsets[-1]
-        + n_kind[0] * (MAX_REPR_LENGTH + 8)
-        + n_kind[1] * (20 + 8)
-        + n_kind[2] * (longest + 8)
-    )
-    out = np.empty(count * int(per_epoch), dtype=np.uint8)
+    out = np.empty(count * per_row, dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
-    f = np.ascontiguousarray(floats, dtype=np.float64)
-    _kv_blocks(
-        layout.keys, layout.key_offsets, layout.kinds, layout.columns, f, f.view(np.uint64),
-        np.ascontiguousarray(ints, dtype=np.int64), blob, offsets,
-        np.ascontiguousarray(string_ids, dtype=np.int64), out, ends,
-    )
+    _kv_blocks(kv, out, ends)
     bounds = [0, *ends.tolist()]
     raw = out[: bounds[-1]].tobytes()
     return [raw[bounds[i] : bounds[i + 1]] for i in range(count)]

@@ -31,7 +31,6 @@ from visnav_estimator import diagnostics_cdr, render_kernels
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import EstimatorOutput, StateEstimate
 from visnav_estimator.glsdc import GlsdcSettings, too_few_result
-from visnav_estimator.reprs import MAX_REPR_LENGTH
 from visnav_msgs_py import builders
 
 __all__ = [
@@ -480,8 +479,6 @@ def render_records(
         (np.zeros(count, dtype=np.int64), 1 + health, np.where(converged, 4, 5), reason)
     ).astype(np.int64)
     raw = [t.encode() for t in texts]
-    string_offsets = np.zeros(len(raw) + 1, dtype=np.int64)
-    string_offsets[1:] = np.cumsum([len(r) for r in raw])
     # status heads: level and message of each health; a degraded epoch's message is its own
     heads = [
         _status_head(int(_LEVELS["ok"]), "ok", len(keys)),
@@ -494,27 +491,23 @@ def render_records(
                    f"NIS {float(rec_f[e, bk.R_NIS]):.1f} for {int(dof[e])} dof")
         status_id[e] = len(heads)
         heads.append(_status_head(int(_LEVELS["degraded"]), message, len(keys)))
-    status_offsets = np.zeros(len(heads) + 1, dtype=np.int64)
-    status_offsets[1:] = np.cumsum([len(h) for h in heads])
-    layout = diagnostics_cdr.kv_layout(keys, kinds)
-    longest = max(len(r) for r in raw)
+    head_offsets = np.zeros(len(heads) + 1, dtype=np.int64)
+    head_offsets[1:] = np.cumsum([len(h) for h in heads])
+    kv, kv_bytes = diagnostics_cdr.kv_arrays(
+        diagnostics_cdr.kv_layout(keys, kinds), floats, ints, string_ids, raw
+    )
     per_epoch = (
         6 * head_room + 5 * 12 + 4 + len(pose_tail) * 3 + len(odom_tail)
-        + 8 * (7 + 6 + 85 + 43 + 43)
-        + max(len(h) for h in heads) + int(layout.key_offsets[-1])
-        + sum(k == _F for k in kinds) * (MAX_REPR_LENGTH + 8)
-        + sum(k == _I for k in kinds) * (20 + 8) + sum(k == _S for k in kinds) * (longest + 8)
+        + 8 * (7 + 6 + 85 + 43 + 43) + max(len(h) for h in heads) + kv_bytes
     )
     buffer = bytearray(count * per_epoch)
     which = np.empty(6 * count, dtype=np.int64)
     ends = np.empty(6 * count, dtype=np.int64)
     written = render_kernels.frame_records(
-        rec_f, rec_i, t_ns[:count], t_ns[count:2 * count], t_ns[2 * count:],
-        np.frombuffer(pose_tail, dtype=np.uint8), np.frombuffer(odom_tail, dtype=np.uint8),
-        np.frombuffer(b"".join(heads), dtype=np.uint8), status_offsets, status_id,
-        layout.keys, layout.key_offsets, layout.kinds, layout.columns, floats, ints,
-        np.frombuffer(b"".join(raw), dtype=np.uint8), string_offsets, string_ids, head_room,
-        np.frombuffer(buffer, dtype=np.uint8), which, ends,
+        rec_f, rec_i, t_ns.reshape(3, count),
+        (np.frombuffer(pose_tail, dtype=np.uint8), np.frombuffer(odom_tail, dtype=np.uint8)),
+        (np.frombuffer(b"".join(heads), dtype=np.uint8), head_offsets, status_id),
+        kv, head_room, np.frombuffer(buffer, dtype=np.uint8), which, ends,
     )
     if written < 0:
         return None

@@ -33,7 +33,7 @@ from visnav_msgs_py.builders import COVARIANCE_FLOOR
 
 from visnav_estimator import block_kernels as bk
 from visnav_estimator._jit import kernel
-from visnav_estimator.diagnostics_cdr import kv_epoch
+from visnav_estimator.diagnostics_cdr import KvArrays, kv_epoch
 from visnav_estimator.ekf_kernels import all_finite
 
 __all__ = ["exact_ns", "filter_values", "frame_records", "pose_values", "stamps_ns", "warm_up"]
@@ -296,23 +296,10 @@ def _stamped(
 def frame_records(
     rec_f: FloatArray,
     rec_i: NDArray[np.int64],
-    t_los: NDArray[np.int64],
-    t_glsdc: NDArray[np.int64],
-    t_est: NDArray[np.int64],
-    pose_tail: NDArray[np.uint8],
-    odom_tail: NDArray[np.uint8],
-    status: NDArray[np.uint8],
-    status_offsets: NDArray[np.int64],
-    status_id: NDArray[np.int64],
-    keys: NDArray[np.uint8],
-    key_offsets: NDArray[np.int64],
-    kinds: NDArray[np.int64],
-    columns: NDArray[np.int64],
-    floats: FloatArray,
-    ints: NDArray[np.int64],
-    strings: NDArray[np.uint8],
-    string_offsets: NDArray[np.int64],
-    string_ids: NDArray[np.int64],
+    t_ns: NDArray[np.int64],
+    tails: tuple[NDArray[np.uint8], NDArray[np.uint8]],
+    status: tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64]],
+    kv: KvArrays,
     head_room: int,
     out: NDArray[np.uint8],
     which: NDArray[np.int64],
@@ -322,19 +309,19 @@ def frame_records(
 
     Per epoch, in publication order: ``pose``, ``twist``, ``odom``, ``pose_cov`` (the
     values of :func:`filter_values`), ``glsdc/pose`` when its GLSDC converged
-    (:func:`pose_values`) and the ``/diagnostics`` array (stamp, the status head
-    ``status[status_offsets[s]:status_offsets[s + 1]]`` of ``s = status_id[e]``, then
-    the key/value list of row ``e``, :func:`diagnostics_cdr.kv_epoch`). The bytes are
-    those of ``outputs.render_epochs`` for the same epochs. Each message is preceded by
-    ``head_room`` free bytes (a record head the writer fills).
+    (:func:`pose_values`) and the ``/diagnostics`` array (stamp, the epoch's status head,
+    then the key/value list of row ``e``, :func:`diagnostics_cdr.kv_epoch`). The bytes
+    are those of ``outputs.render_epochs`` for the same epochs. Each message is preceded
+    by ``head_room`` free bytes (a record head the writer fills).
 
     Args:
         rec_f, rec_i: (K, R_SIZE), (K, RI_SIZE) records (``block_kernels`` layouts).
-        t_los, t_glsdc, t_est: (K,) nanoseconds of the epoch's stamp (diagnostics), of
-            its GLSDC pose and of its estimate.
-        pose_tail, odom_tail: the bytes after ``header.stamp`` up to the first value
-            (``builders._frames_tail``) of the stamped poses and of the odometry.
-        keys ... string_ids: the key/value lists (``kv_blocks``' arguments).
+        t_ns: (3, K) nanoseconds of each epoch's stamp (diagnostics), of its GLSDC pose
+            and of its estimate.
+        tails: the bytes after ``header.stamp`` up to the first value
+            (``builders.frame_tails``) of the stamped poses and of the odometry.
+        status: the status heads' bytes, their (S + 1,) offsets and each epoch's head.
+        kv: the key/value lists (:func:`diagnostics_cdr.kv_arrays`).
         out: the output buffer; which, ends: (6K,) topic index (``T_*``) and end offset of
             each message written.
 
@@ -343,11 +330,13 @@ def frame_records(
         rendered (values that are not finite, a negative variance): the caller renders
         the epochs another way, and the builders say what is wrong with it.
     """
+    t_los, t_glsdc, t_est = t_ns[0], t_ns[1], t_ns[2]
+    pose_tail, odom_tail = tails
+    heads, head_offsets, status_id = status
     values = np.empty(121)
     bits = values.view(np.uint64)
     gvals = np.empty(43)
     gbits = gvals.view(np.uint64)
-    fbits = floats.view(np.uint64)
     scratch = np.empty(20, dtype=np.uint8)
     at = 0
     m = 0
@@ -387,11 +376,10 @@ def frame_records(
         at += head_room
         at = _put_head(out, at, t_los[e])
         s = status_id[e]
-        for b in range(status_offsets[s], status_offsets[s + 1]):
-            out[at] = status[b]
+        for b in range(head_offsets[s], head_offsets[s + 1]):
+            out[at] = heads[b]
             at += 1
-        at = kv_epoch(keys, key_offsets, kinds, columns, floats, fbits, ints, strings,
-                      string_offsets, string_ids, e, out, at, scratch)
+        at = kv_epoch(kv, e, out, at, scratch)
         which[m], ends[m] = T_DIAG, at
         m += 1
     return m
