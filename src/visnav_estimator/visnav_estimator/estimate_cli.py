@@ -34,14 +34,12 @@ The run is deterministic. Exit status 0 on success; 2 with a one-line reason on 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import gc
 import math
 import os
 import sys
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from itertools import islice
 from pathlib import Path
@@ -290,18 +288,6 @@ class _Counts:
             self._reject("malformed")  # undecodable, or refused by the set's checks
 
 
-@contextlib.contextmanager
-def _frozen_heap() -> Iterator[None]:
-    """The objects made before the run (modules, message types, compiled kernels: some
-    10⁵) kept out of the garbage collector's passes while the run makes its own; each
-    full pass over them cost milliseconds, about 4 % of the run."""
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-
-
 def run(
     bag_in: Path,
     bag_out: Path,
@@ -343,7 +329,7 @@ def run(
     counts = _Counts()
     first_ns = last_ns = None
     start = time.perf_counter()
-    with _frozen_heap(), BagReader(bag_in) as reader:
+    with BagReader(bag_in) as reader:
         if los_topic not in reader.topics:
             raise EstimatorError(
                 f"input bag {str(bag_in)!r} has no {los_topic!r} topic "
