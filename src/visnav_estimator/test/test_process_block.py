@@ -287,6 +287,10 @@ def test_from_inputs_takes_the_decoders_blocks_in_a_few_array_operations(inputs)
                 a, b = getattr(fast, name), getattr(slow, name)
                 assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
     assert taken > 0.8 * (len(inputs) + len(inputs) // 7 + len(inputs) // 64)
+    listed = inputs[1]._replace(vectors=inputs[1].vectors.tolist(), sigma=list(inputs[1].sigma))
+    assert isinstance(listed, LosSet) and np.array_equal(
+        InputBlock._from_decoded([listed]).vectors, InputBlock._from_any([listed]).vectors
+    )
     odd = [(1.0, [0.0, 0.0], [0.0, 0.0, 0.0]), (1.01, 0.5, [0.0, 0.0, 0.0])]
     assert InputBlock._from_decoded(odd[:1]) is None and InputBlock._from_decoded(odd) is None
     assert math.isnan(InputBlock.from_inputs(odd).stamps[0])  # the estimator says why

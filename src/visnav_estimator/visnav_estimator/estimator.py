@@ -266,12 +266,12 @@ class InputBlock(NamedTuple):
             else:
                 ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
                 sigma, t_offset = np.zeros(0), np.zeros(0)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, IndexError):
             return None
         n = ids.shape[0]
         if ids.shape != (n,) or vectors.shape != (n, 3) or sigma.shape != (n,) or (
             t_offset.shape != (n,)
-        ) or any(s.vectors.ndim != 2 or s.beacon_ids.ndim != 1 for s in sets):
+        ) or any(np.ndim(s.vectors) != 2 or np.ndim(s.beacon_ids) != 1 for s in sets):
             return None
         kind[los_rows] = bk.KIND_LOS
         kind[imu_rows] = bk.KIND_IMU
