@@ -79,6 +79,7 @@ from visnav_estimator.glsdc import (
 )
 
 __all__ = [
+    "COASTING_MESSAGE",
     "DONE_TAKEN",
     "UNKNOWN_VARIANCE",
     "BlockRecords",
@@ -88,6 +89,7 @@ __all__ = [
     "InputBlock",
     "RejectedMeasurement",
     "StateEstimate",
+    "degraded_message",
     "warm_up",
 ]
 
@@ -360,6 +362,16 @@ class BlockRecords(NamedTuple):
     rec_f: FloatArray
     rec_i: NDArray[np.int64]
     taken: dict[int, EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]
+
+
+#: The health message of an epoch without beacons (``coasting``).
+COASTING_MESSAGE = "no beacons: propagating"
+
+
+def degraded_message(n: int, used: int, nis: float, dof: int) -> str:
+    """The health message of a ``degraded`` epoch: ``n - used`` of ``n`` beacons gated, the
+    update's NIS and its degrees of freedom."""
+    return f"{n - used} of {n} beacons gated; NIS {nis:.1f} for {dof} dof"
 
 
 class _BlockState(NamedTuple):
@@ -685,13 +697,11 @@ class Estimator:
         if glsdc is None:
             glsdc = self._solve_glsdc(b, sig, beacons, start)
         if n == 0:
-            health, message = "coasting", "no beacons: propagating"
+            health, message = "coasting", COASTING_MESSAGE
         elif bad:
             health = "degraded"
-            message = (
-                f"{update.n_offered - update.n_accepted} of {update.n_offered} beacons gated; "
-                f"NIS {update.nis:.1f} for {update.dof} dof"
-            )
+            message = degraded_message(update.n_offered, update.n_accepted, update.nis,
+                                       update.dof)
         elif reinitialized:
             health = "reinitialized"
         return self._filter_output(stamp, glsdc, glsdc_stamp, n, update, health, message, est)
@@ -924,12 +934,9 @@ class Estimator:
             if health_code == bk.HEALTH_OK:
                 health, message = "ok", ""
             elif health_code == bk.HEALTH_COASTING:
-                health, message = "coasting", "no beacons: propagating"
+                health, message = "coasting", COASTING_MESSAGE
             else:
-                health = "degraded"
-                message = (
-                    f"{n - used} of {n} beacons gated; NIS {nis:.1f} for {dof} dof"
-                )
+                health, message = "degraded", degraded_message(n, used, nis, dof)
             results.append(EstimatorOutput(
                 stamp, mode, est, glsdc, glsdc_stamp, n, used, nis, dof, since, health,
                 message,

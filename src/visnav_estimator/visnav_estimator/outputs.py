@@ -29,7 +29,12 @@ import numpy.typing as npt
 from visnav_estimator import block_kernels as bk
 from visnav_estimator import diagnostics_cdr, render_kernels
 from visnav_estimator.config import EstimatorConfig
-from visnav_estimator.estimator import EstimatorOutput, StateEstimate
+from visnav_estimator.estimator import (
+    COASTING_MESSAGE,
+    EstimatorOutput,
+    StateEstimate,
+    degraded_message,
+)
 from visnav_estimator.glsdc import GlsdcSettings, too_few_result
 from visnav_msgs_py import builders
 
@@ -115,7 +120,12 @@ def _numbers(out: EstimatorOutput) -> tuple[list[float], list[float]]:
 
 
 def _message(out: EstimatorOutput) -> str:
-    return out.health if not out.message else f"{out.health}: {out.message}"
+    return _status_text(out.health, out.message)
+
+
+def _status_text(health: str, message: str) -> str:
+    """The status message of a health and its detail."""
+    return health if not message else f"{health}: {message}"
 
 
 def diagnostic_status(out: EstimatorOutput, rejected: int = 0) -> builders.DiagStatus:
@@ -203,9 +213,17 @@ def _float_rows(outs: Sequence[EstimatorOutput], biases: bool) -> npt.NDArray[np
     var = np.diagonal(var, axis1=1, axis2=2)
     rows = np.empty((len(outs), 16), dtype=np.float64)
     rows[:, :4] = head
-    rows[:, 4::2] = np.concatenate((accel, gyro), axis=1)
-    rows[:, 5::2] = np.sqrt(np.where(var < 0.0, 0.0, var))
+    _bias_columns(np.concatenate((accel, gyro), axis=1), var, rows)
     return rows
+
+
+def _bias_columns(
+    bias: npt.NDArray[np.float64], var: npt.NDArray[np.float64], rows: npt.NDArray[np.float64]
+) -> None:
+    """Each bias (K, 6) and its 1-sigma from its variance (K, 6) into ``rows[:, 4:16]``,
+    value then 1-sigma (the order of :data:`_BIAS_KEYS`)."""
+    rows[:, 4::2] = bias
+    rows[:, 5::2] = np.sqrt(np.where(var < 0.0, 0.0, var))
 
 
 def _diagnostics_cdr(outs: Sequence[EstimatorOutput], rejected: Sequence[int]) -> list[bytes]:
@@ -388,7 +406,6 @@ def render_epochs(
 
 
 _HEALTHS = ("ok", "coasting", "degraded")  # by block_kernels.HEALTH_* code
-_COASTING_MESSAGE = "coasting: no beacons: propagating"
 
 
 def render_records(
@@ -456,9 +473,8 @@ def render_records(
     kinds: tuple[int, ...] = _HEAD_KINDS
     if biases:
         keys, kinds = keys + _BIAS_KEYS, kinds + (_F,) * len(_BIAS_KEYS)
-        floats[:, 4::2] = rec_f[:, bk.R_BIAS:bk.R_BIAS + 6]
-        var = rec_f[:, bk.R_P_BIAS + 7 * np.arange(6)]
-        floats[:, 5::2] = np.sqrt(np.where(var < 0.0, 0.0, var))
+        _bias_columns(rec_f[:, bk.R_BIAS:bk.R_BIAS + 6],
+                      rec_f[:, bk.R_P_BIAS + 7 * np.arange(6)], floats)
         if not np.isfinite(floats[:, 4:]).all():
             return None
     n = rec_i[:, bk.RI_N]
@@ -482,13 +498,14 @@ def render_records(
     # status heads: level and message of each health; a degraded epoch's message is its own
     heads = [
         _status_head(int(_LEVELS["ok"]), "ok", len(keys)),
-        _status_head(int(_LEVELS["coasting"]), _COASTING_MESSAGE, len(keys)),
+        _status_head(int(_LEVELS["coasting"]), _status_text("coasting", COASTING_MESSAGE),
+                     len(keys)),
     ]
     status_id = np.where(health == bk.HEALTH_COASTING, 1, 0).astype(np.int64)
     for e in np.flatnonzero(health == bk.HEALTH_DEGRADED).tolist():
-        ne, ue = int(n[e]), int(used[e])
-        message = (f"degraded: {ne - ue} of {ne} beacons gated; "
-                   f"NIS {float(rec_f[e, bk.R_NIS]):.1f} for {int(dof[e])} dof")
+        message = _status_text("degraded", degraded_message(
+            int(n[e]), int(used[e]), float(rec_f[e, bk.R_NIS]), int(dof[e])
+        ))
         status_id[e] = len(heads)
         heads.append(_status_head(int(_LEVELS["degraded"]), message, len(keys)))
     head_offsets = np.zeros(len(heads) + 1, dtype=np.int64)
