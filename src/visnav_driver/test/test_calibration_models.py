@@ -184,6 +184,28 @@ def test_weighted_averaging_reproduces_polynomials_of_its_order(order: int) -> N
     np.testing.assert_allclose(cal.apply(t), poly(t), atol=1e-12)
 
 
+@pytest.mark.parametrize("order", [0, 1, 3, 5])
+def test_compiled_local_evaluation_is_blend_bit_for_bit(order: int) -> None:
+    """``apply`` (compiled, point by point) gives exactly :func:`blend`'s values: inside
+    cells, on every mesh line and corner, on the box's border and beyond it (clamped
+    cells), on a grid that is not square."""
+    rng = np.random.default_rng(40 + order)
+    v = rng.uniform(-0.7, 0.7, (8000, 2))
+    target = 1e-3 * np.column_stack((np.sin(7 * v[:, 0]) * v[:, 1], np.cos(5 * v[:, 0] * v[:, 1])))
+    cal = fit_local(v, target, F, grid=(7, 5), order=order)
+    lo, hi = np.array(cal.domain.lo), np.array(cal.domain.hi)
+    lines = np.stack(
+        np.meshgrid(np.linspace(lo[0], hi[0], 8), np.linspace(lo[1], hi[1], 6)), -1
+    ).reshape(-1, 2)
+    beyond = np.array([lo - 0.05, hi + 0.05, [lo[0] - 0.1, hi[1]], [hi[0], lo[1] - 0.1]])
+    x = np.vstack([rng.uniform(-0.75, 0.75, (20000, 2)), lines, beyond])
+    cy, cz, iy, iz = cal.cells(x)
+    expected, _ = blend(cal.coefficients, cal.order, cy, cz, iy, iz)
+    np.testing.assert_array_equal(cal.apply(x), expected)
+    np.testing.assert_array_equal(cal.apply(x[:1]), expected[:1])
+    assert cal.apply(np.zeros((0, 2))).shape == (0, 2)
+
+
 def test_local_marks_cells_without_data_out_of_domain() -> None:
     rng = np.random.default_rng(9)
     yz = image_disc(6000, rng)

@@ -32,6 +32,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
@@ -175,6 +176,9 @@ class DriverNode(LifecycleNode):
                 calibration = LinearCalibration(
                     settings.focal_length, settings.voltage_scale, settings.voltage_offset
                 )
+            # Its compiled evaluation (a two-step or local model) is loaded now, not at
+            # the first epoch.
+            calibration.apply(np.zeros((1, 2)))
             link = SerialLink(settings.port, settings.baud)
             link.open()
         except (DriverParameterError, CalibrationError, SerialLinkError) as err:
