@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
 PKGS := visnav_msgs_py visnav_sim visnav_driver visnav_estimator
 PURE_PATHS := $(shell cat config/pure_modules.txt 2>/dev/null)
-RATE ?= 4
+RATE ?=
 HARDWARE ?= 0
 
 # DDS stays on this machine; every make invocation gets a domain of its own.
@@ -37,7 +37,7 @@ pytest: setup
 test: lint typecheck pytest
 
 demo: setup
-	$(PY) -m visnav_estimator.demo --rate $(RATE) --hardware $(HARDWARE) --out bags/demo
+	$(PY) -m visnav_estimator.demo $(if $(RATE),--rate $(RATE)) --hardware $(HARDWARE) --out bags/demo
 
 BENCH_STAMP := $(VENV)/.bench-stamp
 

@@ -5,7 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from visnav_estimator.demo import RECORDED_TOPICS, _check_bag
+from visnav_estimator.demo import (
+    HARDWARE_RATE,
+    RECORDED_TOPICS,
+    SIM_RATE,
+    _check_bag,
+    build_parser,
+    play_rate,
+)
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.los import LosSet, los_to_cdr
@@ -70,3 +77,11 @@ def test_a_recording_that_lost_filter_messages_fails(tmp_path: Path) -> None:
     assert "'/visnav/pose': 5" in problem
     (tmp_path / "empty").mkdir()
     assert "no .mcap file" in _check_bag(tmp_path / "empty", hardware=False, poses=1)
+
+
+def test_play_rate_defaults_per_path_and_keeps_an_explicit_rate() -> None:
+    assert build_parser().parse_args([]).rate is None
+    assert play_rate(None, False) == SIM_RATE == 4.0
+    assert play_rate(None, True) == HARDWARE_RATE == 2.0
+    assert play_rate(1.0, True) == 1.0
+    assert play_rate(8.0, False) == 8.0

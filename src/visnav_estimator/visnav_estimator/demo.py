@@ -183,9 +183,26 @@ class Watcher:
         self._thread.join(timeout=2.0)
 
 
+#: Default play rates (× real time). The hardware path runs the emulator, the driver
+#: (Python per epoch, about 0.7 ms), the estimator and the recorder on the same cores;
+#: at 4 × on a slow two-core machine the driver fell behind the emulator's 3.6k frames/s
+#: (frames lost, beacons saturated by the delayed power loop, GLSDC outside 3σ).
+SIM_RATE = 4.0
+HARDWARE_RATE = 2.0
+
+
+def play_rate(rate: float | None, hardware: bool) -> float:
+    """``--rate``, or the default of the path (:data:`SIM_RATE`, :data:`HARDWARE_RATE`)."""
+    if rate is not None:
+        return rate
+    return HARDWARE_RATE if hardware else SIM_RATE
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="visnav-demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--rate", type=float, default=4.0, help="× real time (default 4)")
+    parser.add_argument("--rate", type=float, default=None,
+                        help=f"× real time (default {SIM_RATE:g}; {HARDWARE_RATE:g} on the "
+                             "hardware path)")
     parser.add_argument("--hardware", type=int, choices=(0, 1), default=0,
                         help="1: serial emulator → driver_node instead of sim_node")
     parser.add_argument("--out", type=Path, default=Path("bags/demo"),
@@ -198,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.rate <= 0:
+    args.rate = play_rate(args.rate, bool(args.hardware))
+    if not args.rate > 0:
         print(f"visnav-demo: --rate must be > 0, got {args.rate!r}", file=sys.stderr)
         return 2
     out: Path = args.out
