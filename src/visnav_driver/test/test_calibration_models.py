@@ -17,7 +17,13 @@ from visnav_driver.calibration import (
     order_sweep,
     radial_profile,
 )
-from visnav_driver.calibration.chebyshev import basis_indices, design_matrix, n_terms
+from visnav_driver.calibration.chebyshev import (
+    basis_indices,
+    chebyshev_rows,
+    chebyshev_table,
+    design_matrix,
+    n_terms,
+)
 from visnav_driver.calibration.local import blend
 from visnav_driver.calibration.traditional import _distort, distort
 
@@ -204,6 +210,23 @@ def test_compiled_local_evaluation_is_blend_bit_for_bit(order: int) -> None:
     np.testing.assert_array_equal(cal.apply(x), expected)
     np.testing.assert_array_equal(cal.apply(x[:1]), expected[:1])
     assert cal.apply(np.zeros((0, 2))).shape == (0, 2)
+
+
+@pytest.mark.parametrize("order", [0, 1, 2, 25])
+def test_compiled_chebyshev_rows_are_the_array_recurrence_bit_for_bit(order: int) -> None:
+    """The compiled rows of the global map's evaluation equal the array form of the
+    recurrence (one numpy pass per degree) and the table, for a strided input too."""
+    x = np.random.default_rng(order).uniform(-1.2, 1.2, (3001, 2))[:, 1]  # a strided view
+    ref = np.empty((order + 1, x.size))
+    ref[0] = 1.0
+    if order >= 1:
+        ref[1] = x
+    for k in range(2, order + 1):
+        ref[k] = 2.0 * x * ref[k - 1] - ref[k - 2]
+    rows = chebyshev_rows(x, order)
+    np.testing.assert_array_equal(rows, ref)
+    np.testing.assert_array_equal(rows, chebyshev_table(x, order).T)
+    assert chebyshev_rows(x[:0], order).shape == (order + 1, 0)
 
 
 def test_local_marks_cells_without_data_out_of_domain() -> None:

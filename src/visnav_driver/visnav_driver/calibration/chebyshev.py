@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -102,14 +103,23 @@ def chebyshev_rows(x: FloatArray, order: int) -> FloatArray:
     the fast path of :meth:`ChebyshevCalibration.apply`.
     """
     out = np.empty((order + 1, x.shape[0]))
-    out[0] = 1.0
-    if order >= 1:
-        out[1] = x
-    two_x = 2.0 * x
-    for k in range(2, order + 1):
-        np.multiply(two_x, out[k - 1], out=out[k])
-        out[k] -= out[k - 2]
+    _rows_into(x, order, out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _rows_into(x: FloatArray, order: int, out: FloatArray) -> None:  # pragma: no cover
+    """:func:`chebyshev_rows` compiled: the same products and differences, element by
+    element (the same bits as the array form), without one array pass per degree."""
+    n = x.shape[0]
+    for i in range(n):
+        out[0, i] = 1.0
+    if order >= 1:
+        for i in range(n):
+            out[1, i] = x[i]
+    for k in range(2, order + 1):
+        for i in range(n):
+            out[k, i] = 2.0 * x[i] * out[k - 1, i] - out[k - 2, i]
 
 
 def chebyshev_table_derivative(x: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
