@@ -166,7 +166,7 @@ def _blend_values(  # pragma: no cover  (compiled; tested against blend)
     out: FloatArray,
 ) -> None:
     """:meth:`LocalCalibration.cells` and :func:`blend`'s values for ``v`` ``(N, 2)``, point
-    by point (the same operations; only the order of the surface sums differs)."""
+    by point: the same operations in the same order, so the same bits (tested)."""
     n1 = order + 1
     ty = np.empty((2, n1))
     tz = np.empty((2, n1))
