@@ -62,7 +62,7 @@ def _fields_block() -> U8Array:
     length (4 bytes each), the data and ``is_dense``.
     """
     nan = np.full(1, np.nan)
-    one = LosSet(1.0, np.array([1], dtype=np.uint32), np.array([[1.0, 0.0, 0.0]]),
+    one = LosSet(1_000_000_000, np.array([1], dtype=np.uint32), np.array([[1.0, 0.0, 0.0]]),
                  np.array([2e-3]), nan, nan, nan, np.zeros(1), "f")
     body = np.frombuffer(los_to_cdr(one), dtype=np.uint8)[4:]
     start = 24  # stamp (8), frame_id length (4) and "f\0" padded to 4, height, width
@@ -98,7 +98,7 @@ def _parse(
         to the general decoder (the arrays are then empty).
     """
     empty_ids = np.empty(0, dtype=np.uint32)
-    empty = (_GENERAL, 0.0, 0, 0, empty_ids, np.empty((0, 3)), np.empty((5, 0)))
+    empty = (_GENERAL, np.int64(0), 0, 0, empty_ids, np.empty((0, 3)), np.empty((5, 0)))
     n_raw = raw.shape[0]
     if n_raw < 4 + 12 or raw[0] != 0 or raw[1] != 1:
         return empty
@@ -108,6 +108,8 @@ def _parse(
     if sec >= 2**31:
         sec -= 2**32  # int32
     nanosec = _u32(b, 4)
+    if sec < 0 or nanosec >= 1_000_000_000:
+        return empty  # the general decoder says why
     length = _u32(b, 8)
     end = 12 + length
     if length == 0 or end > size or b[end - 1] != 0:
@@ -155,7 +157,7 @@ def _parse(
         for j in range(i):
             if ids[j] == ids[i]:
                 return empty
-    stamp = float(sec) + float(nanosec) * 1e-9
+    stamp = np.int64(sec) * np.int64(1_000_000_000) + np.int64(nanosec)
     return _OK, stamp, 4 + 12, 4 + end - 1, ids, vectors, columns
 
 
@@ -177,12 +179,12 @@ def decode_los(data: bytes, default_sigma: float | None = None) -> LosSet:
     except UnicodeDecodeError:
         return los_from_cdr(data, default_sigma)
     sigma, v_y, v_z, intensity, t_offset = columns
-    return LosSet(stamp, ids, vectors, sigma, v_y, v_z, intensity, t_offset, frame_id)
+    return LosSet(int(stamp), ids, vectors, sigma, v_y, v_z, intensity, t_offset, frame_id)
 
 
 def warm_up() -> None:
     """Compile (or load from the cache) the kernel once."""
     nan = np.full(2, np.nan)
-    los = LosSet(1.5, np.array([3, 4], dtype=np.uint32), np.array([[1.0, 0, 0], [0, 1.0, 0]]),
+    los = LosSet(1_500_000_000, np.array([3, 4], dtype=np.uint32), np.array([[1.0, 0, 0], [0, 1.0, 0]]),
                  np.full(2, 2e-3), nan, nan, nan, np.zeros(2), "visnav_sensor")
     decode_los(los_to_cdr(los), 2e-3)

@@ -97,7 +97,8 @@ class LosSet(NamedTuple):
     """The calibrated line-of-sight set of one measurement epoch.
 
     Attributes:
-        stamp: ROS time of the epoch, s (``sec + nanosec * 1e-9``).
+        stamp: ROS time of the epoch, integer nanoseconds (``sec * 10**9 + nanosec``),
+            kept exact from the message to every output derived from it.
         beacon_ids: ``(N,)`` uint32 beacon identifiers, pairwise distinct.
         vectors: ``(N, 3)`` float64 unit line-of-sight vectors ``b_i``, sensor frame.
         sigma: ``(N,)`` float64 1-sigma angular noise of each vector, rad.
@@ -108,7 +109,7 @@ class LosSet(NamedTuple):
         frame_id: the sensor frame the vectors are expressed in.
     """
 
-    stamp: float
+    stamp: int
     beacon_ids: IdArray
     vectors: FloatArray
     sigma: FloatArray
@@ -257,18 +258,17 @@ def _as_float_column(name: str, values: Any, n: int) -> FloatArray:
     return array
 
 
-def _stamp_to_time(stamp: float) -> tuple[int, int]:
-    """Split a ROS time in seconds into ``(sec, nanosec)`` of ``builtin_interfaces/Time``."""
-    if not math.isfinite(stamp) or stamp < 0.0:
-        raise LosFormatError(f"stamp must be finite and non-negative, got {stamp!r}")
-    sec = math.floor(stamp)
-    nanosec = round((stamp - sec) * 1e9)
-    if nanosec >= 1_000_000_000:
-        sec += 1
-        nanosec -= 1_000_000_000
+def _stamp_to_time(stamp: int) -> tuple[int, int]:
+    """Split a ROS time in integer nanoseconds into ``(sec, nanosec)`` of ``builtin_interfaces/Time``."""
+    if isinstance(stamp, bool) or not isinstance(stamp, int | np.integer):
+        raise LosFormatError(f"stamp must be an integer of nanoseconds, got {stamp!r}")
+    stamp = int(stamp)
+    if stamp < 0:
+        raise LosFormatError(f"stamp must be non-negative, got {stamp!r}")
+    sec, nanosec = divmod(stamp, 1_000_000_000)
     if sec > 2**31 - 1:
         raise LosFormatError(f"stamp does not fit builtin_interfaces/Time, got {stamp!r}")
-    return int(sec), int(nanosec)
+    return sec, nanosec
 
 
 def _encode_points(los: LosSet) -> npt.NDArray[np.uint8]:
@@ -311,7 +311,7 @@ def los_to_pointcloud(
 
     Args:
         los: the set to encode; ``vectors`` ``(N, 3)`` unit, sensor frame; every other
-            array ``(N,)``; ``stamp`` s, non-negative.
+            array ``(N,)``; ``stamp`` integer nanoseconds, non-negative.
         factory: optional converter ``factory(msg, msgtype)`` applied to the typestore
             message, e.g. :func:`visnav_msgs_py.ros.to_rclpy` to get an rclpy message.
 
@@ -324,7 +324,7 @@ def los_to_pointcloud(
             stamp that does not fit ``builtin_interfaces/Time``.
     """
     data = _encode_points(los)
-    sec, nanosec = _stamp_to_time(float(los.stamp))
+    sec, nanosec = _stamp_to_time(los.stamp)
     n = data.shape[0] // POINT_STEP
     point_field = msg_class("sensor_msgs/msg/PointField")
     msg = msg_class(POINTCLOUD2)(
@@ -446,11 +446,15 @@ def los_from_pointcloud(msg: Any, default_sigma: float | None = None) -> LosSet:
         big_endian = bool(msg.is_bigendian)
         key = _field_key(msg.fields)
         header = msg.header
-        stamp = int(header.stamp.sec) + int(header.stamp.nanosec) * 1e-9
+        sec = int(header.stamp.sec)
+        nanosec = int(header.stamp.nanosec)
         frame_id = str(header.frame_id)
         raw = msg.data
     except (AttributeError, TypeError, ValueError) as err:
         raise LosFormatError(f"not a PointCloud2 message: {type(msg).__name__!r}") from err
+    if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+        raise LosFormatError(f"header.stamp out of range: sec={sec!r}, nanosec={nanosec!r}")
+    stamp = sec * 1_000_000_000 + nanosec
     return _decode_cloud(
         _Cloud(height, width, point_step, row_step, big_endian, key, stamp, frame_id, raw),
         default_sigma,
@@ -466,7 +470,7 @@ class _Cloud(NamedTuple):
     row_step: int
     big_endian: bool
     key: tuple[tuple[str, int, int, int], ...]
-    stamp: float
+    stamp: int
     frame_id: str
     raw: Any
 
@@ -556,7 +560,7 @@ _F8: np.dtype[np.float64] = np.dtype("<f8")
 _U4: np.dtype[np.uint32] = np.dtype("<u4")
 
 
-def _decode_canonical(raw: Any, width: int, stamp: float, frame_id: str) -> LosSet | None:
+def _decode_canonical(raw: Any, width: int, stamp: int, frame_id: str) -> LosSet | None:
     """Decode ``width >= 1`` points of the encoder's own layout by three strided copies.
 
     ``raw`` holds exactly ``68 width`` bytes. The vectors are one ``(N, 3)`` copy, the
@@ -789,9 +793,9 @@ def _parse_cdr(data: bytes | bytearray | memoryview) -> _Cloud:
             raise _NotFastPathError
     except (struct.error, IndexError) as err:
         raise _NotFastPathError from err
-    if pos + 3 < len(buf):
+    if pos + 3 < len(buf) or sec < 0 or nanosec >= 1_000_000_000:
         raise _NotFastPathError
     return _Cloud(
         height, width, point_step, row_step, big_endian, fields,
-        sec + nanosec * 1e-9, frame_id, memoryview(buf)[start : start + n_data],
+        sec * 1_000_000_000 + nanosec, frame_id, memoryview(buf)[start : start + n_data],
     )
