@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("visnav_msgs_py", "visnav_sim", "visnav_driver", "visnav_estimator")
+PACKAGES = ("visnav_msgs_py", "visnav_sim", "visnav_driver", "visnav_estimator", "visnav_testbed")
 
 
 def console_scripts(setup_py: Path) -> list[tuple[str, str]]:

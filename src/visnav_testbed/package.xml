@@ -1,0 +1,21 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>visnav_testbed</name>
+  <version>0.1.0</version>
+  <description>VisNav testbed: the offline closed loop (world, estimator, controller), Monte Carlo campaigns on Dask and their reports, the pytest plugin for docking controllers.</description>
+  <maintainer email="visnav@example.com">VisNav maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>visnav_msgs_py</exec_depend>
+  <exec_depend>visnav_sim</exec_depend>
+  <exec_depend>visnav_estimator</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,11 @@
+"""The testbed package is importable and its errors form one hierarchy."""
+
+from __future__ import annotations
+
+import visnav_testbed
+from visnav_testbed.errors import TestbedError
+
+
+def test_version_and_errors() -> None:
+    assert visnav_testbed.__version__ == "0.1.0"
+    assert issubclass(TestbedError, Exception)
