@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import visnav_testbed
-from visnav_testbed.errors import TestbedError
+from visnav_testbed.errors import VisnavTestbedError
 
 
 def test_version_and_errors() -> None:
     assert visnav_testbed.__version__ == "0.1.0"
-    assert issubclass(TestbedError, Exception)
+    assert issubclass(VisnavTestbedError, Exception)

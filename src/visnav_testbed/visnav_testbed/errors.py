@@ -7,5 +7,5 @@ Every message names the offending value (``{value!r}``); causes are chained with
 from __future__ import annotations
 
 
-class TestbedError(Exception):
+class VisnavTestbedError(Exception):
     """Base class of every error raised by :mod:`visnav_testbed`."""
