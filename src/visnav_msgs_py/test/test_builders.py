@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from fractions import Fraction
 from typing import Any
 
@@ -82,8 +83,8 @@ def _numerical_state_map(sigma: FloatArray, size: int, h: float = 1e-6) -> Float
         (2**31 - 1 + 0.5, 2**31 - 1, 500_000_000),
     ],
 )
-def test_stamp_to_time_hand_values(stamp: float, sec: int, nanosec: int) -> None:
-    t = bld.stamp_to_time(stamp)
+def test_stamp_to_ns_hand_values(stamp: float, sec: int, nanosec: int) -> None:
+    t = bld.ns_to_time(bld.stamp_to_ns(stamp))
     assert (t.sec, t.nanosec) == (sec, nanosec)
     assert t.__msgtype__ == "builtin_interfaces/msg/Time"
 
@@ -95,7 +96,7 @@ def test_stamp_rounding_is_exact_and_round_trips() -> None:
         s = float(s)
         t_ns = bld.stamp_to_ns(s)
         assert abs(Fraction(s) * 10**9 - t_ns) <= Fraction(1, 2)
-        back = bld.time_to_stamp(bld.stamp_to_time(s))
+        back = bld.time_to_stamp(bld.ns_to_time(t_ns))
         if s >= 2.0**23:
             assert back == s  # float spacing > 1 ns: exact
         else:
@@ -117,9 +118,48 @@ def test_stamp_rounding_is_exact_and_round_trips() -> None:
         ("1.0", "real number of seconds, got '1.0'"),
     ],
 )
-def test_bad_stamps_raise(stamp: Any, match: str) -> None:
+def test_bad_float_stamps_raise(stamp: Any, match: str) -> None:
     with pytest.raises(MessageBuildError, match=match):
-        bld.stamp_to_time(stamp)
+        bld.stamp_to_ns(stamp)
+
+
+@pytest.mark.parametrize(
+    ("stamp", "match"),
+    [
+        (1.5, r"integer of nanoseconds \(sec \* 10\*\*9 \+ nanosec\), got 1\.5"),
+        (1_700_000_000.0, "integer of nanoseconds"),
+        (np.float64(3.0), "integer of nanoseconds"),
+        (True, "integer of nanoseconds.*got True"),
+        (np.bool_(False), "integer of nanoseconds"),
+        ("1", "integer of nanoseconds.*got '1'"),
+        (None, "integer of nanoseconds.*got None"),
+        (-1, r"within 0\.\.2147483647999999999 ns .*got -1"),
+        (2**31 * 10**9, "within 0..2147483647999999999 ns"),
+    ],
+)
+def test_builders_take_integer_nanoseconds_only(stamp: Any, match: str) -> None:
+    with pytest.raises(MessageBuildError, match=match):
+        bld.check_stamp(stamp)
+    with pytest.raises(MessageBuildError, match=match):
+        bld.header(stamp, TARGET)
+    with pytest.raises(MessageBuildError, match=match):
+        bld.pose_stamped_cdr(stamp, TARGET, np.zeros(3), np.zeros(3))
+    with pytest.raises(MessageBuildError, match=match):
+        bld.diagnostic_array_cdr(stamp, [])
+    with pytest.raises(MessageBuildError, match=match):
+        bld.clock(stamp)
+
+
+def test_integer_stamps_are_exact() -> None:
+    t_ns = 1_799_999_999_999_999_999  # no float has this value
+    assert bld.check_stamp(np.int64(t_ns)) == t_ns
+    assert bld.check_stamp(np.uint64(t_ns)).__class__ is int
+    h = bld.header(np.int64(t_ns), TARGET)
+    assert (h.stamp.sec, h.stamp.nanosec) == (1_799_999_999, 999_999_999)
+    raw = bld.pose_stamped_cdr(t_ns, TARGET, np.zeros(3), np.zeros(3))
+    assert raw == serialize(bld.pose_stamped(t_ns, TARGET, np.zeros(3), np.zeros(3)),
+                            types.POSE_STAMPED)
+    assert struct.unpack_from("<iI", raw, 4) == (1_799_999_999, 999_999_999)
 
 
 def test_bad_times_raise() -> None:
@@ -135,19 +175,19 @@ def test_bad_times_raise() -> None:
 
 
 def test_header_and_frame_checks() -> None:
-    h = bld.header(3.25, TARGET)
+    h = bld.header(3_250_000_000, TARGET)
     assert (h.stamp.sec, h.stamp.nanosec, h.frame_id) == (3, 250_000_000, TARGET)
     with pytest.raises(MessageBuildError, match="frame_id must be a non-empty string, got ''"):
-        bld.header(0.0, "")
+        bld.header(0, "")
     with pytest.raises(MessageBuildError, match="got 5"):
-        bld.header(0.0, 5)  # type: ignore[arg-type]
+        bld.header(0, 5)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- poses
 
 
 def test_pose_stamped_fields_and_quaternion_convention() -> None:
-    msg = bld.pose_stamped(10.5, TARGET, [1.0, -2.0, 3.5], YAW90)
+    msg = bld.pose_stamped(10_500_000_000, TARGET, [1.0, -2.0, 3.5], YAW90)
     assert msg.__msgtype__ == types.POSE_STAMPED
     back = _round_trip(msg, types.POSE_STAMPED)
     for m in (msg, back):
@@ -162,18 +202,18 @@ def test_pose_stamped_errors() -> None:
     with pytest.raises(
         MessageBuildError, match=r"position must have shape \(3,\), got shape \(2,\)"
     ):
-        bld.pose_stamped(0.0, TARGET, [1.0, 2.0], YAW90)
+        bld.pose_stamped(0, TARGET, [1.0, 2.0], YAW90)
     with pytest.raises(MessageBuildError, match=r"sigma must have shape \(3,\), got shape \(4,\)"):
-        bld.pose_stamped(0.0, TARGET, [1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])
+        bld.pose_stamped(0, TARGET, [1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])
     with pytest.raises(MessageBuildError, match="position contains NaN or inf"):
-        bld.pose_stamped(0.0, TARGET, [np.nan, 2.0, 3.0], YAW90)
+        bld.pose_stamped(0, TARGET, [np.nan, 2.0, 3.0], YAW90)
     with pytest.raises(MessageBuildError, match="sigma contains NaN or inf"):
-        bld.pose_stamped(0.0, TARGET, [1.0, 2.0, 3.0], [0.0, np.inf, 0.0])
+        bld.pose_stamped(0, TARGET, [1.0, 2.0, 3.0], [0.0, np.inf, 0.0])
 
 
 def test_pose_with_covariance_hand_values_at_identity() -> None:
     p6 = np.diag([1.0, 2.0, 3.0, 1e-6, 2e-6, 3e-6])
-    msg = bld.pose_with_covariance(1.0, TARGET, [0.0, 0.0, 0.0], np.zeros(3), p6)
+    msg = bld.pose_with_covariance(1_000_000_000, TARGET, [0.0, 0.0, 0.0], np.zeros(3), p6)
     cov = np.asarray(msg.pose.covariance).reshape(6, 6)
     # θ ≈ 4σ at identity (eq. 4.13): rotation variances are 16 × the MRP variances
     np.testing.assert_allclose(cov, np.diag([1.0, 2.0, 3.0, 16e-6, 32e-6, 48e-6]), rtol=1e-15)
@@ -190,7 +230,7 @@ def test_pose_with_covariance_yaw90_rotates_into_target_axes() -> None:
     p6[:3, :3] = 1e-2 * np.eye(3)
     p6[3:, 3:] = (0.25 * b) @ np.diag([v, 0.0, 0.0]) @ (0.25 * b).T
     cov = np.asarray(
-        bld.pose_with_covariance(0.0, TARGET, np.zeros(3), YAW90, p6).pose.covariance
+        bld.pose_with_covariance(0, TARGET, np.zeros(3), YAW90, p6).pose.covariance
     ).reshape(6, 6)
     expected = np.diag([1e-2, 1e-2, 1e-2, 1e-12, v, 1e-12])  # zero variances floored
     np.testing.assert_allclose(cov, expected, rtol=1e-12, atol=1e-18)
@@ -201,7 +241,7 @@ def test_pose_with_covariance_matches_numerical_jacobian() -> None:
     for _ in range(20):
         sigma = Rotation.from_quat(rng.normal(size=4)).as_mrp()
         p6 = _spd(rng, 6, 1e-4)
-        msg = bld.pose_with_covariance(5.0, TARGET, rng.normal(size=3), sigma, p6)
+        msg = bld.pose_with_covariance(5_000_000_000, TARGET, rng.normal(size=3), sigma, p6)
         cov = np.asarray(msg.pose.covariance).reshape(6, 6)
         t = _numerical_state_map(sigma, 6)
         np.testing.assert_allclose(cov, t @ p6 @ t.T, rtol=1e-7, atol=1e-14)
@@ -216,14 +256,14 @@ def test_pose_with_covariance_matches_numerical_jacobian() -> None:
 
 
 def test_zero_covariance_is_floored() -> None:
-    msg = bld.pose_with_covariance(0.0, TARGET, np.zeros(3), YAW90, np.zeros((6, 6)))
+    msg = bld.pose_with_covariance(0, TARGET, np.zeros(3), YAW90, np.zeros((6, 6)))
     cov = np.asarray(msg.pose.covariance).reshape(6, 6)
     np.testing.assert_array_equal(cov, bld.COVARIANCE_FLOOR * np.eye(6))
     assert bld.COVARIANCE_FLOOR == 1e-12
     # a variance above the floor is kept exactly, one below it is raised to it
     p6 = np.diag([1.0, 0.0, 1e-15, 0.0, 0.0, 0.0])
     cov = np.asarray(
-        bld.pose_with_covariance(0.0, TARGET, np.zeros(3), np.zeros(3), p6).pose.covariance
+        bld.pose_with_covariance(0, TARGET, np.zeros(3), np.zeros(3), p6).pose.covariance
     ).reshape(6, 6)
     np.testing.assert_array_equal(np.diag(cov), [1.0, 1e-12, 1e-12, 1e-12, 1e-12, 1e-12])
 
@@ -240,7 +280,7 @@ def test_zero_covariance_is_floored() -> None:
 )
 def test_pose_with_covariance_errors(p6: Any, match: str) -> None:
     with pytest.raises(MessageBuildError, match=match):
-        bld.pose_with_covariance(0.0, TARGET, np.zeros(3), np.zeros(3), p6)
+        bld.pose_with_covariance(0, TARGET, np.zeros(3), np.zeros(3), p6)
 
 
 # --------------------------------------------------------------------------- twist, odometry
@@ -265,7 +305,7 @@ def test_odometry_fields_blocks_and_round_trip() -> None:
     sigma = np.array([0.1, -0.2, 0.3])
     p12 = _spd(rng, 12, 1e-3)
     pos, vel, om = np.array([-50.0, 30.0, 30.0]), np.array([0.8, 0.0, -0.1]), np.zeros(3)
-    msg = bld.odometry(60.0, TARGET, SENSOR, pos, sigma, vel, om, p12)
+    msg = bld.odometry(60_000_000_000, TARGET, SENSOR, pos, sigma, vel, om, p12)
     back = _round_trip(msg, types.ODOMETRY)
     for m in (msg, back):
         assert (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id) == (60, 0, TARGET)
@@ -281,7 +321,7 @@ def test_odometry_fields_blocks_and_round_trip() -> None:
     np.testing.assert_allclose(pose_cov, full[:6, :6], rtol=1e-7, atol=1e-14)
     np.testing.assert_allclose(twist_cov, 0.5 * (p12[6:, 6:] + p12[6:, 6:].T), rtol=1e-15)
     # same pose block as pose_with_covariance of the [p, σ] marginal
-    pwc = bld.pose_with_covariance(60.0, TARGET, pos, sigma, p12[:6, :6])
+    pwc = bld.pose_with_covariance(60_000_000_000, TARGET, pos, sigma, p12[:6, :6])
     np.testing.assert_allclose(pose_cov.reshape(36), pwc.pose.covariance, rtol=1e-15, atol=0)
 
 
@@ -311,14 +351,14 @@ def test_odometry_errors_and_floor() -> None:
         MessageBuildError, match=r"P12 must have shape \(12, 12\), got shape \(6, 6\)"
     ):
         bld.odometry(
-            0.0, TARGET, SENSOR, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.eye(6)
+            0, TARGET, SENSOR, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.eye(6)
         )
     with pytest.raises(MessageBuildError, match="child_frame_id must be a non-empty string"):
         bld.odometry(
-            0.0, TARGET, "", np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.eye(12)
+            0, TARGET, "", np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.eye(12)
         )
     msg = bld.odometry(
-        0.0, TARGET, SENSOR, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((12, 12))
+        0, TARGET, SENSOR, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((12, 12))
     )
     np.testing.assert_array_equal(np.asarray(msg.twist.covariance).reshape(6, 6), 1e-12 * np.eye(6))
     np.testing.assert_array_equal(np.asarray(msg.pose.covariance).reshape(6, 6), 1e-12 * np.eye(6))
@@ -329,7 +369,7 @@ def test_odometry_errors_and_floor() -> None:
 
 def test_imu_fields_and_round_trip() -> None:
     msg = bld.imu(
-        0.01, SENSOR, [0.1, 0.2, -9.8], [0.001, -0.002, 0.003], 1e-6, [2e-8, 3e-10, 3e-10]
+        10_000_000, SENSOR, [0.1, 0.2, -9.8], [0.001, -0.002, 0.003], 1e-6, [2e-8, 3e-10, 3e-10]
     )
     back = _round_trip(msg, types.IMU)
     for m in (msg, back):
@@ -355,7 +395,7 @@ def test_imu_fields_and_round_trip() -> None:
 
 def test_imu_full_covariance_and_floor() -> None:
     full = np.array([[1e-6, 1e-7, 0.0], [1e-7, 2e-6, 0.0], [0.0, 0.0, 3e-6]])
-    msg = bld.imu(1.0, SENSOR, np.zeros(3), np.zeros(3), full, 0.0)
+    msg = bld.imu(1_000_000_000, SENSOR, np.zeros(3), np.zeros(3), full, 0.0)
     np.testing.assert_array_equal(np.asarray(msg.linear_acceleration_covariance), full.reshape(9))
     np.testing.assert_array_equal(
         np.asarray(msg.angular_velocity_covariance), (1e-12 * np.eye(3)).reshape(9)
@@ -374,7 +414,7 @@ def test_imu_full_covariance_and_floor() -> None:
 )
 def test_imu_errors(accel_var: Any, gyro_var: Any, match: str) -> None:
     with pytest.raises(MessageBuildError, match=match):
-        bld.imu(0.0, SENSOR, np.zeros(3), np.zeros(3), accel_var, gyro_var)
+        bld.imu(0, SENSOR, np.zeros(3), np.zeros(3), accel_var, gyro_var)
 
 
 # --------------------------------------------------------------------------- diagnostics
@@ -397,7 +437,7 @@ def test_diagnostic_array_fields_and_round_trip() -> None:
         ),
         bld.DiagStatus("visnav_driver: serial", 2, "link lost", "/dev/ttyUSB0"),
     ]
-    msg = bld.diagnostic_array(4.5, statuses)
+    msg = bld.diagnostic_array(4_500_000_000, statuses)
     back = _round_trip(msg, types.DIAGNOSTIC_ARRAY)
     for m in (msg, back):
         assert (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id) == (
@@ -439,23 +479,23 @@ def test_diagnostic_array_fields_and_round_trip() -> None:
 )
 def test_diagnostic_errors(status: Any, match: str) -> None:
     with pytest.raises(MessageBuildError, match=match):
-        bld.diagnostic_array(0.0, [status])
+        bld.diagnostic_array(0, [status])
 
 
 # --------------------------------------------------------------------------- clock, markers
 
 
 def test_clock_fields_and_round_trip() -> None:
-    msg = bld.clock(123.000000456)
+    msg = bld.clock(123_000_000_456)
     back = _round_trip(msg, types.CLOCK)
     assert (back.clock.sec, back.clock.nanosec) == (123, 456)
-    with pytest.raises(MessageBuildError, match="non-negative"):
-        bld.clock(-0.5)
+    with pytest.raises(MessageBuildError, match=r"within 0\.\."):
+        bld.clock(-500_000_000)
 
 
 def test_beacon_markers_fields_and_round_trip() -> None:
     ids = np.arange(1, 9, dtype=np.uint32)
-    msg = bld.beacon_markers(2.0, TARGET, ids, BEACONS, diameter=0.2)
+    msg = bld.beacon_markers(2_000_000_000, TARGET, ids, BEACONS, diameter=0.2)
     back = _round_trip(msg, types.MARKER_ARRAY)
     marker = types.msg_class("visualization_msgs/msg/Marker")
     for m in (msg, back):
@@ -478,7 +518,7 @@ def test_beacon_markers_fields_and_round_trip() -> None:
         assert labels[0].scale.z == 0.2
         assert (spheres[0].color.r, spheres[0].color.a) == (1.0, 1.0)
         assert spheres[0].pose.orientation.w == 1.0
-    empty = bld.beacon_markers(0.0, TARGET, np.zeros(0, dtype=int), np.zeros((0, 3)))
+    empty = bld.beacon_markers(0, TARGET, np.zeros(0, dtype=int), np.zeros((0, 3)))
     assert _round_trip(empty, types.MARKER_ARRAY).markers == []
 
 
@@ -502,4 +542,4 @@ def test_beacon_marker_errors(kwargs: dict[str, Any], match: str) -> None:
     args: dict[str, Any] = {"beacon_ids": [1, 2], "positions": np.ones((2, 3))}
     args.update(kwargs)
     with pytest.raises(MessageBuildError, match=match):
-        bld.beacon_markers(0.0, TARGET, **args)
+        bld.beacon_markers(0, TARGET, **args)

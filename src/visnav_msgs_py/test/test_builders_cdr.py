@@ -22,7 +22,7 @@ from visnav_msgs_py import builders as bld
 
 
 def _case(rng: np.random.Generator, i: int) -> tuple[Any, ...]:
-    stamp = float(rng.uniform(0.0, 2e9)) if i % 2 else float(rng.integers(0, 10**6)) * 0.01
+    stamp = int(rng.integers(0, 2 * 10**18)) if i % 2 else int(rng.integers(0, 10**6)) * 10_000_000
     p = rng.normal(size=3) * 10 ** rng.uniform(-3, 3)
     sigma = rng.normal(size=3) * rng.uniform(0.0, 1.5)  # some beyond |σ| = 1
     if i % 7 == 0:
@@ -36,7 +36,7 @@ def _case(rng: np.random.Generator, i: int) -> tuple[Any, ...]:
     return stamp, p, sigma, v, w, P
 
 
-def _reference(stamp: float, frame: str, child: str, p: Any, s: Any, v: Any, w: Any,
+def _reference(stamp: int, frame: str, child: str, p: Any, s: Any, v: Any, w: Any,
                P: Any) -> tuple[bytes, ...]:
     return (
         serialize(bld.pose_stamped(stamp, frame, p, s), POSE_STAMPED),
@@ -89,9 +89,11 @@ def test_pose_stamped_cdr_equals_the_filter_pose_and_the_serialized_builder() ->
         assert fast == serialize(bld.pose_stamped(stamp, frame, p, s), POSE_STAMPED), i
         assert fast == bld.filter_messages_cdr(stamp, frame, "c", p, s, v, w, P).pose, i
     with pytest.raises(MessageBuildError):
-        bld.pose_stamped_cdr(1.0, "t", [math.nan, 0.0, 0.0], np.zeros(3))
-    with pytest.raises(MessageBuildError):
-        bld.pose_stamped_cdr(-1.0, "t", np.zeros(3), np.zeros(3))
+        bld.pose_stamped_cdr(10**9, "t", [math.nan, 0.0, 0.0], np.zeros(3))
+    with pytest.raises(MessageBuildError, match="integer of nanoseconds"):
+        bld.pose_stamped_cdr(1.0, "t", np.zeros(3), np.zeros(3))  # type: ignore[arg-type]
+    with pytest.raises(MessageBuildError, match=r"within 0\.\."):
+        bld.pose_stamped_cdr(-1, "t", np.zeros(3), np.zeros(3))
 
 
 @pytest.mark.parametrize("count", [1, 2, 9, 64])
@@ -128,8 +130,10 @@ def test_stacks_with_an_unpublishable_epoch() -> None:
     bad[3, 0, 7] = np.nan
     with pytest.raises(MessageBuildError, match="P12 contains NaN or inf"):
         bld.filter_messages_cdr_many(stamps, "t", "s", p, s, v, w, bad)
-    with pytest.raises(MessageBuildError, match="non-negative"):
-        bld.pose_with_covariance_cdr_many([*stamps[:4], -1.0], "t", p, s, P[:, :6, :6])
+    with pytest.raises(MessageBuildError, match=r"within 0\.\."):
+        bld.pose_with_covariance_cdr_many([*stamps[:4], -1], "t", p, s, P[:, :6, :6])
+    with pytest.raises(MessageBuildError, match="integer of nanoseconds"):
+        bld.filter_messages_cdr_many([*stamps[:4], 1.5], "t", "s", p, s, v, w, P)
     with pytest.raises(MessageBuildError, match=r"position must have shape \(3,\)"):
         bld.filter_messages_cdr_many(stamps, "t", "s", p[:, :2], s, v, w, P)
     with pytest.raises(MessageBuildError, match="frame_id must be a non-empty string"):
@@ -161,7 +165,7 @@ def test_diagnostic_array_equals_the_serialized_builder() -> None:
             )
             for _ in range(int(rng.integers(0, 4)))
         ]
-        stamp = float(rng.uniform(0, 2e9))
+        stamp = int(rng.integers(0, 2 * 10**18))
         frame = "" if i % 3 else "f" * int(rng.integers(0, 5))
         ref = serialize(bld.diagnostic_array(stamp, statuses, frame), DIAGNOSTIC_ARRAY)
         assert bld.diagnostic_array_cdr(stamp, statuses, frame) == ref, i
@@ -171,8 +175,8 @@ def test_diagnostic_array_of_other_value_types_and_levels() -> None:
     status = bld.DiagStatus(
         "n", bld.DiagLevel.WARN, "m", "", {"f": np.float64(0.5), "i": np.int64(3), "b": np.True_}
     )
-    assert bld.diagnostic_array_cdr(1.5, [status]) == serialize(
-        bld.diagnostic_array(1.5, [status]), DIAGNOSTIC_ARRAY
+    assert bld.diagnostic_array_cdr(1_500_000_000, [status]) == serialize(
+        bld.diagnostic_array(1_500_000_000, [status]), DIAGNOSTIC_ARRAY
     )
 
 
@@ -190,8 +194,8 @@ def test_diagnostic_array_of_other_value_types_and_levels() -> None:
 )
 def test_diagnostic_array_errors_are_the_builders(status: Any, match: str) -> None:
     with pytest.raises(MessageBuildError, match=match):
-        bld.diagnostic_array_cdr(0.0, [status])
-    with pytest.raises(MessageBuildError, match="non-negative"):
-        bld.diagnostic_array_cdr(-1.0, [])
+        bld.diagnostic_array_cdr(0, [status])
+    with pytest.raises(MessageBuildError, match=r"within 0\.\."):
+        bld.diagnostic_array_cdr(-1, [])
 
 

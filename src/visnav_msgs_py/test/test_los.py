@@ -27,7 +27,7 @@ PointField = msg_class("sensor_msgs/msg/PointField")
 
 def _one_point() -> LosSet:
     return LosSet(
-        stamp=12.5,
+        stamp=12_500_000_000,
         beacon_ids=np.array([7], dtype=np.uint32),
         vectors=np.array([[1.0, 0.0, 0.0]]),
         sigma=np.array([0.0625]),
@@ -40,7 +40,7 @@ def _one_point() -> LosSet:
 
 def _two_points() -> LosSet:
     return LosSet(
-        stamp=3.000000001,
+        stamp=3_000_000_001,
         beacon_ids=np.array([7, 0x01020304], dtype=np.uint32),
         vectors=np.array([[1.0, 0.0, 0.0], [0.6, 0.0, -0.8]]),
         sigma=np.array([0.0625, 0.0625]),
@@ -58,7 +58,7 @@ def _random_set(rng: np.random.Generator, n: int) -> LosSet:
     v_y = rng.uniform(-1.0, 1.0, n)
     v_y[rng.random(n) < 0.3] = np.nan
     return LosSet(
-        stamp=float(rng.uniform(0.0, 2e9)),
+        stamp=int(rng.integers(0, 2 * 10**18)),
         beacon_ids=rng.permutation(1000)[:n].astype(np.uint32),
         vectors=vectors,
         sigma=rng.uniform(1e-4, 1e-2, n),
@@ -71,7 +71,7 @@ def _random_set(rng: np.random.Generator, n: int) -> LosSet:
 
 
 def _assert_same(a: LosSet, b: LosSet) -> None:
-    assert a.stamp == pytest.approx(b.stamp, abs=1e-9, rel=0.0)
+    assert a.stamp == b.stamp and a.stamp.__class__ is int
     assert a.frame_id == b.frame_id
     np.testing.assert_array_equal(a.beacon_ids, b.beacon_ids)
     for name in ("vectors", "sigma", "v_y", "v_z", "intensity", "t_offset"):
@@ -178,7 +178,7 @@ def test_two_point_cloud_layout_and_data_bytes() -> None:
     assert msg.data.tobytes() == TWO_POINT_DATA
     decoded = los_from_pointcloud(msg)
     _assert_same(decoded, _two_points())
-    assert decoded.stamp == 3.000000001
+    assert decoded.stamp == 3_000_000_001
 
 
 def test_dtype_matches_the_declared_layout() -> None:
@@ -205,11 +205,12 @@ def test_round_trip_message_and_cdr(n: int) -> None:
 
 
 def test_stamp_is_split_into_sec_and_nanosec() -> None:
-    los = _one_point()._replace(stamp=1_765_000_000.25)
+    los = _one_point()._replace(stamp=1_765_000_000_250_000_001)
     stamp = los_to_pointcloud(los).header.stamp
-    assert (stamp.sec, stamp.nanosec) == (1_765_000_000, 250_000_000)
-    carry = los_to_pointcloud(los._replace(stamp=4.9999999999)).header.stamp
-    assert (carry.sec, carry.nanosec) == (5, 0)
+    assert (stamp.sec, stamp.nanosec) == (1_765_000_000, 250_000_001)
+    assert los_from_cdr(los_to_cdr(los)).stamp == 1_765_000_000_250_000_001
+    edge = los_to_pointcloud(los._replace(stamp=4_999_999_999)).header.stamp
+    assert (edge.sec, edge.nanosec) == (4, 999_999_999)
 
 
 def test_decoded_arrays_do_not_alias_the_message() -> None:
@@ -441,9 +442,10 @@ def test_malformed_cloud_through_cdr_is_rejected() -> None:
         ({"vectors": np.array([[1.0, 0, 0], [0, 2.0, 0]])}, "not a unit vector"),
         ({"sigma": np.array([1e-3, -1e-3])}, "must be non-negative"),
         ({"beacon_ids": np.array([4, 4])}, "duplicate beacon_id 4"),
-        ({"stamp": -1.0}, "stamp must be finite and non-negative, got -1.0"),
-        ({"stamp": float("nan")}, "stamp must be finite and non-negative, got nan"),
-        ({"stamp": 2.0**32}, "stamp does not fit builtin_interfaces/Time"),
+        ({"stamp": -1}, "stamp must be non-negative, got -1"),
+        ({"stamp": 1.5}, "stamp must be an integer of nanoseconds, got 1.5"),
+        ({"stamp": True}, "stamp must be an integer of nanoseconds, got True"),
+        ({"stamp": 2**32 * 10**9}, "stamp does not fit builtin_interfaces/Time"),
     ],
 )
 def test_encoder_rejects_bad_sets(change: dict[str, Any], match: str) -> None:
@@ -488,7 +490,7 @@ def test_decodes_a_real_rclpy_pointcloud2() -> None:
     built.point_step, built.row_step = 28, 56
     built.data = points.tobytes()
     decoded = los_from_pointcloud(built, default_sigma=1e-3)
-    assert decoded.stamp == 4.25
+    assert decoded.stamp == 4_250_000_000
     np.testing.assert_array_equal(decoded.beacon_ids, [2, 9])
     np.testing.assert_array_equal(decoded.vectors, [[0, 0, 1], [0, 0, -1]])
     np.testing.assert_array_equal(decoded.sigma, [1e-3, 1e-3])

@@ -79,7 +79,7 @@ def test_los_pointcloud_through_rclpy() -> None:
     vectors = rng.normal(size=(5, 3))
     vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
     los = LosSet(
-        stamp=2.5,
+        stamp=2_500_000_000,
         beacon_ids=np.array([1, 2, 3, 5, 8], dtype=np.uint32),
         vectors=vectors,
         sigma=np.full(5, 2e-3),
@@ -95,7 +95,7 @@ def test_los_pointcloud_through_rclpy() -> None:
     np.testing.assert_array_equal(back.vectors, vectors)
     np.testing.assert_array_equal(back.beacon_ids, los.beacon_ids)
     assert np.isnan(back.v_y).all()
-    assert back.stamp == 2.5
+    assert back.stamp == 2_500_000_000
 
 
 def test_class_lookup_and_type_names() -> None:

@@ -18,8 +18,12 @@ Conventions (SPEC §1):
 * No published covariance is all zeros: after the mapping every diagonal element is
   floored at :data:`COVARIANCE_FLOOR` (``1e-12`` in the element's squared unit).
 
-NaN or inf anywhere, wrong shapes, negative variances and stamps that do not fit
-``builtin_interfaces/Time`` raise :class:`~visnav_msgs_py.errors.MessageBuildError`.
+Every ``stamp`` is ROS time in integer nanoseconds (``sec * 10**9 + nanosec``,
+:func:`check_stamp`): an output carries its input's ``header.stamp`` exactly. Float
+seconds convert with :func:`stamp_to_ns`.
+
+NaN or inf anywhere, wrong shapes, negative variances, float stamps and stamps that do
+not fit ``builtin_interfaces/Time`` raise :class:`~visnav_msgs_py.errors.MessageBuildError`.
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ __all__ = [
     "DiagStatus",
     "FilterMessagesCdr",
     "beacon_markers",
+    "check_stamp",
     "clock",
     "diagnostic_array",
     "diagnostic_array_cdr",
@@ -76,7 +81,6 @@ __all__ = [
     "pose_with_covariance_cdr",
     "pose_with_covariance_cdr_many",
     "stamp_to_ns",
-    "stamp_to_time",
     "state_cov_to_ros",
     "time_to_ns",
     "time_to_stamp",
@@ -125,7 +129,7 @@ class DiagStatus(NamedTuple):
 # --------------------------------------------------------------------------- time stamps
 
 
-def stamp_to_ns(stamp: float) -> int:
+def stamp_to_ns(stamp: int) -> int:
     """ROS time in float seconds → integer nanoseconds, rounded exactly to the nearest ns.
 
     The binary value of ``stamp`` is rounded (half to even) without intermediate
@@ -190,19 +194,42 @@ def ns_to_time(t_ns: int) -> Any:
     return msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
 
 
-def stamp_to_time(stamp: float) -> Any:
-    """ROS time in float seconds → ``builtin_interfaces/Time``, exact nearest nanosecond.
+def check_stamp(stamp: object) -> int:
+    """A message stamp as the builders take it: integer nanoseconds, checked.
+
+    Every builder's ``stamp`` is ROS time in integer nanoseconds
+    (``sec * 10**9 + nanosec``), so a stamp goes from a received header to the outputs
+    derived from it without a floating-point round trip. Convert float seconds with
+    :func:`stamp_to_ns` first.
 
     Args:
-        stamp: ROS time, s, finite and non-negative.
+        stamp: ``int`` or numpy integer, ``0 <= stamp``, ``sec`` within int32.
 
     Returns:
-        ``builtin_interfaces/msg/Time`` dataclass.
+        The stamp as a Python ``int``.
 
     Raises:
-        MessageBuildError: see :func:`stamp_to_ns`.
+        MessageBuildError: a float, a bool, not an integer at all, negative or too large.
     """
-    return ns_to_time(stamp_to_ns(stamp))
+    if stamp.__class__ is int:
+        value: int = stamp
+    elif isinstance(stamp, int | np.integer) and not isinstance(stamp, bool | np.bool_):
+        value = int(stamp)
+    else:
+        raise MessageBuildError(
+            f"stamp must be an integer of nanoseconds (sec * 10**9 + nanosec), got {stamp!r}"
+        )
+    if not 0 <= value <= _MAX_NS:
+        raise MessageBuildError(
+            f"stamp must be within 0..{_MAX_NS} ns for builtin_interfaces/Time, got {stamp!r}"
+        )
+    return value
+
+
+def _time(stamp: object) -> Any:
+    """``builtin_interfaces/Time`` of a stamp in integer ns, checked by :func:`check_stamp`."""
+    sec, nanosec = divmod(check_stamp(stamp), _NS_PER_S)
+    return msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
 
 
 def time_to_ns(time: Any) -> int:
@@ -230,9 +257,8 @@ def time_to_ns(time: Any) -> int:
 def time_to_stamp(time: Any) -> float:
     """``builtin_interfaces/Time`` → float seconds, correctly rounded (one rounding).
 
-    ``stamp_to_time`` followed by ``time_to_stamp`` returns the same float whenever the
-    float's spacing exceeds 1 ns (stamps from 2²³ s ≈ 8.4e6 s on), otherwise a float
-    within 0.5 ns plus one rounding of the original.
+    For analysis and display: a stamp kept for matching or publishing stays integer
+    nanoseconds (:func:`time_to_ns`).
 
     Args:
         time: Object with ``sec`` and ``nanosec``.
@@ -246,11 +272,11 @@ def time_to_stamp(time: Any) -> float:
     return time_to_ns(time) / _NS_PER_S
 
 
-def header(stamp: float, frame_id: str) -> Any:
+def header(stamp: int, frame_id: str) -> Any:
     """``std_msgs/Header`` with an exact stamp.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns (:func:`check_stamp`).
         frame_id: Frame name, non-empty.
 
     Returns:
@@ -259,7 +285,7 @@ def header(stamp: float, frame_id: str) -> Any:
     Raises:
         MessageBuildError: bad stamp or an empty / non-string ``frame_id``.
     """
-    return msg_class("std_msgs/msg/Header")(stamp=stamp_to_time(stamp), frame_id=_frame(frame_id))
+    return msg_class("std_msgs/msg/Header")(stamp=_time(stamp), frame_id=_frame(frame_id))
 
 
 # --------------------------------------------------------------------------- validation
@@ -397,11 +423,11 @@ def _map_cov(J: FloatArray, p: FloatArray) -> FloatArray:
 # --------------------------------------------------------------------------- builders
 
 
-def pose_stamped(stamp: float, frame_id: str, position: Any, sigma: Any) -> Any:
+def pose_stamped(stamp: int, frame_id: str, position: Any, sigma: Any) -> Any:
     """``geometry_msgs/PoseStamped`` of the sensor in the target frame.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         position: Sensor position in ``frame_id``, m, shape ``(3,)``.
         sigma: MRPs of ``A`` (target → sensor), shape ``(3,)``; the orientation is the
@@ -418,11 +444,11 @@ def pose_stamped(stamp: float, frame_id: str, position: Any, sigma: Any) -> Any:
     )
 
 
-def pose_with_covariance(stamp: float, frame_id: str, position: Any, sigma: Any, P6: Any) -> Any:
+def pose_with_covariance(stamp: int, frame_id: str, position: Any, sigma: Any, P6: Any) -> Any:
     """``geometry_msgs/PoseWithCovarianceStamped`` with the SPEC §1 covariance.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         position: Sensor position in ``frame_id``, m, shape ``(3,)``.
         sigma: MRPs of ``A``, shape ``(3,)``.
@@ -464,7 +490,7 @@ def twist(velocity: Any, omega: Any) -> Any:
 
 
 def odometry(
-    stamp: float,
+    stamp: int,
     frame_id: str,
     child_frame_id: str,
     position: Any,
@@ -481,7 +507,7 @@ def odometry(
     :data:`COVARIANCE_FLOOR`.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         child_frame_id: Child (sensor) frame.
         position: Sensor position in the target frame, m, ``(3,)``.
@@ -513,14 +539,14 @@ def odometry(
     )
 
 
-def imu(stamp: float, frame_id: str, accel: Any, gyro: Any, accel_var: Any, gyro_var: Any) -> Any:
+def imu(stamp: int, frame_id: str, accel: Any, gyro: Any, accel_var: Any, gyro_var: Any) -> Any:
     """``sensor_msgs/Imu`` without an orientation estimate.
 
     ``orientation`` is the identity and ``orientation_covariance[0] = -1``, which
     sensor_msgs/Imu defines as "no orientation estimate".
 
     Args:
-        stamp: ROS time of the sample, s.
+        stamp: ROS time of the sample, integer ns.
         frame_id: IMU (sensor) frame.
         accel: Specific force, IMU frame, m/s², ``(3,)``.
         gyro: Angular rate, IMU frame, rad/s, ``(3,)``.
@@ -592,11 +618,11 @@ def _diag_status(status: DiagStatus) -> Any:
     )
 
 
-def diagnostic_array(stamp: float, statuses: Sequence[DiagStatus], frame_id: str = "") -> Any:
+def diagnostic_array(stamp: int, statuses: Sequence[DiagStatus], frame_id: str = "") -> Any:
     """``diagnostic_msgs/DiagnosticArray`` from :class:`DiagStatus` records.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         statuses: One record per component, published in this order.
         frame_id: Header frame; empty by convention for diagnostics.
 
@@ -610,7 +636,7 @@ def diagnostic_array(stamp: float, statuses: Sequence[DiagStatus], frame_id: str
     """
     if not isinstance(frame_id, str):
         raise MessageBuildError(f"frame_id must be a string, got {frame_id!r}")
-    hdr = msg_class("std_msgs/msg/Header")(stamp=stamp_to_time(stamp), frame_id=frame_id)
+    hdr = msg_class("std_msgs/msg/Header")(stamp=_time(stamp), frame_id=frame_id)
     return msg_class("diagnostic_msgs/msg/DiagnosticArray")(
         header=hdr, status=[_diag_status(s) for s in statuses]
     )
@@ -620,11 +646,11 @@ def diagnostic_array(stamp: float, statuses: Sequence[DiagStatus], frame_id: str
 diagnostics = diagnostic_array
 
 
-def clock(stamp: float) -> Any:
+def clock(stamp: int) -> Any:
     """``rosgraph_msgs/Clock`` for ``/clock`` (sim time).
 
     Args:
-        stamp: Simulated ROS time, s.
+        stamp: Simulated ROS time, integer ns.
 
     Returns:
         ``rosgraph_msgs/msg/Clock`` dataclass.
@@ -632,7 +658,7 @@ def clock(stamp: float) -> Any:
     Raises:
         MessageBuildError: bad stamp.
     """
-    return msg_class("rosgraph_msgs/msg/Clock")(clock=stamp_to_time(stamp))
+    return msg_class("rosgraph_msgs/msg/Clock")(clock=_time(stamp))
 
 
 def _marker(
@@ -681,7 +707,7 @@ def _marker(
 
 
 def beacon_markers(
-    stamp: float,
+    stamp: int,
     frame_id: str,
     beacon_ids: Any,
     positions: Any,
@@ -696,7 +722,7 @@ def beacon_markers(
     target frame) with text height = diameter. Lifetime 0 (until replaced).
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Target frame the positions are in.
         beacon_ids: Beacon identifiers, ``(N,)`` non-negative integers, unique, within int32.
         positions: Beacon positions in ``frame_id``, m, ``(N, 3)``.
@@ -820,28 +846,13 @@ def _frame_ok(frame_id: object) -> str:
 
 
 _STAMP_HEAD = struct.Struct("<4siI")  # encapsulation, header.stamp.sec, .nanosec
-_STAMP_LIMIT = float(_INT32_MAX + 1)
 
 
 def _stamp_head(stamp: object) -> bytes:
-    """Encapsulation and ``header.stamp`` bytes of a valid stamp (s), as :func:`stamp_to_ns`."""
-    if stamp.__class__ is float:
-        value: float = stamp
-    elif isinstance(stamp, int | float | np.floating | np.integer) and not isinstance(
-        stamp, bool
-    ):
-        value = float(stamp)
-    else:
+    """Encapsulation and ``header.stamp`` bytes of a valid stamp (integer ns)."""
+    if stamp.__class__ is not int or not 0 <= stamp <= _MAX_NS:
         raise _SlowPathError
-    if not 0.0 <= value < _STAMP_LIMIT:  # also NaN
-        raise _SlowPathError
-    n, d = value.as_integer_ratio()
-    q, r = divmod(n * _NS_PER_S, d)
-    if 2 * r > d or (2 * r == d and q & 1):
-        q += 1
-    if q > _MAX_NS:
-        raise _SlowPathError
-    sec, nanosec = divmod(q, _NS_PER_S)
+    sec, nanosec = divmod(stamp, _NS_PER_S)
     return _STAMP_HEAD.pack(_CDR_LE, sec, nanosec)
 
 
@@ -967,7 +978,7 @@ def _both_stack(
 
 
 def filter_messages_from_values(
-    stamp: float, frame_id: str, child_frame_id: str, values: bytes
+    stamp: int, frame_id: str, child_frame_id: str, values: bytes
 ) -> FilterMessagesCdr:
     """The four filter messages of one epoch from their float64 values, already computed.
 
@@ -976,7 +987,7 @@ def filter_messages_from_values(
     covariances as :func:`odometry` and :func:`pose_with_covariance` define them).
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         child_frame_id: Child (sensor) frame of the odometry.
         values: the :data:`FILTER_VALUES` little-endian float64 values (968 bytes).
@@ -1016,11 +1027,11 @@ def frame_tails(frame_id: str, child_frame_id: str) -> tuple[bytes, bytes]:
     Raises:
         MessageBuildError: a frame id those functions refuse.
     """
-    _, frame, child = _checked_head(0.0, frame_id, child_frame_id)
+    _, frame, child = _checked_head(0, frame_id, child_frame_id)
     return _frames_tail(frame, None), _frames_tail(frame, child)
 
 
-def pose_values_cdr(stamp: float, frame_id: str, values: bytes) -> bytes:
+def pose_values_cdr(stamp: int, frame_id: str, values: bytes) -> bytes:
     """``PoseWithCovarianceStamped`` bytes from its :data:`POSE_VALUES` float64 values.
 
     Raises:
@@ -1032,12 +1043,12 @@ def pose_values_cdr(stamp: float, frame_id: str, values: bytes) -> bytes:
     return head + _frames_tail(frame, None) + values
 
 
-def _checked_head(stamp: float, frame_id: str, child_frame_id: str) -> tuple[bytes, str, str]:
+def _checked_head(stamp: int, frame_id: str, child_frame_id: str) -> tuple[bytes, str, str]:
     """Encapsulation and stamp bytes, and the two frame ids, checked as the builders do."""
     try:
         head = _stamp_head(stamp)
     except _SlowPathError:
-        sec, nanosec = divmod(stamp_to_ns(stamp), _NS_PER_S)  # raises for an invalid stamp
+        sec, nanosec = divmod(check_stamp(stamp), _NS_PER_S)  # raises for an invalid stamp
         head = _STAMP_HEAD.pack(_CDR_LE, sec, nanosec)
     try:
         return head, _frame_ok(frame_id), _frame_ok(child_frame_id)
@@ -1134,7 +1145,7 @@ def _valid_rows(cov: FloatArray, *arrays: FloatArray) -> npt.NDArray[np.bool_]:
 _POSE_VALUES = struct.Struct("<7d")
 
 
-def pose_stamped_cdr(stamp: float, frame_id: str, position: Any, sigma: Any) -> bytes:
+def pose_stamped_cdr(stamp: int, frame_id: str, position: Any, sigma: Any) -> bytes:
     """CDR bytes of :func:`pose_stamped` for one pose, built from Python floats.
 
     The bytes equal ``serialize(pose_stamped(stamp, frame_id, position, sigma))`` and the
@@ -1144,7 +1155,7 @@ def pose_stamped_cdr(stamp: float, frame_id: str, position: Any, sigma: Any) -> 
     publish the pose before it renders its other messages.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         position: Sensor position in the target frame, m, ``(3,)``.
         sigma: MRPs of ``A``, ``(3,)``.
@@ -1174,7 +1185,7 @@ def pose_stamped_cdr(stamp: float, frame_id: str, position: Any, sigma: Any) -> 
 
 
 def filter_messages_cdr(
-    stamp: float,
+    stamp: int,
     frame_id: str,
     child_frame_id: str,
     position: Any,
@@ -1191,7 +1202,7 @@ def filter_messages_cdr(
     ``serialize(pose_with_covariance(stamp, frame_id, position, sigma, P12[:6, :6]))``.
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         child_frame_id: Child (sensor) frame of the odometry.
         position: Sensor position in the target frame, m, ``(3,)``.
@@ -1221,7 +1232,7 @@ def filter_messages_cdr(
 
 
 def filter_messages_cdr_many(
-    stamps: Sequence[float],
+    stamps: Sequence[int],
     frame_id: str,
     child_frame_id: str,
     positions: Any,
@@ -1233,7 +1244,7 @@ def filter_messages_cdr_many(
     """:func:`filter_messages_cdr` of K epochs at once: the same bytes, epoch by epoch.
 
     Args:
-        stamps: ROS times, s, one per epoch.
+        stamps: ROS times, integer ns, one per epoch.
         frame_id: Parent (target) frame.
         child_frame_id: Child (sensor) frame of the odometry.
         positions: ``(K, 3)`` sensor positions, target frame, m.
@@ -1294,12 +1305,12 @@ def filter_messages_cdr_many(
 
 
 def pose_with_covariance_cdr(
-    stamp: float, frame_id: str, position: Any, sigma: Any, P6: Any
+    stamp: int, frame_id: str, position: Any, sigma: Any, P6: Any
 ) -> bytes:
     """CDR bytes of :func:`pose_with_covariance` (``PoseWithCovarianceStamped``).
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         frame_id: Parent (target) frame.
         position: Sensor position in ``frame_id``, m, ``(3,)``.
         sigma: MRPs of ``A``, ``(3,)``.
@@ -1325,12 +1336,12 @@ def pose_with_covariance_cdr(
 
 
 def pose_with_covariance_cdr_many(
-    stamps: Sequence[float], frame_id: str, positions: Any, sigmas: Any, P6s: Any
+    stamps: Sequence[int], frame_id: str, positions: Any, sigmas: Any, P6s: Any
 ) -> list[bytes]:
     """:func:`pose_with_covariance_cdr` of K epochs at once: the same bytes, epoch by epoch.
 
     Args:
-        stamps: ROS times, s, one per epoch.
+        stamps: ROS times, integer ns, one per epoch.
         frame_id: Parent (target) frame.
         positions: ``(K, 3)`` sensor positions in ``frame_id``, m.
         sigmas: ``(K, 3)`` MRPs of ``A``.
@@ -1519,12 +1530,12 @@ def _status_text(status: object) -> tuple[int, str, int]:
 
 
 def diagnostic_array_cdr(
-    stamp: float, statuses: Sequence[DiagStatus], frame_id: str = ""
+    stamp: int, statuses: Sequence[DiagStatus], frame_id: str = ""
 ) -> bytes:
     """CDR bytes of :func:`diagnostic_array` (``diagnostic_msgs/msg/DiagnosticArray``).
 
     Args:
-        stamp: ROS time, s.
+        stamp: ROS time, integer ns.
         statuses: One record per component, published in this order.
         frame_id: Header frame; empty by convention for diagnostics.
 

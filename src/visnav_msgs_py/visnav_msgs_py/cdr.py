@@ -41,16 +41,12 @@ class ImuSample(NamedTuple):
     """The parts of a ``sensor_msgs/msg/Imu`` an inertial filter uses.
 
     Attributes:
-        stamp: ``header.stamp`` as ROS time in seconds, ``(sec·10⁹ + nanosec) / 10⁹``
-            correctly rounded (the value of
-            :func:`visnav_msgs_py.builders.time_to_stamp`).
-        t_ns: ``header.stamp`` in integer nanoseconds.
+        t_ns: ``header.stamp`` in integer nanoseconds (``sec * 10**9 + nanosec``).
         frame_id: ``header.frame_id``.
         linear_acceleration: specific force ``(x, y, z)``, m/s², ``frame_id`` axes.
         angular_velocity: angular rate ``(x, y, z)``, rad/s, ``frame_id`` axes.
     """
 
-    stamp: float
     t_ns: int
     frame_id: str
     linear_acceleration: tuple[float, float, float]
@@ -99,8 +95,7 @@ def imu_from_cdr(data: bytes | bytearray | memoryview) -> ImuSample:
             except UnicodeDecodeError as err:
                 raise CdrFormatError(f"Imu header.frame_id is not UTF-8: {err}") from err
             return ImuSample(
-                _stamp(sec, nanosec),
-                sec * _NS_PER_S + nanosec,
+                _stamp_ns(sec, nanosec),
                 frame_id,
                 _VEC3.unpack_from(raw, values + _ACCEL_AT),
                 _VEC3.unpack_from(raw, values + _GYRO_AT),
@@ -108,10 +103,10 @@ def imu_from_cdr(data: bytes | bytearray | memoryview) -> ImuSample:
     return _imu_generic(raw)
 
 
-def _stamp(sec: int, nanosec: int) -> float:
+def _stamp_ns(sec: int, nanosec: int) -> int:
     if sec < 0 or nanosec >= _NS_PER_S:
         raise CdrFormatError(f"Imu stamp out of range: sec={sec!r}, nanosec={nanosec!r}")
-    return (sec * _NS_PER_S + nanosec) / _NS_PER_S
+    return sec * _NS_PER_S + nanosec
 
 
 def _imu_generic(raw: bytes) -> ImuSample:
@@ -125,4 +120,4 @@ def _imu_generic(raw: bytes) -> ImuSample:
         gyro = (float(w.x), float(w.y), float(w.z))
     except Exception as err:  # rosbags raises assorted errors on short or garbled bytes
         raise CdrFormatError(f"CDR bytes ({len(raw)!r} bytes) are not an Imu: {err}") from err
-    return ImuSample(_stamp(sec, nanosec), sec * _NS_PER_S + nanosec, frame_id, accel, gyro)
+    return ImuSample(_stamp_ns(sec, nanosec), frame_id, accel, gyro)
