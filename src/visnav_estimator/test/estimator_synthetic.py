@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
+from visnav_msgs_py import builders
 from visnav_msgs_py.los import LosSet
 
 FloatArray = NDArray[np.float64]
@@ -180,8 +181,13 @@ def step_matches_update(
     np.testing.assert_array_equal(got.P_out, P_out)
 
 
+def ns(t: float) -> int:
+    """Float seconds of a test's time line -> the integer ns stamp the estimator takes."""
+    return builders.stamp_to_ns(t)
+
+
 def los_set(
-    stamp: float,
+    stamp: float | int,
     b: ArrayLike,
     ids: ArrayLike = BEACON_IDS,
     offsets: ArrayLike | None = None,
@@ -192,7 +198,7 @@ def los_set(
     n = len(np.asarray(ids))
     nan = np.full(n, np.nan)
     return LosSet(
-        stamp=float(stamp),
+        stamp=stamp if isinstance(stamp, int) else ns(stamp),
         beacon_ids=np.asarray(ids, dtype=np.uint32),
         vectors=np.asarray(b, dtype=np.float64),
         sigma=np.full(n, sigma),

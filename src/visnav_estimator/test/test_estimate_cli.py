@@ -17,7 +17,7 @@ from visnav_estimator import estimate_cli
 from visnav_msgs_py import builders
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
+from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure, ns
 
 PARAMS = Path(__file__).resolve().parents[1] / "config" / "approach.yaml"
 N_EPOCHS = 60
@@ -162,7 +162,7 @@ def _reference_run(bag: Path, mode: str) -> list[tuple[str, int, bytes]]:
                 if m.topic == "/visnav/imu":
                     imu = deserialize(m.data, "sensor_msgs/msg/Imu")
                     a, w = imu.linear_acceleration, imu.angular_velocity
-                    est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z),
+                    est.on_imu(builders.time_to_ns(imu.header.stamp), (a.x, a.y, a.z),
                                (w.x, w.y, w.z))
                     continue
                 out = est.on_los(los_from_cdr(m.data, default_sigma=config.default_sigma))

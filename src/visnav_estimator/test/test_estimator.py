@@ -14,7 +14,7 @@ from visnav_estimator.estimator import UNKNOWN_VARIANCE, Estimator, RejectedMeas
 from visnav_estimator.config import EstimatorConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, los_set, measure
+from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, los_set, measure, ns
 
 DT = 0.01
 
@@ -28,7 +28,7 @@ def _feed(est, run, k0, k1, rng, mask_fn=None, imu=True):
     for k in range(k0, k1):
         t = run.truth.t[k]
         if imu:
-            est.on_imu(t, run.accel[k], run.gyro[k])
+            est.on_imu(ns(t), run.accel[k], run.gyro[k])
         mask = np.ones(8, bool) if mask_fn is None else mask_fn(k)
         b = measure(rng, run.truth.p[k], run.truth.R[k])[mask]
         outs.append(est.on_los(_los(t, b, BEACON_IDS[mask])))
@@ -122,18 +122,19 @@ def test_rejections_leave_the_estimator_unchanged(run) -> None:
         (_los(t + 0.005, good, np.r_[BEACON_IDS[:7], 99]), "unknown_beacon", r"\[99\]"),
         (_los(t + 0.005, good, np.r_[BEACON_IDS[:7], 1]), "duplicate_beacon", "repeats"),
         (_los(t, good), "stale_stamp", "not later than"),
-        (_los(np.nan, good), "non_finite", "nan"),
+        (_los(t + 0.005, good)._replace(stamp=1.5), "malformed", "not an integer of ns"),
         (_los(t + 0.005, np.where(np.eye(8, 3) > 0, np.nan, good)), "non_finite", "NaN"),
-        (_los(t + 0.005, good * 1.1), "bad_shape", "non-unit"),
+        (_los(t + 0.005, good * 1.1), "bad_value", "non-unit"),
     ]
     for los, reason, pattern in cases:
         with pytest.raises(RejectedMeasurement, match=pattern) as info:
             b.on_los(los)
         assert info.value.reason == reason
     for args, reason in (
-        ((t, [0.0, np.nan, 0.0], [0.0, 0.0, 0.0]), "non_finite"),
-        ((t - 1.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), "stale_stamp"),
-        ((t + 1.0, [0.0, 0.0], [0.0, 0.0, 0.0]), "bad_shape"),
+        ((ns(t), [0.0, np.nan, 0.0], [0.0, 0.0, 0.0]), "non_finite"),
+        ((ns(t) - 300_000_000, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), "stale_stamp"),
+        ((ns(t + 1.0), [0.0, 0.0], [0.0, 0.0, 0.0]), "bad_shape"),
+        ((float(ns(t + 0.001)), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), "malformed"),
     ):
         with pytest.raises(RejectedMeasurement) as info:
             b.on_imu(*args)
@@ -203,9 +204,10 @@ def test_time_multiplexed_epochs(run) -> None:
         # Each beacon seen from the pose of its own sample time.
         b = np.stack([measure(rng, *pose(t + off[i]))[i] for i in range(8)])
         out = est.on_los(_los(t, b, offsets=off))
-    assert out.estimate.stamp == pytest.approx(run.truth.t[199] + 0.007)
-    assert abs(out.glsdc_stamp - (run.truth.t[199] + 0.0035)) < 1e-12
-    p_true, _ = pose(out.estimate.stamp)
+    assert out.stamp == ns(run.truth.t[199])  # the set's own stamp, exactly
+    assert abs(out.estimate.stamp - (out.stamp + 7_000_000)) <= 1
+    assert abs(out.glsdc_stamp - (out.stamp + 3_500_000)) <= 1
+    p_true, _ = pose(run.truth.t[199] + 0.007)
     std = np.sqrt(np.diag(out.estimate.P)[:3])
     assert np.all(np.abs(out.estimate.position - p_true) < 4 * std)
 
@@ -265,7 +267,7 @@ def test_on_estimate_gets_the_running_filters_estimate_before_glsdc(run, mode) -
     est._solve_glsdc = traced  # type: ignore[method-assign]
     for k in range(40):
         t = run.truth.t[k]
-        est.on_imu(t, run.accel[k], run.gyro[k])
+        est.on_imu(ns(t), run.accel[k], run.gyro[k])
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         events.clear()
         out = est.on_los(_los(t, b, BEACON_IDS), on_estimate=events.append)
@@ -279,7 +281,7 @@ def test_on_estimate_gets_the_running_filters_estimate_before_glsdc(run, mode) -
     for k in range(40):
         t = run.truth.t[k]
         for e in (a, c):
-            e.on_imu(t, run.accel[k], run.gyro[k])
+            e.on_imu(ns(t), run.accel[k], run.gyro[k])
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         oa = a.on_los(_los(t, b, BEACON_IDS), on_estimate=lambda _e: None)
         oc = c.on_los(_los(t, b, BEACON_IDS))

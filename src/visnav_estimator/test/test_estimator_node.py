@@ -572,7 +572,7 @@ def _expected_odom(epochs: list[Epoch], config: EstimatorConfig) -> list[bytes]:
     for e in epochs:
         imu = deserialize(e.imu, "sensor_msgs/msg/Imu")
         a, w = imu.linear_acceleration, imu.angular_velocity
-        est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
+        est.on_imu(builders.time_to_ns(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
         result = est.on_los(los_from_cdr(e.los, default_sigma=config.default_sigma))
         out += [m.data for m in render_epoch(result, config, diagnostics=False)
                 if m.topic == "odom"]

@@ -23,7 +23,7 @@ from visnav_estimator.config import EstimatorConfig
 from visnav_msgs_py import builders
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
+from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure, ns
 
 PARAMS = Path(__file__).resolve().parents[1] / "config" / "approach.yaml"
 
@@ -38,7 +38,7 @@ def _outputs(mode: str, n: int = 80) -> tuple[EstimatorConfig, list[EstimatorOut
     outs = []
     for k in range(n):
         t = float(run.truth.t[k]) + 50.0
-        est.on_imu(t, run.accel[k], run.gyro[k])
+        est.on_imu(ns(t), run.accel[k], run.gyro[k])
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         if k % 17 == 5:
             b = b[:2]  # too few beacons: no GLSDC pose this epoch
@@ -46,7 +46,7 @@ def _outputs(mode: str, n: int = 80) -> tuple[EstimatorConfig, list[EstimatorOut
         else:
             ids = BEACON_IDS
         m = ids.shape[0]
-        los = LosSet(t, ids, b, np.full(m, NOISE), nan[:m], nan[:m], nan[:m], off[:m])
+        los = LosSet(ns(t), ids, b, np.full(m, NOISE), nan[:m], nan[:m], nan[:m], off[:m])
         outs.append(est.on_los(los))
     return config, outs
 
@@ -117,23 +117,23 @@ def test_rendered_messages_are_the_serialized_builders(mode: str) -> None:
         else:
             # Pose and twist: the same operations as the builders, so the same bytes.
             assert msgs["pose"].data == serialize(
-                builders.pose_stamped(e.stamp, target, e.position, e.sigma),
+                builders.pose_stamped(out.stamp, target, e.position, e.sigma),
                 OUTPUT_TOPICS["pose"])
             assert msgs["pose"].data == builders.pose_stamped_cdr(
-                e.stamp, target, e.position, e.sigma)
+                out.stamp, target, e.position, e.sigma)
             assert msgs["twist"].data == serialize(
                 builders.twist(e.velocity, e.omega), OUTPUT_TOPICS["twist"])
             assert_same_message(msgs["odom"].data, serialize(
-                builders.odometry(e.stamp, target, sensor, e.position, e.sigma, e.velocity,
+                builders.odometry(out.stamp, target, sensor, e.position, e.sigma, e.velocity,
                                   e.omega, e.P), OUTPUT_TOPICS["odom"]), OUTPUT_TOPICS["odom"])
             assert_same_message(msgs["pose_cov"].data, serialize(
-                builders.pose_with_covariance(e.stamp, target, e.position, e.sigma,
+                builders.pose_with_covariance(out.stamp, target, e.position, e.sigma,
                                               e.P[:6, :6]), OUTPUT_TOPICS["pose_cov"]),
                 OUTPUT_TOPICS["pose_cov"])
         g = out.glsdc
         if g.converged:
             assert_same_message(msgs["glsdc/pose"].data, serialize(
-                builders.pose_with_covariance(out.glsdc_stamp, target, g.p, g.sigma, g.P),
+                builders.pose_with_covariance(out.stamp, target, g.p, g.sigma, g.P),
                 OUTPUT_TOPICS["glsdc/pose"]), OUTPUT_TOPICS["glsdc/pose"])
         else:
             assert "glsdc/pose" not in msgs
@@ -154,8 +154,8 @@ def test_message_values_agree_with_the_builders_over_random_states() -> None:
         P = L @ L.T
         values = np.empty(builders.FILTER_VALUES)
         assert render_kernels.filter_values(p, s, v, w, P, values)
-        got = builders.filter_messages_from_values(1.5, "t", "s", values.tobytes())
-        want = builders.filter_messages_cdr(1.5, "t", "s", p, s, v, w, P)
+        got = builders.filter_messages_from_values(1_500_000_000, "t", "s", values.tobytes())
+        want = builders.filter_messages_cdr(1_500_000_000, "t", "s", p, s, v, w, P)
         assert got.pose == want.pose and got.twist == want.twist
         T = np.eye(12)
         T[3:6, 3:6] = ros_orientation_jacobian(s)
@@ -168,8 +168,8 @@ def test_message_values_agree_with_the_builders_over_random_states() -> None:
         pose = np.empty(builders.POSE_VALUES)
         assert render_kernels.pose_values(p, s, P[:6, :6].copy(), pose)
         assert_same_message(
-            builders.pose_values_cdr(2.0, "t", pose.tobytes()),
-            builders.pose_with_covariance_cdr(2.0, "t", p, s, P[:6, :6]),
+            builders.pose_values_cdr(2_000_000_000, "t", pose.tobytes()),
+            builders.pose_with_covariance_cdr(2_000_000_000, "t", p, s, P[:6, :6]),
             OUTPUT_TOPICS["pose_cov"], pose_bound,
         )
     bad = np.eye(12)
@@ -224,7 +224,7 @@ def test_non_finite_bias_is_refused_as_by_the_builders() -> None:
     with pytest.raises(MessageBuildError, match=r"diagnostic value 'gyro_bias_y' .* is inf"):
         render_epochs(outs, config, [0] * 4)
     with pytest.raises(MessageBuildError, match=r"diagnostic value 'gyro_bias_y' .* is inf"):
-        builders.diagnostic_array(0.0, [diagnostic_status(outs[2])])
+        builders.diagnostic_array(0, [diagnostic_status(outs[2])])
 
 
 def test_key_value_lists_are_the_builders_bytes() -> None:
@@ -252,9 +252,9 @@ def test_key_value_lists_are_the_builders_bytes() -> None:
             cols = {dc.FLOAT: iter(floats[e].tolist()), dc.INT: iter(ints[e].tolist()),
                     dc.STRING: iter(words[i] for i in ids[e])}
             values = {k: next(cols[kind]) for k, kind in zip(keys, kinds, strict=True)}
-            ref = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus("n", 0, "", "",
+            ref = builders.diagnostic_array_cdr(0, [builders.DiagStatus("n", 0, "", "",
                 {k: repr(v) if isinstance(v, float) else v for k, v in values.items()})])
-            empty = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus("n", 0, "")])
+            empty = builders.diagnostic_array_cdr(0, [builders.DiagStatus("n", 0, "")])
             assert ref == empty[:-4] + n.to_bytes(4, "little") + blocks[e]
 
 

@@ -15,7 +15,7 @@ from visnav_msgs_py.los import LosSet
 from visnav_estimator.config import EstimatorConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, measure
+from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, measure, ns
 from estimator_synthetic import los_set as _los
 
 N = 560
@@ -47,11 +47,11 @@ def _bad_input(
     if k == 135:
         return _los(t, b, ids, sigma=0.0)
     if k == 136:
-        return (t - 1.0, accel, gyro)  # stale IMU stamp
+        return (ns(t - 0.5), accel, gyro)  # stale IMU stamp
     if k == 137:
-        return (t + 1e-4, [np.nan, 0.0, 0.0], gyro)
+        return (ns(t + 1e-4), [np.nan, 0.0, 0.0], gyro)
     if k == 138:
-        return (t + 2e-4, [0.0, 0.0], gyro)  # wrong shape
+        return (ns(t + 2e-4), [0.0, 0.0], gyro)  # wrong shape
     return None  # undecodable
 
 
@@ -65,7 +65,7 @@ def _inputs() -> list[LosSet | tuple[float, object, object] | None]:
     for k in range(N):
         t = float(run.truth.t[k]) + 50.0
         if k >= 3:  # the first sets come before any IMU sample
-            inputs.append((t, run.accel[k], run.gyro[k]))
+            inputs.append((ns(t), run.accel[k], run.gyro[k]))
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         mask = np.ones(8, bool)
         off = multiplexed if 40 <= k < 60 else None
@@ -200,7 +200,10 @@ def test_records_render_to_the_bytes_of_their_outputs(inputs, mode) -> None:
         healths |= {o.health for o in outs}
         outcomes |= {o.glsdc.converged for o in outs}
         rejected = np.arange(len(outs), dtype=np.int64) * 3 + s
-        got = render_records((records.rec_f, records.rec_i), mode, cfg, b.glsdc_settings,
+        assert np.array_equal(records.stamps, [block.stamps[i] for i in rows.tolist()])
+        assert [o.stamp for o in outs] == records.stamps.tolist()
+        got = render_records((records.rec_f, records.rec_i, records.stamps), mode, cfg,
+                             b.glsdc_settings,
                              rejected, MESSAGE_HEAD_SIZE)
         assert got is not None
         buffer, which, ends = got
@@ -224,23 +227,27 @@ def test_records_that_cannot_be_rendered_as_they_are_are_left_to_the_outputs(inp
     cfg = _config("ekf_imu")
     est = Estimator(cfg)
     records = est.process_block_records(InputBlock.from_inputs(inputs[:200]))
-    rec = (records.rec_f, records.rec_i)
+    rec = (records.rec_f, records.rec_i, records.stamps)
     zero = np.zeros(records.rec_f.shape[0], dtype=np.int64)
     assert render_records(rec, "ekf_imu", cfg, est.glsdc_settings, zero, 31) is not None
     for column, value in ((bk.R_P_OUT + 13, np.nan), (bk.R_OUT + 2, np.inf),
-                          (bk.R_P_OUT, -1.0), (bk.R_BIAS + 1, np.nan), (bk.R_POSE + 6, np.nan),
-                          (bk.R_EST_STAMP, 2.0**31), (bk.R_STAMP, -1.0)):
+                          (bk.R_P_OUT, -1.0), (bk.R_BIAS + 1, np.nan), (bk.R_POSE + 6, np.nan)):
         bad = records.rec_f.copy()
         bad[5, column] = value
         if column == bk.R_POSE + 6:
             assert records.rec_i[5, bk.RI_GLSDC] == bk.GLSDC_CONVERGED
-        assert render_records((bad, records.rec_i), "ekf_imu", cfg, est.glsdc_settings,
-                              zero, 31) is None, column
+        assert render_records((bad, records.rec_i, records.stamps), "ekf_imu", cfg,
+                              est.glsdc_settings, zero, 31) is None, column
+    for stamp in (-1, 2**31 * 10**9):  # beyond builtin_interfaces/Time
+        bad_ns = records.stamps.copy()
+        bad_ns[5] = stamp
+        assert render_records((records.rec_f, records.rec_i, bad_ns), "ekf_imu", cfg,
+                              est.glsdc_settings, zero, 31) is None
     with pytest.raises(ValueError, match="not mode 'glsdc'"):
         render_records(rec, "glsdc", cfg, est.glsdc_settings, zero, 31)
     with pytest.raises(ValueError, match="shapes"):
         render_records(rec, "ekf_imu", cfg, est.glsdc_settings, zero[1:], 31)
-    empty = (records.rec_f[:0], records.rec_i[:0])
+    empty = (records.rec_f[:0], records.rec_i[:0], records.stamps[:0])
     buffer, which, ends = render_records(empty, "ekf", cfg, est.glsdc_settings, zero[:0], 31)
     assert buffer == bytearray() and which.shape == ends.shape == (0,)
 
@@ -291,6 +298,13 @@ def test_from_inputs_takes_the_decoders_blocks_in_a_few_array_operations(inputs)
     assert isinstance(listed, LosSet) and np.array_equal(
         InputBlock._from_decoded([listed]).vectors, InputBlock._from_any([listed]).vectors
     )
-    odd = [(1.0, [0.0, 0.0], [0.0, 0.0, 0.0]), (1.01, 0.5, [0.0, 0.0, 0.0])]
+    from visnav_estimator import block_kernels as bk
+
+    odd = [(10**9, [0.0, 0.0], [0.0, 0.0, 0.0]), (1_010_000_000, 0.5, [0.0, 0.0, 0.0])]
     assert InputBlock._from_decoded(odd[:1]) is None and InputBlock._from_decoded(odd) is None
-    assert math.isnan(InputBlock.from_inputs(odd).stamps[0])  # the estimator says why
+    assert InputBlock.from_inputs(odd).kind[0] == bk.KIND_TAKE  # the estimator says why
+    floats = [(1.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])]  # a float stamp: not ns
+    assert InputBlock._from_decoded(floats) is None
+    assert InputBlock.from_inputs(floats).kind.tolist() == [bk.KIND_TAKE]
+    assert Estimator(_config("ekf")).process_block(InputBlock.from_inputs(floats))[0].reason \
+        == "malformed"

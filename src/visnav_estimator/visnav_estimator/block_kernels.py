@@ -44,6 +44,7 @@ IntArray = NDArray[np.int64]
 KIND_IMU = 0
 KIND_LOS = 1
 KIND_SKIP = 2  # not an input (malformed): the estimator never sees it
+KIND_TAKE = 3  # an input the estimator takes itself (it rejects it, saying why)
 
 # What became of each input (``done`` of :func:`run_block`).
 DONE_IMU = 0
@@ -102,7 +103,12 @@ CFG_SO_STEP = 15
 CFG_GROUP_TOLERANCE = 16
 CFG_GATE_WARMUP = 17
 CFG_NG2 = slice(18, 21)  # the gyro's white-noise variances N_g², per axis
-CFG_SIZE = 21
+CFG_MAX_JUMP = 21  # a stamp this far (s) ahead of the last ones is the estimator's
+CFG_ACCEL_RANGE = 22  # IMU plausibility (the estimator's checks; beyond: its input)
+CFG_GYRO_RANGE = 23
+CFG_ACCEL_STEP = 24
+CFG_GYRO_STEP = 25
+CFG_SIZE = 26
 
 # Float record of a line-of-sight epoch (``rec_f``).
 R_STAMP = 0
@@ -165,6 +171,22 @@ def _lookup(
 
 
 @kernel
+def _imu_plausible(a: FloatArray, w: FloatArray, held: FloatArray, has_held: bool,
+                   cfg: FloatArray) -> bool:
+    """Whether a finite sample is within the IMU's range and steps from the held one
+    within the step limits (else the estimator judges it)."""
+    for j in range(3):
+        if abs(a[j]) > cfg[CFG_ACCEL_RANGE] or abs(w[j]) > cfg[CFG_GYRO_RANGE]:
+            return False
+        if has_held and (
+            abs(a[j] - held[1 + j]) > cfg[CFG_ACCEL_STEP]
+            or abs(w[j] - held[4 + j]) > cfg[CFG_GYRO_STEP]
+        ):
+            return False
+    return True
+
+
+@kernel
 def run_block(
     kind: IntArray,
     stamps: FloatArray,
@@ -194,7 +216,8 @@ def run_block(
 
     Args:
         kind: (M,) ``KIND_*`` of each input.
-        stamps: (M,) stamps, s.
+        stamps: (M,) stamps, s after the run's time reference (the estimator's
+            ``(t_ns - t0) / 1e9``).
         imu: (M, 6) specific force and rate of the IMU samples.
         start, count: (M,) the line-of-sight sets' rows in ``ids``, ``vec``, ``sig``,
             ``off`` (beacon ids, unit vectors (K, 3), 1-sigma, ``t_offset``).
@@ -222,12 +245,18 @@ def run_block(
         if what == KIND_SKIP:
             done[i] = DONE_SKIPPED
             continue
+        if what == KIND_TAKE:
+            return i, n_rec
+        if stamp - max(st[ST_LAST_LOS], st[ST_LAST_IMU]) > cfg[CFG_MAX_JUMP]:
+            return i, n_rec  # far ahead: a candidate time base, the estimator's
         if what == KIND_IMU:
             a = imu[i, 0:3]
             w = imu[i, 3:6]
             if not (math.isfinite(stamp) and k.all_finite(a) and k.all_finite(w)):
                 return i, n_rec
             if stamp <= st[ST_LAST_IMU]:
+                return i, n_rec
+            if not _imu_plausible(a, w, held, st[ST_HAS_HELD] != 0.0, cfg):
                 return i, n_rec
             st[ST_LAST_IMU] = stamp
             held[0] = stamp

@@ -141,6 +141,26 @@ class EstimatorConfig:
         max_position_std: position 1-sigma beyond which the filter is declared diverged, m.
         max_coast_time: longest time without an accepted update before the filter is
             re-initialized from GLSDC when beacons return, s.
+        time_jump_back: an input stamp older than its stream's last one by more than
+            this (s) is a jump back in time (a bag replayed in a loop, a clock reset): the
+            estimator resets and starts a new run; a smaller step back is a stale stamp.
+        max_stamp_jump: an input stamp more than this (s) ahead of the recent inputs is
+            a future stamp: dropped, and held as a candidate time base.
+        future_confirm: consistent inputs that confirm a candidate time base before the
+            estimator resets onto it (a single far-future stamp never captures it).
+        max_clock_ahead: ``estimator_node`` under use_sim_time drops an input stamped more
+            than this (s) ahead of its clock (future_stamp); 0 disables the check.
+        accel_range: accelerometer full scale with margin, m/s², per axis; a sample
+            beyond it is not physical for the IMU and is dropped.
+        gyro_range: gyro full scale with margin, rad/s, per axis.
+        accel_max_step: largest change of the specific force from the last good sample,
+            m/s², per axis; a larger one is a spike unless the next sample confirms it.
+        gyro_max_step: largest change of the rate from the last good sample, rad/s.
+        imu_fault_run: consecutive rejected IMU samples that make an IMU fault
+            (ekf_imu falls back to GLSDC poses).
+        imu_recover_time: good IMU samples for this long (s) end an IMU fault.
+        max_los_points: estimator_node drops a los set with more points than this before
+            decoding it (too_many_points).
         imu_topic: IMU input topic (SPEC §2).
         los_topic: line-of-sight input topic (SPEC §2).
         measurement_qos: ``"reliable"`` | ``"sensor_data"`` for the measurement inputs.
@@ -171,6 +191,17 @@ class EstimatorConfig:
     divergence_epochs: int = 50
     max_position_std: float = 1.0e3
     max_coast_time: float = 5.0
+    time_jump_back: float = 1.0
+    max_stamp_jump: float = 5.0
+    future_confirm: int = 3
+    max_clock_ahead: float = 1.0
+    accel_range: float = 39.2266
+    gyro_range: float = 3.4907
+    accel_max_step: float = 19.6133
+    gyro_max_step: float = 1.7453
+    imu_fault_run: int = 5
+    imu_recover_time: float = 0.1
+    max_los_points: int = 1024
     imu_topic: str = "imu"
     los_topic: str = "los"
     measurement_qos: str = "reliable"
@@ -236,12 +267,21 @@ class EstimatorConfig:
             "initial_gyro_bias_std",
             "max_position_std",
             "max_coast_time",
+            "time_jump_back",
+            "max_stamp_jump",
+            "accel_range",
+            "gyro_range",
+            "accel_max_step",
+            "gyro_max_step",
         )
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"{name} {value!r} must be finite and > 0")
-        non_negative = ("q_velocity", "q_rate", "q_accel_bias", "q_gyro_bias")
+        non_negative = (
+            "q_velocity", "q_rate", "q_accel_bias", "q_gyro_bias", "max_clock_ahead",
+            "imu_recover_time",
+        )
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -256,6 +296,9 @@ class EstimatorConfig:
                 raise ConfigError(f"{name} {value!r} must be > 0 on every axis")
         if self.max_iterations < 1:
             raise ConfigError(f"max_iterations {self.max_iterations!r} must be >= 1")
+        for name in ("future_confirm", "imu_fault_run", "max_los_points"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} {getattr(self, name)!r} must be >= 1")
         if self.divergence_epochs < 1:
             raise ConfigError(f"divergence_epochs {self.divergence_epochs!r} must be >= 1")
         if not (0.0 < self.outlier_gate <= 1.0):

@@ -59,6 +59,7 @@ from visnav_msgs_py.los import LosSet, los_from_cdr_many
 from visnav_estimator import block_kernels as bk
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
+from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.estimator import (
     DONE_TAKEN,
     BlockRecords,
@@ -135,6 +136,7 @@ class _Outputs:
         log_times: list[int],
         rec_f: npt.NDArray[np.float64],
         rec_i: npt.NDArray[np.int64],
+        rec_ns: npt.NDArray[np.int64],
         rejected: int,
     ) -> None:
         """Write consecutive epochs given as the compiled block's records (log times of
@@ -145,11 +147,11 @@ class _Outputs:
         outputs (:meth:`Estimator.record_outputs`) and queued as any other epoch.
         """
         self.flush()
-        got = render_records((rec_f, rec_i), mode, self.config, est.glsdc_settings,
+        got = render_records((rec_f, rec_i, rec_ns), mode, self.config, est.glsdc_settings,
                              np.full(len(log_times), rejected, dtype=np.int64),
                              MESSAGE_HEAD_SIZE)
         if got is None:
-            for t_ns, out in zip(log_times, est.record_outputs(mode, rec_f, rec_i),
+            for t_ns, out in zip(log_times, est.record_outputs(mode, rec_f, rec_i, rec_ns),
                                  strict=True):
                 self.add(t_ns, out, rejected)
             return
@@ -191,27 +193,36 @@ class _Outputs:
                 write(names[msg.topic], t_ns, msg.data)
 
 
-_Input = LosSet | tuple[float, Any, Any] | None
+_Input = LosSet | tuple[int, Any, Any] | None
 _Results = list[EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]
 
 
-def _decode(block: list[BagMessage], imu_topic: str, default_sigma: float | None) -> list[_Input]:
-    """Each message's input: a line-of-sight set, an IMU sample ``(stamp, accel, gyro)``,
-    or ``None`` when it cannot be decoded."""
+def _decode(
+    block: list[BagMessage], imu_topic: str, default_sigma: float | None
+) -> tuple[list[_Input], dict[int, Reason]]:
+    """Each message's input: a line-of-sight set, an IMU sample ``(t_ns, accel, gyro)``,
+    or ``None`` when it cannot be decoded; and the reason of each that cannot, by index
+    (the words of :mod:`visnav_estimator.reasons`, as the node logs them)."""
     los = iter(los_from_cdr_many([m.data for m in block if m.topic != imu_topic], default_sigma))
     inputs: list[_Input] = []
-    for msg in block:
+    reasons: dict[int, Reason] = {}
+    for i, msg in enumerate(block):
         if msg.topic == imu_topic:
             try:
                 imu = imu_from_cdr(msg.data)
             except VisnavMsgsError:
                 inputs.append(None)
+                reasons[i] = Reason.MALFORMED
                 continue
-            inputs.append((imu.stamp, imu.linear_acceleration, imu.angular_velocity))
+            inputs.append((imu.t_ns, imu.linear_acceleration, imu.angular_velocity))
             continue
         item = next(los)
-        inputs.append(item if isinstance(item, LosSet) else None)
-    return inputs
+        if isinstance(item, LosSet):
+            inputs.append(item)
+        else:
+            inputs.append(None)
+            reasons[i] = classify_decode_error(str(item))
+    return inputs, reasons
 
 
 def _estimate(est: Estimator, inputs: list[_Input]) -> _Results | BlockRecords:
@@ -229,27 +240,29 @@ class _Counts:
     def __init__(self) -> None:
         self.los = self.imu = self.poses = self.glsdc = self.n_rejected = 0
         self.rejected: dict[str, int] = {}
+        self._reasons: dict[int, Reason] = {}
 
-    def _reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+    def _reject(self, reason: Reason) -> None:
+        self.rejected[reason.value] = self.rejected.get(reason.value, 0) + 1
         self.n_rejected += 1
 
     def take(
         self,
         block: list[BagMessage],
-        inputs: list[_Input],
+        decoded: tuple[list[_Input], dict[int, Reason]],
         imu_topic: str,
         results: _Results | BlockRecords,
         outputs: _Outputs,
         est: Estimator,
     ) -> None:
         """Count a block's results and queue its epochs' outputs."""
+        inputs, self._reasons = decoded
         n_imu = sum(msg.topic == imu_topic for msg in block)
         self.imu += n_imu
         self.los += len(block) - n_imu
         if not isinstance(results, BlockRecords):
-            for msg, item, res in zip(block, inputs, results, strict=True):
-                self._count(msg, item, res, outputs)
+            for i, (msg, item, res) in enumerate(zip(block, inputs, results, strict=True)):
+                self._count(i, msg, item, res, outputs)
             return
         # Runs of compiled epochs between the inputs the estimator took itself (or skipped)
         done = results.done
@@ -261,17 +274,18 @@ class _Counts:
                 rows = np.flatnonzero(done[start:i] == bk.DONE_LOS) + start
                 rec_f, rec_i = results.rec_f[r:r_end], results.rec_i[r:r_end]
                 outputs.add_records(est, results.mode, [block[j].t_ns for j in rows.tolist()],
-                                    rec_f, rec_i, self.n_rejected)
+                                    rec_f, rec_i, results.stamps[r:r_end], self.n_rejected)
                 self.poses += r_end - r  # a filter mode's record always holds an estimate
                 self.glsdc += int(np.count_nonzero(rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED))
                 r = r_end
             if i < len(block):
                 assert done[i] in (bk.DONE_SKIPPED, DONE_TAKEN)
-                self._count(block[i], inputs[i], results.taken.get(i), outputs)
+                self._count(i, block[i], inputs[i], results.taken.get(i), outputs)
             start = i + 1
 
     def _count(
         self,
+        index: int,
         msg: BagMessage,
         item: _Input,
         res: EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None,
@@ -284,8 +298,10 @@ class _Counts:
             self.glsdc += res.glsdc.converged
         elif isinstance(res, RejectedMeasurement):
             self._reject(res.reason)
-        elif res is not None or item is None:
-            self._reject("malformed")  # undecodable, or refused by the set's checks
+        elif item is None:
+            self._reject(self._reasons.get(index, Reason.MALFORMED))  # undecodable
+        elif res is not None:
+            self._reject(classify_decode_error(str(res)))  # refused by the set's checks
 
 
 def run(
@@ -342,16 +358,17 @@ def run(
             outputs = _Outputs(writer, config, names)
             messages = reader.messages([los_topic, imu_topic])
             pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visnav-estimate")
-            pending: deque[
-                tuple[list[BagMessage], list[_Input], Future[_Results | BlockRecords]]
-            ] = deque()
+            pending: deque[tuple[
+                list[BagMessage], tuple[list[_Input], dict[int, Reason]],
+                Future[_Results | BlockRecords],
+            ]] = deque()
             try:
                 while block := list(islice(messages, READ_BLOCK)):
                     if first_ns is None:
                         first_ns = block[0].t_ns
                     last_ns = block[-1].t_ns
-                    inputs = _decode(block, imu_topic, default_sigma)
-                    pending.append((block, inputs, pool.submit(_estimate, est, inputs)))
+                    decoded = _decode(block, imu_topic, default_sigma)
+                    pending.append((block, decoded, pool.submit(_estimate, est, decoded[0])))
                     while len(pending) > BLOCKS_AHEAD:
                         done, done_inputs, future = pending.popleft()
                         counts.take(done, done_inputs, imu_topic, future.result(), outputs, est)
@@ -369,6 +386,7 @@ def run(
         poses=counts.poses,
         glsdc_poses=counts.glsdc,
         rejected=dict(sorted(counts.rejected.items())),
+        events=dict(sorted(est.events.items())),
         wall_s=wall,
         bag_s=span,
         realtime_ratio=span / wall if wall > 0 else math.inf,
@@ -421,7 +439,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"visnav-estimate: {summary['los']} epochs, {summary['imu']} IMU samples, "
             f"{summary['poses']} poses, {summary['glsdc_poses']} GLSDC poses, rejected "
-            f"{summary['rejected'] or 0}; {summary['wall_s']:.2f} s for "
+            f"{summary['rejected'] or 0}, time/IMU events {summary['events'] or 0}; "
+            f"{summary['wall_s']:.2f} s for "
             f"{summary['bag_s']:.1f} s of data ({summary['realtime_ratio']:.1f}x real time) "
             f"-> {args.out}"
         )

@@ -70,6 +70,7 @@ from visnav_estimator.ekf import (
 )
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
+from visnav_estimator.reasons import Reason
 from visnav_estimator.glsdc import (
     GlsdcResult,
     GlsdcSettings,
@@ -111,21 +112,40 @@ class RejectedMeasurement(MeasurementError):  # noqa: N818 (the name the node AP
     """An input the estimator refuses; the estimator state is unchanged.
 
     Attributes:
-        reason: a short machine-friendly reason (``unknown_beacon``, ``duplicate_beacon``,
-            ``stale_stamp``, ``non_finite``, ``bad_shape``).
+        reason: the :class:`~visnav_estimator.reasons.Reason` (a ``str``: its value is
+            the word logs and counters use, e.g. ``"stale_stamp"``).
     """
 
-    def __init__(self, reason: str, message: str) -> None:
-        """Create the exception with a ``reason`` key and a human ``message``."""
+    def __init__(self, reason: Reason, message: str) -> None:
+        """Create the exception with its ``reason`` and a human ``message``."""
         super().__init__(message)
-        self.reason = reason
+        self.reason = Reason(reason)
+
+
+#: Nanoseconds per second.
+NS_PER_S = 1_000_000_000
+
+#: Longest text of a value in an error message (a set of 100 000 points must not make a
+#: log line of a megabyte).
+_MAX_SHOWN = 6
+
+
+def shown(values: ArrayLike) -> str:
+    """A bounded text of an array for a message: its count and its first few values."""
+    flat = np.ravel(np.asarray(values))
+    if flat.size <= _MAX_SHOWN:
+        return repr(flat.tolist())
+    head = ", ".join(repr(v) for v in flat[:_MAX_SHOWN].tolist())
+    return f"[{head}, ... ({flat.size} values)]"
 
 
 class StateEstimate(NamedTuple):
     """One state estimate.
 
     Attributes:
-        stamp: time of the estimate, s (the filter's time: the epoch's latest sample time).
+        stamp: time the estimate refers to, integer ns (the filter's time: the epoch's
+            latest sample time, on the epoch stamp's time base). The messages published
+            from it carry the epoch's own stamp (:attr:`EstimatorOutput.stamp`).
         position: (3,) sensor position, target frame, m.
         sigma: (3,) MRPs of ``A`` (target -> sensor), ``|σ| <= 1``.
         velocity: (3,) sensor velocity, **sensor** frame, m/s.
@@ -136,7 +156,7 @@ class StateEstimate(NamedTuple):
         P_bias: (6, 6) covariance of ``[b_a, b_g]`` (``ekf_imu`` only).
     """
 
-    stamp: float
+    stamp: int
     position: FloatArray
     sigma: FloatArray
     velocity: FloatArray
@@ -151,12 +171,14 @@ class EstimatorOutput(NamedTuple):
     """Everything one line-of-sight epoch produced.
 
     Attributes:
-        stamp: the epoch's stamp, s.
+        stamp: the epoch's ``header.stamp``, integer ns, exactly as it came in; every
+            message published from the epoch carries it.
         mode: the estimator mode (``glsdc`` | ``ekf`` | ``ekf_imu``).
         estimate: the state estimate; ``None`` while there is none yet (no converged
             GLSDC pose so far, or ``ekf_imu`` waiting for its first IMU sample).
         glsdc: this epoch's GLSDC result (converged or not, with its reason).
-        glsdc_stamp: time the GLSDC pose refers to (epoch stamp + mean ``t_offset``), s.
+        glsdc_stamp: time the GLSDC pose refers to (epoch stamp + mean ``t_offset``),
+            integer ns.
         n_beacons: beacons in the epoch.
         n_used: beacons the filter used (passed the gate); GLSDC's count in ``glsdc`` mode.
         nis: the filter's NIS of this epoch (0 when no update).
@@ -167,11 +189,11 @@ class EstimatorOutput(NamedTuple):
         message: human-readable detail of the health.
     """
 
-    stamp: float
+    stamp: int
     mode: str
     estimate: StateEstimate | None
     glsdc: GlsdcResult
-    glsdc_stamp: float
+    glsdc_stamp: int
     n_beacons: int
     n_used: int
     nis: float
@@ -188,8 +210,9 @@ class InputBlock(NamedTuple):
 
     Attributes:
         kind: (M,) per input: ``0`` an IMU sample, ``1`` a line-of-sight set, ``2`` none
-            (an input that could not be decoded; the estimator skips it).
-        stamps: (M,) stamps, s.
+            (an input that could not be decoded; the estimator skips it), ``3`` an input
+            the estimator takes on its own (arrays or stamp it rejects, saying why).
+        stamps: (M,) stamps, integer ns (``header.stamp``).
         imu: (M, 6) specific force (m/s²) and rate (rad/s) of the IMU samples.
         start, sizes: (M,) each set's rows in the concatenated ``ids``, ``vectors``,
             ``sigma``, ``t_offset``.
@@ -199,7 +222,7 @@ class InputBlock(NamedTuple):
     """
 
     kind: NDArray[np.int64]
-    stamps: FloatArray
+    stamps: NDArray[np.int64]
     imu: FloatArray
     start: NDArray[np.int64]
     sizes: NDArray[np.int64]
@@ -207,14 +230,14 @@ class InputBlock(NamedTuple):
     vectors: FloatArray
     sigma: FloatArray
     t_offset: FloatArray
-    inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+    inputs: list[LosSet | tuple[int, ArrayLike, ArrayLike] | None]
 
     @classmethod
     def from_inputs(
-        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+        cls, inputs: list[LosSet | tuple[int, ArrayLike, ArrayLike] | None]
     ) -> InputBlock:
-        """The block of ``inputs``: line-of-sight sets, IMU samples ``(stamp, accel,
-        gyro)``, or ``None`` for an input to skip.
+        """The block of ``inputs``: line-of-sight sets, IMU samples ``(t_ns, accel,
+        gyro)`` (stamp in integer ns), or ``None`` for an input to skip.
 
         An input whose arrays do not fit (shapes) is marked so that the estimator takes
         it on its own, and rejects it with its reason.
@@ -226,14 +249,14 @@ class InputBlock(NamedTuple):
 
     @classmethod
     def _from_decoded(
-        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+        cls, inputs: list[LosSet | tuple[int, ArrayLike, ArrayLike] | None]
     ) -> InputBlock | None:
         """:meth:`from_inputs` of the decoders' inputs, a few array operations per block:
         sets and samples whose arrays have the shapes the estimator takes. ``None`` when
         one does not (:meth:`_from_any` takes the block then)."""
         m = len(inputs)
         kind = np.full(m, bk.KIND_SKIP, dtype=np.int64)
-        stamps = np.zeros(m)
+        stamps = np.zeros(m, dtype=np.int64)
         imu = np.zeros((m, 6))
         count = np.zeros(m, dtype=np.int64)
         los_rows = [i for i, item in enumerate(inputs) if item.__class__ is LosSet]
@@ -241,10 +264,13 @@ class InputBlock(NamedTuple):
         if len(los_rows) + len(imu_rows) + inputs.count(None) != m:
             return None
         sets = cast(list[LosSet], [inputs[i] for i in los_rows])
-        samples = cast(list[tuple[float, ArrayLike, ArrayLike]], [inputs[i] for i in imu_rows])
+        samples = cast(list[tuple[int, ArrayLike, ArrayLike]], [inputs[i] for i in imu_rows])
         try:
             if samples:
-                stamps[imu_rows] = [s[0] for s in samples]
+                imu_stamps = [s[0] for s in samples]
+                if not all(map(_valid_ns, imu_stamps)):
+                    return None
+                stamps[imu_rows] = imu_stamps
                 accel = np.array([s[1] for s in samples], dtype=np.float64)
                 gyro = np.array([s[2] for s in samples], dtype=np.float64)
                 if accel.shape != (len(samples), 3) or gyro.shape != accel.shape:
@@ -263,12 +289,15 @@ class InputBlock(NamedTuple):
                 vectors = np.concatenate(columns[1]).astype(np.float64, copy=False)
                 sigma = np.concatenate(columns[2]).astype(np.float64, copy=False)
                 t_offset = np.concatenate(columns[3]).astype(np.float64, copy=False)
-                stamps[los_rows] = [s.stamp for s in sets]
+                los_stamps = [s.stamp for s in sets]
+                if not all(map(_valid_ns, los_stamps)):
+                    return None
+                stamps[los_rows] = los_stamps
                 count[los_rows] = sizes
             else:
                 ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
                 sigma, t_offset = np.zeros(0), np.zeros(0)
-        except (TypeError, ValueError, IndexError):
+        except (TypeError, ValueError, IndexError, OverflowError):
             return None
         n = ids.shape[0]
         if ids.shape != (n,) or vectors.shape != (n, 3) or sigma.shape != (n,) or (
@@ -284,12 +313,12 @@ class InputBlock(NamedTuple):
 
     @classmethod
     def _from_any(
-        cls, inputs: list[LosSet | tuple[float, ArrayLike, ArrayLike] | None]
+        cls, inputs: list[LosSet | tuple[int, ArrayLike, ArrayLike] | None]
     ) -> InputBlock:
         """:meth:`from_inputs`, input by input (any input)."""
         m = len(inputs)
         kind = np.full(m, bk.KIND_SKIP, dtype=np.int64)
-        stamps = np.zeros(m)
+        stamps = np.zeros(m, dtype=np.int64)
         imu = np.zeros((m, 6))
         count = np.zeros(m, dtype=np.int64)
         parts: tuple[list[NDArray[np.int64]], list[FloatArray], list[FloatArray],
@@ -299,6 +328,9 @@ class InputBlock(NamedTuple):
                 continue
             if isinstance(item, LosSet):
                 kind[i] = bk.KIND_LOS
+                if not _valid_ns(item.stamp):
+                    kind[i] = bk.KIND_TAKE  # the estimator says why
+                    continue
                 stamps[i] = item.stamp
                 arrays = (
                     np.asarray(item.beacon_ids, dtype=np.int64),
@@ -310,7 +342,7 @@ class InputBlock(NamedTuple):
                 if arrays[0].shape != (n,) or arrays[1].shape != (n, 3) or (
                     arrays[2].shape != (n,) or arrays[3].shape != (n,)
                 ):
-                    stamps[i] = math.nan  # never steady-state: the estimator says why
+                    kind[i] = bk.KIND_TAKE  # the estimator says why
                     continue
                 count[i] = n
                 for part, array in zip(parts, arrays, strict=True):
@@ -318,12 +350,15 @@ class InputBlock(NamedTuple):
                 continue
             stamp, accel, gyro = item
             kind[i] = bk.KIND_IMU
+            if not _valid_ns(stamp):
+                kind[i] = bk.KIND_TAKE  # the estimator says why
+                continue
             stamps[i] = stamp
             try:
                 imu[i, 0:3] = accel
                 imu[i, 3:6] = gyro
             except (TypeError, ValueError):
-                stamps[i] = math.nan  # the estimator says why
+                kind[i] = bk.KIND_TAKE  # the estimator says why
         start = np.zeros(m, dtype=np.int64)
         if m > 1:
             np.cumsum(count[:-1], out=start[1:])
@@ -336,6 +371,18 @@ class InputBlock(NamedTuple):
             ids, vectors = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
             sigma, t_offset = np.zeros(0), np.zeros(0)
         return cls(kind, stamps, imu, start, count, ids, vectors, sigma, t_offset, list(inputs))
+
+
+#: One past the largest stamp of ``builtin_interfaces/Time`` (int32 seconds), ns.
+_MAX_NS = 2**31 * NS_PER_S
+
+
+def _valid_ns(stamp: object) -> bool:
+    """Whether ``stamp`` is an integer ns stamp ``builtin_interfaces/Time`` can hold."""
+    return (
+        isinstance(stamp, int | np.integer) and not isinstance(stamp, bool | np.bool_)
+        and 0 <= int(stamp) < _MAX_NS
+    )
 
 
 #: ``done`` of an input the estimator took through :meth:`Estimator.on_imu` /
@@ -353,6 +400,7 @@ class BlockRecords(NamedTuple):
             ``DONE_SKIPPED`` (an input marked to skip) or :data:`DONE_TAKEN`.
         rec_f, rec_i: the records of the ``DONE_LOS`` inputs, in input order
             (``block_kernels.R_*`` and ``RI_*`` layouts).
+        stamps: (K,) each record's epoch stamp, integer ns (the stamp of its messages).
         taken: the result of each :data:`DONE_TAKEN` input, by its index (as
             :meth:`Estimator.process_block` gives it).
     """
@@ -361,6 +409,7 @@ class BlockRecords(NamedTuple):
     done: NDArray[np.int64]
     rec_f: FloatArray
     rec_i: NDArray[np.int64]
+    stamps: NDArray[np.int64]
     taken: dict[int, EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None]
 
 
@@ -433,6 +482,10 @@ class Estimator:
         self._sorted_ids = ids[order]
         self._sorted_beacons = config.beacons[order]
         self._beacon_cache: dict[bytes, FloatArray] = {}
+        #: Time jumps and IMU faults so far (by reason value), across resets.
+        self.events: dict[str, int] = {}
+        #: Called with each time jump or IMU fault as it happens (a node logs it once).
+        self.on_event: Callable[[Reason, str], None] | None = None
         self._glsdc_settings = GlsdcSettings(
             max_iterations=config.max_iterations,
             tolerance=config.tolerance,
@@ -457,15 +510,182 @@ class Estimator:
         return self._filter
 
     def reset(self) -> None:
-        """Forget every state: filter, GLSDC warm start, stamps, health counters."""
+        """Forget every state: filter, GLSDC warm start, stamps, time base, IMU checks.
+
+        The event counters (:attr:`events`) are kept.
+        """
         self._filter: LosEkf | None = None
         self._last_glsdc: GlsdcResult | None = None
+        # Relative float seconds of the last accepted stamps (the kernels' time).
         self._last_los_stamp = -math.inf
         self._last_imu_stamp = -math.inf
+        # The same stamps in integer ns (None: none yet in this run).
+        self._last_los_ns: int | None = None
+        self._last_imu_ns: int | None = None
+        self._t0: int | None = None  # the run's time reference, ns
+        # The epoch whose outputs are being made: (stamp ns, the same in relative s).
+        self._ref: tuple[int, float] = (0, 0.0)
+        self._candidate: tuple[int, int] | None = None  # future time base: (last ns, count)
         self._imu_held: tuple[float, FloatArray, FloatArray] | None = None
+        self._imu_suspect: tuple[FloatArray, FloatArray] | None = None
+        self._imu_bad_run = 0
+        self._imu_fault = False
+        self._imu_good_since: int | None = None  # ns of the first good sample of a fault
         self._last_good_update = -math.inf
         self._bad_epochs = 0
         self._just_reinitialized = False
+
+    @property
+    def time_reference(self) -> int | None:
+        """The run's time reference (ns; ``None`` before the first input of a run).
+
+        The filters compute in float seconds relative to it, so their precision does not
+        depend on how large the stamps are (wall-clock stamps are ~1.8e18 ns).
+        """
+        return self._t0
+
+    @property
+    def imu_fault(self) -> bool:
+        """Whether ``ekf_imu`` has fallen back to GLSDC after a run of bad IMU samples."""
+        return self._imu_fault
+
+    def _event(self, reason: Reason, message: str) -> None:
+        self.events[reason.value] = self.events.get(reason.value, 0) + 1
+        if self.on_event is not None:
+            self.on_event(reason, message)
+
+    def _rel(self, t_ns: int) -> float:
+        """``t_ns`` in float seconds after the run's time reference."""
+        assert self._t0 is not None
+        return (t_ns - self._t0) / NS_PER_S
+
+    def _ns(self, t_rel: float) -> int:
+        """Relative time ``t_rel`` (s) in ns on the current epoch's time base: the epoch's
+        own stamp exactly at the epoch's time, offsets rounded to the ns."""
+        ref_ns, ref_rel = self._ref
+        if t_rel == ref_rel:
+            return ref_ns
+        return ref_ns + round((t_rel - ref_rel) * NS_PER_S)
+
+    def _admit(self, t_ns: object, last_ns: int | None, what: str) -> int:
+        """Check an input stamp against the run's time (the ROS way, module docstring).
+
+        Returns the stamp (int ns) once it is accepted, after resetting the estimator
+        when it starts a new time base (a jump back beyond ``time_jump_back``, or a far
+        jump ahead that ``future_confirm`` inputs confirmed).
+
+        Raises:
+            RejectedMeasurement: not an integer ns stamp, a stale stamp, a future stamp.
+        """
+        if not _valid_ns(t_ns):
+            raise RejectedMeasurement(
+                Reason.MALFORMED, f"{what} stamp {t_ns!r} is not an integer of ns within "
+                f"builtin_interfaces/Time",
+            )
+        t = int(t_ns)  # type: ignore[call-overload]
+        cfg = self._config
+        if self._t0 is None:
+            self._t0 = t
+            return t
+        if last_ns is not None and t <= last_ns:
+            back = last_ns - t
+            if back > round(cfg.time_jump_back * NS_PER_S):
+                self._new_time_base(t, Reason.TIME_JUMP_BACK, f"{what} stamps jumped back "
+                                    f"{back / NS_PER_S:.9g} s: estimator reset")
+                return t
+            raise RejectedMeasurement(
+                Reason.STALE_STAMP,
+                f"{what} stamp {t} ns is not later than the last one {last_ns} ns",
+            )
+        latest = max(v for v in (self._last_los_ns, self._last_imu_ns, self._t0)
+                     if v is not None)
+        jump = round(cfg.max_stamp_jump * NS_PER_S)
+        if t - latest > jump:
+            cand = self._candidate
+            if cand is not None and cand[0] < t <= cand[0] + jump:
+                cand = (t, cand[1] + 1)
+            else:
+                cand = (t, 1)
+            self._candidate = cand
+            if cand[1] >= cfg.future_confirm:
+                self._new_time_base(t, Reason.TIME_JUMP_FORWARD, f"{what} stamps jumped ahead "
+                                    f"{(t - latest) / NS_PER_S:.9g} s and {cand[1]} inputs "
+                                    f"confirmed it: estimator reset")
+                return t
+            raise RejectedMeasurement(
+                Reason.FUTURE_STAMP,
+                f"{what} stamp {t} ns is {(t - latest) / NS_PER_S:.9g} s ahead of the recent "
+                f"inputs (max_stamp_jump {cfg.max_stamp_jump!r} s)",
+            )
+        return t
+
+    def _new_time_base(self, t_ns: int, reason: Reason, message: str) -> None:
+        """Reset for a new run starting at ``t_ns`` and report the time jump."""
+        self.reset()
+        self._t0 = t_ns
+        self._event(reason, message)
+
+    def _imu_plausible(self, a: FloatArray, g: FloatArray, t_ns: object) -> None:
+        """Reject a sample beyond the IMU's range or a spike from the last good sample
+        (one that the next sample confirms is a real step and is taken).
+
+        Raises:
+            RejectedMeasurement: ``imu_out_of_range`` or ``imu_spike``.
+        """
+        cfg = self._config
+        a_max = float(np.max(np.abs(a)))
+        g_max = float(np.max(np.abs(g)))
+        if a_max > cfg.accel_range or g_max > cfg.gyro_range:
+            self._imu_rejected()
+            raise RejectedMeasurement(
+                Reason.IMU_OUT_OF_RANGE,
+                f"IMU sample at {t_ns!r} ns beyond the IMU's range: |f| {a_max:.6g} m/s² "
+                f"(accel_range {cfg.accel_range!r}), |ω| {g_max:.6g} rad/s (gyro_range "
+                f"{cfg.gyro_range!r})",
+            )
+        held = self._imu_held
+        if held is None:
+            return
+        da = float(np.max(np.abs(a - held[1])))
+        dg = float(np.max(np.abs(g - held[2])))
+        if da <= cfg.accel_max_step and dg <= cfg.gyro_max_step:
+            return
+        suspect = self._imu_suspect
+        if suspect is not None and (
+            float(np.max(np.abs(a - suspect[0]))) <= cfg.accel_max_step
+            and float(np.max(np.abs(g - suspect[1]))) <= cfg.gyro_max_step
+        ):
+            return  # two samples agree on the new level: a real step
+        self._imu_suspect = (a, g)
+        self._imu_rejected()
+        raise RejectedMeasurement(
+            Reason.IMU_SPIKE,
+            f"IMU sample at {t_ns!r} ns jumps from the last good one by {da:.6g} m/s² "
+            f"(accel_max_step {cfg.accel_max_step!r}), {dg:.6g} rad/s (gyro_max_step "
+            f"{cfg.gyro_max_step!r})",
+        )
+
+    def _imu_rejected(self) -> None:
+        """Count a rejected IMU sample; a run of them is an IMU fault (``ekf_imu``: GLSDC
+        poses until the IMU recovers)."""
+        self._imu_bad_run += 1
+        self._imu_good_since = None
+        if (
+            self._imu_bad_run >= self._config.imu_fault_run and not self._imu_fault
+            and self._config.mode == "ekf_imu"
+        ):
+            self._imu_fault = True
+            self._filter = None
+            self._bad_epochs = 0
+            self._event(Reason.IMU_FAULT, f"{self._imu_bad_run} IMU samples in a row "
+                        f"rejected: GLSDC poses until the IMU recovers")
+
+    def _imu_good(self, t_ns: int) -> None:
+        """Book keeping of an accepted IMU sample."""
+        self._imu_bad_run = 0
+        self._imu_suspect = None
+        if self._imu_fault and self._imu_good_since is None:
+            self._imu_good_since = t_ns
 
     def set_mode(self, mode: str) -> None:
         """Switch mode at run time; a new filter starts from the next converged GLSDC pose.
@@ -480,6 +700,7 @@ class Estimator:
         self._config = self._config.with_updates(mode=mode)
         self._filter = None
         self._bad_epochs = 0
+        self._imu_fault = False
 
     def set_gate(self, probability: float) -> None:
         """Change the outlier-gate chi-square probability at run time.
@@ -492,39 +713,42 @@ class Estimator:
             self._filter.set_gate(float(probability))
 
     # ------------------------------------------------------------------ inputs
-    def on_imu(self, stamp: float, accel: ArrayLike, gyro: ArrayLike) -> None:
+    def on_imu(self, t_ns: int, accel: ArrayLike, gyro: ArrayLike) -> None:
         """Take one IMU sample (specific force and rate, sensor frame).
 
-        In ``ekf_imu`` mode the filter propagates to ``stamp`` with the previous sample
-        and holds this one; in the other modes the sample is only remembered.
+        In ``ekf_imu`` mode the filter propagates to the sample's time with the previous
+        sample and holds this one; in the other modes the sample is only remembered. A
+        rejected sample leaves the held one in place, so the filter bridges it.
 
         Args:
-            stamp: sample time, s.
+            t_ns: ``header.stamp`` of the sample, integer ns.
             accel: (3,) specific force, m/s².
             gyro: (3,) angular rate, rad/s.
 
         Raises:
-            RejectedMeasurement: wrong shape, non-finite values, or a stamp not later than
-                the previous IMU sample's.
+            RejectedMeasurement: wrong shape, non-finite values, beyond the IMU's range or
+                a spike (:mod:`visnav_estimator.reasons`), a stamp not later than the
+                previous IMU sample's or far ahead of the recent inputs.
         """
         a = np.array(accel, dtype=np.float64)
         g = np.array(gyro, dtype=np.float64)
         if a.shape != (3,) or g.shape != (3,):
             raise RejectedMeasurement(
-                "bad_shape", f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected"
+                Reason.BAD_SHAPE, f"IMU sample shapes {a.shape!r}, {g.shape!r}; (3,) expected"
             )
-        if not (math.isfinite(stamp) and k.all_finite(a) and k.all_finite(g)):
+        if not (k.all_finite(a) and k.all_finite(g)):
+            self._imu_rejected()
             raise RejectedMeasurement(
-                "non_finite", f"IMU sample at {stamp!r} is not finite: {a!r}, {g!r}"
+                Reason.NON_FINITE,
+                f"IMU sample at {t_ns!r} ns is not finite: {a.tolist()!r}, {g.tolist()!r}",
             )
-        if stamp <= self._last_imu_stamp:
-            raise RejectedMeasurement(
-                "stale_stamp",
-                f"IMU stamp {stamp!r} is not later than the last one {self._last_imu_stamp!r}",
-            )
-        stamp = float(stamp)
+        self._imu_plausible(a, g, t_ns)
+        t = self._admit(t_ns, self._last_imu_ns, "IMU")
+        stamp = self._rel(t)
+        self._last_imu_ns = t
         self._last_imu_stamp = stamp
         self._imu_held = (stamp, a, g)
+        self._imu_good(t)
         if isinstance(self._filter, ImuEkf):
             self._filter.take_imu(stamp, a, g)
 
@@ -541,15 +765,16 @@ class Estimator:
             return cached
         if np.unique(ids).size != ids.size:
             raise RejectedMeasurement(
-                "duplicate_beacon", f"epoch at {los.stamp!r} repeats a beacon id: {ids!r}"
+                Reason.DUPLICATE_BEACON,
+                f"epoch at {los.stamp!r} ns repeats a beacon id: {shown(ids)}",
             )
         pos = np.searchsorted(self._sorted_ids, ids)
         pos = np.minimum(pos, self._sorted_ids.size - 1)
         unknown = self._sorted_ids[pos] != ids
         if np.any(unknown):
             raise RejectedMeasurement(
-                "unknown_beacon",
-                f"epoch at {los.stamp!r} has beacon id(s) {ids[unknown].tolist()!r} not in "
+                Reason.UNKNOWN_BEACON,
+                f"epoch at {los.stamp!r} ns has beacon id(s) {shown(ids[unknown])} not in "
                 f"beacon_ids",
             )
         result: FloatArray = np.ascontiguousarray(self._sorted_beacons[pos])
@@ -560,34 +785,31 @@ class Estimator:
 
     def _validate(self, los: LosSet) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         stamp = los.stamp
-        if not math.isfinite(stamp):
-            raise RejectedMeasurement("non_finite", f"LOS stamp {stamp!r} is not finite")
-        if stamp <= self._last_los_stamp:
-            raise RejectedMeasurement(
-                "stale_stamp",
-                f"LOS stamp {stamp!r} is not later than the last one {self._last_los_stamp!r}",
-            )
         b = np.ascontiguousarray(los.vectors, dtype=np.float64)
         n = b.shape[0] if b.ndim == 2 else -1
         sig = np.ascontiguousarray(los.sigma, dtype=np.float64)
         off = np.ascontiguousarray(los.t_offset, dtype=np.float64)
         if b.shape != (n, 3) or sig.shape != (n,) or off.shape != (n,):
             raise RejectedMeasurement(
-                "bad_shape",
+                Reason.BAD_SHAPE,
                 f"LOS arrays disagree: vectors {b.shape!r}, sigma {sig.shape!r}, "
                 f"t_offset {off.shape!r}",
             )
         code = k.check_epoch(b, sig, off, _UNIT_TOLERANCE)
         if code == k.EPOCH_NON_FINITE:
-            raise RejectedMeasurement("non_finite", f"LOS epoch at {stamp!r} has NaN/inf values")
-        if code == k.EPOCH_BAD_SIGMA:
             raise RejectedMeasurement(
-                "non_finite", f"LOS epoch at {stamp!r} has sigma {sig!r}; finite > 0 required"
+                Reason.NON_FINITE, f"LOS epoch at {stamp!r} ns has NaN/inf values"
+            )
+        if code == k.EPOCH_BAD_SIGMA:
+            reason = Reason.NON_FINITE if not k.all_finite(sig) else Reason.BAD_VALUE
+            raise RejectedMeasurement(
+                reason, f"LOS epoch at {stamp!r} ns has sigma {shown(sig)}; finite > 0 required"
             )
         if code == k.EPOCH_NON_UNIT:
             norms = np.sqrt(np.einsum("ij,ij->i", b, b))
             raise RejectedMeasurement(
-                "bad_shape", f"LOS epoch at {stamp!r} has non-unit vectors (norms {norms!r})"
+                Reason.BAD_VALUE,
+                f"LOS epoch at {stamp!r} ns has non-unit vectors (norms {shown(norms)})",
             )
         beacons = self._lookup(los)
         return b, sig, off, beacons
@@ -613,11 +835,37 @@ class Estimator:
             RejectedMeasurement: invalid input (the estimator is left unchanged).
         """
         b, sig, off, beacons = self._validate(los)
-        stamp = float(los.stamp)
+        t = self._admit(los.stamp, self._last_los_ns, "LOS")
+        stamp = self._rel(t)
+        self._last_los_ns = t
         self._last_los_stamp = stamp
+        self._ref = (t, stamp)
+        return self._epoch(stamp, b, sig, off, beacons, on_estimate)
+
+    def _epoch(
+        self, stamp: float, b: FloatArray, sig: FloatArray, off: FloatArray,
+        beacons: FloatArray, on_estimate: Callable[[StateEstimate], None] | None,
+    ) -> EstimatorOutput:
+        """:meth:`on_los` of a checked epoch at relative time ``stamp`` (s), the epoch
+        :attr:`_ref` names (its outputs carry that stamp in ns)."""
         n = b.shape[0]
         glsdc_stamp = stamp + bk.mean_offset(off)
         start = self._glsdc_start()  # before the filter update, which may move the filter
+        if self._config.mode == "ekf_imu" and self._imu_fault:
+            since = self._imu_good_since
+            last = self._last_imu_ns
+            if since is not None and last is not None and (
+                last - since >= round(self._config.imu_recover_time * NS_PER_S)
+            ):
+                self._imu_fault = False  # the filter starts again from GLSDC below
+            else:
+                result = self._solve_glsdc(b, sig, beacons, start)
+                if result.converged:
+                    self._last_good_update = glsdc_stamp
+                return self._glsdc_output(
+                    stamp, result, glsdc_stamp, n, "degraded",
+                    "IMU fault: GLSDC poses until the IMU recovers",
+                )
         if self._config.mode == "glsdc":
             result = self._solve_glsdc(b, sig, beacons, start)
             if result.converged:
@@ -729,7 +977,7 @@ class Estimator:
         """
         records = self.process_block_records(block)
         results = [records.taken.get(i) for i in range(block.kind.shape[0])]
-        outs = self.record_outputs(records.mode, records.rec_f, records.rec_i)
+        outs = self.record_outputs(records.mode, records.rec_f, records.rec_i, records.stamps)
         for i, out in zip(np.flatnonzero(records.done == bk.DONE_LOS).tolist(), outs,
                           strict=True):
             results[i] = out
@@ -750,24 +998,53 @@ class Estimator:
         rec_f = np.empty((n_los, bk.R_SIZE))
         rec_i = np.empty((n_los, bk.RI_SIZE), dtype=np.int64)
         taken: dict[int, EstimatorOutput | RejectedMeasurement | VisnavMsgsError | None] = {}
+        rec_ns = np.empty(n_los, dtype=np.int64)
         first = 0
         used = 0
+        rel: FloatArray | None = None
+        rel_t0: int | None = None
         while first < m:
+            if self._t0 is None:
+                # A new run starts with this input: its time reference comes from it.
+                if block.kind[first] == bk.KIND_SKIP:
+                    done[first] = bk.DONE_SKIPPED
+                else:
+                    done[first] = DONE_TAKEN
+                    taken[first] = self._take(block, first)
+                first += 1
+                continue
+            if rel is None or rel_t0 != self._t0:
+                rel = (block.stamps - self._t0) / NS_PER_S  # as _rel, correctly rounded
+                rel_t0 = self._t0
             state = self._block_state()
             nxt, n_rec = bk.run_block(
-                block.kind, block.stamps, block.imu, block.start, block.sizes, block.ids,
+                block.kind, rel, block.imu, block.start, block.sizes, block.ids,
                 block.vectors, block.sigma, block.t_offset, first, state.st, state.x, state.P,
                 state.u, state.held, state.last_glsdc, state.cfg, state.nis_threshold,
                 self._sorted_ids, self._sorted_beacons, done, rec_f[used:], rec_i[used:],
             )
             self._adopt_block_state(state, self._last_converged(rec_f[used:used + n_rec],
                                                                 rec_i[used:used + n_rec]))
+            if nxt > first:
+                span = done[first:nxt]
+                stamps = block.stamps[first:nxt]
+                los = stamps[span == bk.DONE_LOS]
+                rec_ns[used:used + n_rec] = los
+                if los.size:
+                    self._last_los_ns = int(los[-1])
+                    self._ref = (self._last_los_ns, self._last_los_stamp)
+                imus = stamps[span == bk.DONE_IMU]
+                if imus.size:
+                    self._last_imu_ns = int(imus[-1])
+                    self._imu_good(int(imus[0]))
             used += n_rec
             if nxt < m:
                 done[nxt] = DONE_TAKEN
                 taken[nxt] = self._take(block, nxt)
             first = nxt + 1
-        return BlockRecords(self._config.mode, done, rec_f[:used], rec_i[:used], taken)
+        return BlockRecords(
+            self._config.mode, done, rec_f[:used], rec_i[:used], rec_ns[:used], taken
+        )
 
     @staticmethod
     def _last_converged(rec_f: FloatArray, rec_i: NDArray[np.int64]) -> GlsdcResult | None:
@@ -835,6 +1112,12 @@ class Estimator:
         c[bk.CFG_SO_STEP] = SECOND_ORDER_STEP
         c[bk.CFG_GROUP_TOLERANCE] = TIME_GROUP_TOLERANCE
         c[bk.CFG_GATE_WARMUP] = GATE_WARMUP_UPDATES
+        # The kernel leaves far jumps to _admit (conservatively: rounding never decides).
+        c[bk.CFG_MAX_JUMP] = 0.999 * cfg_.max_stamp_jump
+        c[bk.CFG_ACCEL_RANGE] = cfg_.accel_range
+        c[bk.CFG_GYRO_RANGE] = cfg_.gyro_range
+        c[bk.CFG_ACCEL_STEP] = cfg_.accel_max_step
+        c[bk.CFG_GYRO_STEP] = cfg_.gyro_max_step
         filt = self._filter
         if filt is None:
             x, P, u = np.zeros(15), np.zeros((15, 15)), np.zeros(k.IMU_MODEL_SIZE)
@@ -886,10 +1169,21 @@ class Estimator:
         return self._glsdc_settings
 
     def record_outputs(
-        self, mode: str, rec_f: FloatArray, rec_i: NDArray[np.int64]
+        self, mode: str, rec_f: FloatArray, rec_i: NDArray[np.int64],
+        stamps: NDArray[np.int64],
     ) -> list[EstimatorOutput]:
         """The :class:`EstimatorOutput` of each record of :meth:`process_block_records`
-        made in ``mode`` (the estimator's state is not read: the records hold it all)."""
+        made in ``mode``, with its epoch stamp (ns) from ``stamps`` (the estimator's state
+        is not read: the records hold it all)."""
+        saved = self._ref
+        try:
+            return self._record_outputs(mode, rec_f, rec_i, stamps.tolist())
+        finally:
+            self._ref = saved
+
+    def _record_outputs(
+        self, mode: str, rec_f: FloatArray, rec_i: NDArray[np.int64], stamps: list[int]
+    ) -> list[EstimatorOutput]:
         imu_mode = mode == "ekf_imu"
         settings = self._glsdc_settings
         results: list[EstimatorOutput] = []
@@ -899,6 +1193,7 @@ class Estimator:
             rf = rec_f[r]
             n, used, dof, health_code, outcome, iterations, halvings = ints[r]
             stamp, glsdc_stamp, est_stamp, nis, since, cond, cost = heads[r]
+            self._ref = (stamps[r], stamp)
             if mode == "glsdc":
                 if outcome == bk.GLSDC_CONVERGED:
                     glsdc = pose_result(
@@ -909,7 +1204,7 @@ class Estimator:
                 else:
                     glsdc = too_few_result(n, settings, "warm")
                     results.append(EstimatorOutput(
-                        stamp, mode, None, glsdc, glsdc_stamp, n, 0, 0.0, 0,
+                        stamps[r], mode, None, glsdc, self._ns(glsdc_stamp), n, 0, 0.0, 0,
                         since if math.isfinite(since) else math.inf, "no_pose", glsdc.reason,
                     ))
                 continue
@@ -918,11 +1213,13 @@ class Estimator:
             if imu_mode:
                 bias = rf[bk.R_BIAS:bk.R_BIAS + 6]
                 est = StateEstimate(
-                    est_stamp, out[0:3], out[3:6], out[6:9], out[9:12], P_out, bias[0:3],
+                    self._ns(est_stamp), out[0:3], out[3:6], out[6:9], out[9:12], P_out, bias[0:3],
                     bias[3:6], rf[bk.R_P_BIAS:bk.R_P_BIAS + 36].reshape(6, 6),
                 )
             else:
-                est = StateEstimate(est_stamp, out[0:3], out[3:6], out[6:9], out[9:12], P_out)
+                est = StateEstimate(
+                    self._ns(est_stamp), out[0:3], out[3:6], out[6:9], out[9:12], P_out
+                )
             if outcome == bk.GLSDC_CONVERGED:
                 glsdc = pose_result(
                     iterations, cond, cost, n, "warm", halvings,
@@ -938,7 +1235,8 @@ class Estimator:
             else:
                 health, message = "degraded", degraded_message(n, used, nis, dof)
             results.append(EstimatorOutput(
-                stamp, mode, est, glsdc, glsdc_stamp, n, used, nis, dof, since, health,
+                stamps[r], mode, est, glsdc, self._ns(glsdc_stamp), n, used, nis, dof, since,
+                health,
                 message,
             ))
         return results
@@ -1053,15 +1351,17 @@ class Estimator:
         return True
 
     def _glsdc_output(
-        self, stamp: float, glsdc: GlsdcResult, glsdc_stamp: float, n: int
+        self, stamp: float, glsdc: GlsdcResult, glsdc_stamp: float, n: int,
+        health: Health = "ok", message: str = "",
     ) -> EstimatorOutput:
         if not glsdc.converged:
-            return self._empty_output(stamp, glsdc, glsdc_stamp, n, glsdc.reason)
+            return self._empty_output(stamp, glsdc, glsdc_stamp, n,
+                                      f"{message}; {glsdc.reason}" if message else glsdc.reason)
         P = np.zeros((12, 12))
         P[:6, :6] = glsdc.P
         P[6:, 6:] = UNKNOWN_VARIANCE * np.eye(6)
         est = StateEstimate(
-            stamp=glsdc_stamp,
+            stamp=self._ns(glsdc_stamp),
             position=glsdc.p.copy(),
             sigma=glsdc.sigma.copy(),
             velocity=np.zeros(3),
@@ -1069,18 +1369,18 @@ class Estimator:
             P=P,
         )
         return EstimatorOutput(
-            stamp=stamp,
-            mode="glsdc",
+            stamp=self._ns(stamp),
+            mode=self._config.mode if health != "ok" else "glsdc",
             estimate=est,
             glsdc=glsdc,
-            glsdc_stamp=glsdc_stamp,
+            glsdc_stamp=self._ns(glsdc_stamp),
             n_beacons=n,
             n_used=glsdc.n_beacons,
             nis=0.0,
             nis_dof=0,
             time_since_update=0.0,
-            health="ok",
-            message="",
+            health=health,
+            message=message,
         )
 
     def _empty_output(
@@ -1088,11 +1388,11 @@ class Estimator:
     ) -> EstimatorOutput:
         since = stamp - self._last_good_update
         return EstimatorOutput(
-            stamp=stamp,
+            stamp=self._ns(stamp),
             mode=self._config.mode,
             estimate=None,
             glsdc=glsdc,
-            glsdc_stamp=glsdc_stamp,
+            glsdc_stamp=self._ns(glsdc_stamp),
             n_beacons=n,
             n_used=0,
             nis=0.0,
@@ -1119,11 +1419,11 @@ class Estimator:
             est = self.estimate()
             assert est is not None
         return EstimatorOutput(
-            stamp=stamp,
+            stamp=self._ns(stamp),
             mode=self._config.mode,
             estimate=est,
             glsdc=glsdc,
-            glsdc_stamp=glsdc_stamp,
+            glsdc_stamp=self._ns(glsdc_stamp),
             n_beacons=n,
             n_used=update.n_accepted if update is not None else 0,
             nis=update.nis if update is not None else 0.0,
@@ -1141,13 +1441,12 @@ class Estimator:
         out, P = filt.output()
         return self._estimate_from(filt, out, P)
 
-    @staticmethod
-    def _estimate_from(filt: LosEkf, out: FloatArray, P: FloatArray) -> StateEstimate:
+    def _estimate_from(self, filt: LosEkf, out: FloatArray, P: FloatArray) -> StateEstimate:
         """The estimate of ``filt``'s published state ``out`` (12,), ``P`` (12, 12)."""
         if isinstance(filt, ImuEkf):
             bias, Pb = filt.biases()
             return StateEstimate(
-                stamp=filt.t,
+                stamp=self._ns(filt.t),
                 position=out[0:3],
                 sigma=out[3:6],
                 velocity=out[6:9],
@@ -1159,7 +1458,7 @@ class Estimator:
             )
         assert isinstance(filt, ZeroAccelEkf)
         return StateEstimate(
-            stamp=filt.t,
+            stamp=self._ns(filt.t),
             position=out[0:3],
             sigma=out[3:6],
             velocity=out[6:9],

@@ -23,9 +23,16 @@ one line. ``mode`` and ``outlier_gate`` change at run time without losing the st
 change of a filter or GLSDC setting rebuilds the estimator (it re-initializes from the
 next GLSDC pose); topics, QoS, frames and ``record_path`` are fixed at start.
 
-Bad input (malformed cloud, NaN, unknown beacon, a stamp older than the last processed)
-is dropped with a throttled warning and counted by reason in ``/diagnostics``. The
-service ``~/reset`` (std_srvs/Trigger) re-initializes the estimator.
+Bad input (malformed cloud, NaN, unknown beacon, a stamp older than the last processed,
+an implausible IMU sample, a set above ``max_los_points``) is dropped with a bounded,
+throttled warning (one line per reason and second, with the count of lines it held
+back) and counted by reason in ``/diagnostics`` (``rejected_<reason>``, the words of
+:mod:`visnav_estimator.reasons`). Time jumps and IMU faults are logged once each and
+counted (``events_<reason>``): a jump back of the input stamps or, under
+``use_sim_time``, of ``/clock`` resets the estimator; a stamp far ahead of the recent ones
+or of the node's clock never captures it. Every output of an epoch carries the epoch's
+``header.stamp`` exactly. The service ``~/reset`` (std_srvs/Trigger) re-initializes the
+estimator.
 """
 
 from __future__ import annotations
@@ -49,6 +56,8 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
+from rclpy.clock import ClockChange, JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -80,6 +89,7 @@ from visnav_estimator.estimator import (
 )
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import render_epoch
+from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
 from visnav_msgs_py import builders
 
@@ -118,8 +128,28 @@ FIXED_AT_START = (
 )
 
 #: Period of the per-epoch estimator status on /diagnostics (the status visnav-estimate
-#: writes every epoch; live it is thinned to 10 Hz), in measurement time, s.
-EPOCH_STATUS_PERIOD = 0.1
+#: writes every epoch; live it is thinned to 10 Hz), in measurement time, ns.
+EPOCH_STATUS_PERIOD_NS = 100_000_000
+
+#: Longest log line of a rejected input (the message is cut, saying so).
+MAX_LOG_CHARS = 400
+
+#: Rejections of one reason are logged at most once per this long (wall clock), s.
+LOG_THROTTLE = 1.0
+
+
+def los_point_count(data: bytes | memoryview) -> int | None:
+    """``height * width`` of a PointCloud2 from its CDR header, before any decoding
+    (``None`` when the header does not parse: the decoder says why)."""
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    order = "little" if data[1] == 1 else "big"
+    n_frame = int.from_bytes(data[12:16], order)
+    at = 16 + n_frame
+    at += -(at - 4) % 4
+    if at + 8 > len(data):
+        return None
+    return int.from_bytes(data[at:at + 4], order) * int.from_bytes(data[at + 4:at + 8], order)
 
 #: In ekf_imu mode an epoch waits for the IMU to catch up, and an IMU sample for the
 #: epoch it precedes, until the other stream has been silent this long (wall clock), s:
@@ -223,11 +253,17 @@ class EstimatorNode(Node):
         self._los_seen: float = -math.inf
         self._last_arrival = {Kind.LOS: -math.inf, Kind.IMU: -math.inf}  # monotonic s
         self._rejected: dict[str, int] = {}
+        self._events: dict[str, int] = {}
+        self._log_last: dict[str, float] = {}  # reason -> wall time of its last log line
+        self._log_held: dict[str, int] = {}  # reason -> lines held back since
+        self._epoch_stamp = 0  # the stamp (ns) of the epoch being processed
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._estimator.on_event = self._on_event
         self._counts = {"los": 0, "imu": 0, "poses": 0, "glsdc_poses": 0}
         self._last: EstimatorOutput | None = None
         self._early_pose: StateEstimate | None = None  # the estimate whose pose is out
         self._last_good_wall = -math.inf
-        self._last_status_stamp = -math.inf
+        self._last_status_stamp: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos_in = measurement_qos(self._config.measurement_qos)
@@ -258,6 +294,14 @@ class EstimatorNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_timer(5.0, self._publish_beacons)
         self.create_timer(self._sync_wait / 2, self._flush_sequencer)
+        if self._use_sim_time:
+            self._jump_handle = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=None,
+                              min_backward=Duration(nanoseconds=-round(
+                                  self._config.time_jump_back * 1e9)),
+                              on_clock_change=False),
+                post_callback=self._on_clock_jump,
+            )
         self._publish_beacons()
         self.get_logger().info(
             f"estimating in mode {self._config.mode!r} with {len(self._config.beacon_ids)} "
@@ -295,6 +339,7 @@ class EstimatorNode(Node):
         )
         if rebuild:
             self._estimator = Estimator(config)
+            self._estimator.on_event = self._on_event
             self.get_logger().info(f"parameters {sorted(changes)!r} changed: estimator rebuilt")
         else:
             if config.mode != self._config.mode:
@@ -309,23 +354,70 @@ class EstimatorNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
-    def _reject(self, reason: str, text: str) -> None:
-        self._rejected[reason] = self._rejected.get(reason, 0) + 1
-        self.get_logger().warning(f"rejected input ({reason}): {text}", throttle_duration_sec=1.0)
+    def _reject(self, reason: Reason, text: str) -> None:
+        """Count a rejected input and log it: one bounded line per reason and second."""
+        self._rejected[reason.value] = self._rejected.get(reason.value, 0) + 1
+        now = time.monotonic()
+        if now - self._log_last.get(reason.value, -math.inf) < LOG_THROTTLE:
+            self._log_held[reason.value] = self._log_held.get(reason.value, 0) + 1
+            return
+        self._log_last[reason.value] = now
+        held = self._log_held.pop(reason.value, 0)
+        if len(text) > MAX_LOG_CHARS:
+            text = f"{text[:MAX_LOG_CHARS]}... ({len(text)} characters)"
+        more = f" (+{held} more since the last line)" if held else ""
+        self.get_logger().warning(f"rejected input ({reason.value}): {text}{more}")
+
+    def _on_event(self, reason: Reason, text: str) -> None:
+        """A time jump or IMU fault of the estimator: counted, logged once."""
+        self._events[reason.value] = self._events.get(reason.value, 0) + 1
+        self.get_logger().warning(f"{reason.value}: {text[:MAX_LOG_CHARS]}")
+
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        """``/clock`` jumped back under use_sim_time: a new run (robot_localization's way)."""
+        if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
+            return
+        self._estimator.reset()
+        self._sequencer = MeasurementSequencer(
+            order_imu=self._config.mode == "ekf_imu", max_wait=self._sync_wait
+        )
+        self._imu_ahead.clear()
+        self._los_seen = -math.inf
+        self._last = None
+        self._on_event(Reason.TIME_JUMP_BACK, f"/clock jumped back "
+                       f"{-jump.delta.nanoseconds / 1e9:.9g} s: estimator reset")
+
+    def _ahead_of_clock(self, stamp: int) -> bool:
+        """Whether ``stamp`` (ns) is too far ahead of the sim clock (use_sim_time only)."""
+        limit = self._config.max_clock_ahead
+        if not self._use_sim_time or limit <= 0.0:
+            return False
+        now = self.get_clock().now().nanoseconds
+        return now > 0 and stamp - now > round(limit * 1e9)
 
     def _on_los_raw(self, data: bytes) -> None:
         self._counts["los"] += 1
+        points = los_point_count(data)
+        limit = self._config.max_los_points
+        if (points is not None and points > limit) or len(data) > 4096 + 68 * limit:
+            self._reject(Reason.TOO_MANY_POINTS, f"los set of {points!r} points "
+                         f"({len(data)} bytes); max_los_points is {limit}")
+            return
         try:
             los = decode_los(data, default_sigma=self._config.default_sigma)
         except VisnavMsgsError as err:
-            self._reject("malformed", str(err))
+            self._reject(classify_decode_error(str(err)), str(err))
             return
         except Exception as err:  # a decoder fault is still one bad message, never a crash
-            self._reject("malformed", f"los message does not decode: {err!r}")
+            self._reject(Reason.MALFORMED, f"los message does not decode: {err!r}")
+            return
+        if self._ahead_of_clock(los.stamp):
+            self._reject(Reason.FUTURE_STAMP, f"los stamp {los.stamp} ns is more than "
+                         f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
         now = time.monotonic()
         self._last_arrival[Kind.LOS] = now
-        key = builders.stamp_to_ns(los.stamp)
+        key = los.stamp
         self._release_imu_ahead(key)
         self._los_seen = max(self._los_seen, key)
         for item in self._sequencer.push_los(key, los, now):
@@ -339,10 +431,14 @@ class EstimatorNode(Node):
         self._counts["imu"] += 1
         try:
             imu = imu_from_cdr(data)
-            sample = (imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+            sample = (imu.t_ns, imu.linear_acceleration, imu.angular_velocity)
             key = imu.t_ns
         except Exception as err:  # any decoding failure is a bad message, never a crash
-            self._reject("malformed", f"imu message does not decode: {err}")
+            self._reject(Reason.MALFORMED, f"imu message does not decode: {err}")
+            return
+        if self._ahead_of_clock(key):
+            self._reject(Reason.FUTURE_STAMP, f"imu stamp {key} ns is more than "
+                         f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
         now = time.monotonic()
         self._last_arrival[Kind.IMU] = now
@@ -352,7 +448,7 @@ class EstimatorNode(Node):
         self._release_imu_ahead(math.inf)
         self._push_imu(key, sample)
 
-    def _push_imu(self, key: int, sample: tuple[float, Any, Any]) -> None:
+    def _push_imu(self, key: int, sample: tuple[int, Any, Any]) -> None:
         for item in self._sequencer.push_imu(key, sample):
             self._process(item.kind, item.payload)
 
@@ -384,11 +480,12 @@ class EstimatorNode(Node):
                 self._estimator.on_imu(*payload)
                 return
             self._early_pose = None
+            self._epoch_stamp = payload.stamp
             out = self._estimator.on_los(payload, self._publish_pose)
         except RejectedMeasurement as err:
             self._reject(err.reason, str(err))
             return
-        self._publish(out, payload.stamp)
+        self._publish(out)
 
     def _publish_pose(self, e: StateEstimate) -> None:
         """Publish a running filter's pose as soon as it exists (before GLSDC runs).
@@ -398,18 +495,19 @@ class EstimatorNode(Node):
         if not _finite(e):
             return
         try:
-            pose = builders.pose_stamped_cdr(e.stamp, self._config.target_frame, e.position,
-                                             e.sigma)
+            pose = builders.pose_stamped_cdr(self._epoch_stamp, self._config.target_frame,
+                                             e.position, e.sigma)
         except VisnavMsgsError:
             return
         self._pubs["pose"].publish(pose)
         self._early_pose = e
 
     # ------------------------------------------------------------------ outputs
-    def _publish(self, out: EstimatorOutput, stamp: float) -> None:
+    def _publish(self, out: EstimatorOutput) -> None:
         e = out.estimate
         if e is not None and e is not self._early_pose and not _finite(e):
-            self._rejected["non_finite_estimate"] = self._rejected.get("non_finite_estimate", 0) + 1
+            key = Reason.NON_FINITE_ESTIMATE.value
+            self._rejected[key] = self._rejected.get(key, 0) + 1
             self.get_logger().error("the estimate became non-finite; re-initializing")
             self._estimator.reset()
             return
@@ -420,16 +518,19 @@ class EstimatorNode(Node):
             if e is not None and e is not self._early_pose:
                 self._pubs["pose"].publish(
                     builders.pose_stamped_cdr(
-                        e.stamp, self._config.target_frame, e.position, e.sigma
+                        out.stamp, self._config.target_frame, e.position, e.sigma
                     )
                 )
-            epoch_status = out.stamp - self._last_status_stamp >= EPOCH_STATUS_PERIOD
+            last = self._last_status_stamp
+            epoch_status = last is None or not 0 <= out.stamp - last < EPOCH_STATUS_PERIOD_NS
             messages = render_epoch(
                 out, self._config, sum(self._rejected.values()), diagnostics=epoch_status
             )
         except VisnavMsgsError as err:
-            self._rejected["unpublishable"] = self._rejected.get("unpublishable", 0) + 1
-            self.get_logger().error(f"output not published: {err}", throttle_duration_sec=1.0)
+            key = Reason.UNPUBLISHABLE.value
+            self._rejected[key] = self._rejected.get(key, 0) + 1
+            self.get_logger().error(f"output not published: {str(err)[:MAX_LOG_CHARS]}",
+                                    throttle_duration_sec=1.0)
             return
         if epoch_status:
             self._last_status_stamp = out.stamp
@@ -439,7 +540,7 @@ class EstimatorNode(Node):
                 pub.publish(msg.data)
             if self._writer is not None:
                 self._writer.write(
-                    self.resolve_topic_name(msg.topic), builders.stamp_to_ns(stamp), msg.data
+                    self.resolve_topic_name(msg.topic), out.stamp, msg.data
                 )
         self._last = out
         if e is not None:
@@ -451,7 +552,7 @@ class EstimatorNode(Node):
 
     def _publish_beacons(self) -> None:
         markers = builders.beacon_markers(
-            builders.time_to_stamp(self.get_clock().now().to_msg()), self._config.target_frame,
+            self.get_clock().now().nanoseconds, self._config.target_frame,
             self._config.beacon_ids, self._config.beacons,
         )
         self._beacon_pub.publish(serialize(markers, "visualization_msgs/msg/MarkerArray"))
@@ -468,7 +569,10 @@ class EstimatorNode(Node):
             "epochs_waiting_for_imu": self._sequencer.held,
         }
         for reason, count in sorted(self._rejected.items()):
-            values[f"rejected_{reason}"] = count
+            values[Reason(reason).counter] = count
+        for reason, count in sorted(self._events.items()):
+            values[Reason(reason).counter] = count
+        values["imu_fault"] = self._estimator.imu_fault
         level, message = builders.DiagLevel.WARN, "no line-of-sight epoch yet"
         if out is not None:
             g = out.glsdc
@@ -494,9 +598,7 @@ class EstimatorNode(Node):
             name=f"{self.get_fully_qualified_name()}", level=int(level), message=message,
             hardware_id="visnav", values=values,
         )
-        array = builders.diagnostic_array(
-            builders.time_to_stamp(self.get_clock().now().to_msg()), [status]
-        )
+        array = builders.diagnostic_array(self.get_clock().now().nanoseconds, [status])
         self._diag_pub.publish(serialize(array, "diagnostic_msgs/msg/DiagnosticArray"))
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

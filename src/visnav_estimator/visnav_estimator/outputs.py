@@ -181,7 +181,7 @@ def _status_head(level: int, message: str, n_values: int) -> bytes:
     Taken from the builders' serializer: an array of one status without values ends with
     that status's value count (``uint32`` 0), replaced by ``n_values``.
     """
-    empty = builders.diagnostic_array_cdr(0.0, [builders.DiagStatus(DIAG_NAME, level, message)])
+    empty = builders.diagnostic_array_cdr(0, [builders.DiagStatus(DIAG_NAME, level, message)])
     return bytes(empty[12:-4]) + n_values.to_bytes(4, "little")
 
 
@@ -273,7 +273,7 @@ def _diagnostics_cdr(outs: Sequence[EstimatorOutput], rejected: Sequence[int]) -
             [t.encode() for t in strings],
         )
         for i, out, kv in zip(members, sub, blocks, strict=True):
-            sec, nanosec = divmod(builders.stamp_to_ns(out.stamp), 1_000_000_000)
+            sec, nanosec = divmod(out.stamp, 1_000_000_000)
             head = _status_head(int(_LEVELS[out.health]), _message(out), len(keys))
             result[i] = _STAMP_HEAD.pack(_CDR_LE, sec, nanosec) + head + kv
     return [
@@ -321,16 +321,19 @@ _POSE, _TWIST, _ODOM, _POSE_COV, _GLSDC, _DIAG = (
 _F8 = np.dtype("<f8")
 
 
-def _filter_messages(e: StateEstimate, target: str, sensor: str) -> builders.FilterMessagesCdr:
-    """The filter messages of one estimate (values: :func:`render_kernels.filter_values`)."""
+def _filter_messages(
+    stamp: int, e: StateEstimate, target: str, sensor: str
+) -> builders.FilterMessagesCdr:
+    """The filter messages of one estimate, stamped ``stamp`` (the epoch's, ns; values:
+    :func:`render_kernels.filter_values`)."""
     values = np.empty(builders.FILTER_VALUES)
     if render_kernels.filter_values(e.position, e.sigma, e.velocity, e.omega, e.P, values):
         return builders.filter_messages_from_values(
-            e.stamp, target, sensor, values.astype(_F8, copy=False).tobytes()
+            stamp, target, sensor, values.astype(_F8, copy=False).tobytes()
         )
     # Not publishable as it is: the builders say why (or take what their checks allow).
     return builders.filter_messages_cdr(
-        e.stamp, target, sensor, e.position, e.sigma, e.velocity, e.omega, e.P
+        stamp, target, sensor, e.position, e.sigma, e.velocity, e.omega, e.P
     )
 
 
@@ -340,9 +343,9 @@ def _glsdc_pose(out: EstimatorOutput, target: str) -> bytes:
     values = np.empty(builders.POSE_VALUES)
     if render_kernels.pose_values(g.p, g.sigma, g.P, values):
         return builders.pose_values_cdr(
-            out.glsdc_stamp, target, values.astype(_F8, copy=False).tobytes()
+            out.stamp, target, values.astype(_F8, copy=False).tobytes()
         )
-    return builders.pose_with_covariance_cdr(out.glsdc_stamp, target, g.p, g.sigma, g.P)
+    return builders.pose_with_covariance_cdr(out.stamp, target, g.p, g.sigma, g.P)
 
 
 def render_epochs(
@@ -379,7 +382,8 @@ def render_epochs(
     ests = [out.estimate for out in outs]
     converged = [out.glsdc.converged for out in outs]
     filt: Iterator[builders.FilterMessagesCdr] = iter(
-        [_filter_messages(e, target, sensor) for e in ests if e is not None]
+        [_filter_messages(out.stamp, out.estimate, target, sensor)
+         for out in outs if out.estimate is not None]
     )
     glsdc: Iterator[bytes] = iter(
         [_glsdc_pose(out, target) for out, ok in zip(outs, converged, strict=True) if ok]
@@ -409,7 +413,7 @@ _HEALTHS = ("ok", "coasting", "degraded")  # by block_kernels.HEALTH_* code
 
 
 def render_records(
-    records: tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]],
+    records: tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
     mode: str,
     config: EstimatorConfig,
     glsdc_settings: GlsdcSettings,
@@ -424,8 +428,9 @@ def render_records(
     takes them (one compiled call, :func:`render_kernels.frame_records`).
 
     Args:
-        records: ``(rec_f, rec_i)`` of :class:`~visnav_estimator.estimator.BlockRecords`
-            (``ekf`` or ``ekf_imu`` mode).
+        records: ``(rec_f, rec_i, stamps)`` of
+            :class:`~visnav_estimator.estimator.BlockRecords` (``ekf`` or ``ekf_imu``
+            mode); every message of a record carries its epoch stamp (ns).
         mode: the records' mode.
         config: the estimator parameters (frame ids).
         glsdc_settings: the estimator's GLSDC settings (the too-few-beacons reason).
@@ -443,12 +448,12 @@ def render_records(
         ValueError: a mode without filter records, or arrays of the wrong shapes.
         visnav_msgs_py.errors.MessageBuildError: a frame id the builders refuse.
     """
-    rec_f, rec_i = records
+    rec_f, rec_i, rec_ns = records
     count = rec_f.shape[0]
     if mode not in ("ekf", "ekf_imu"):
         raise ValueError(f"render_records renders filter records, not mode {mode!r}")
     if rec_f.shape != (count, bk.R_SIZE) or rec_i.shape != (count, bk.RI_SIZE) or (
-        np.shape(rejected) != (count,)
+        np.shape(rejected) != (count,) or np.shape(rec_ns) != (count,)
     ):
         raise ValueError(
             f"records of shapes {rec_f.shape!r}, {rec_i.shape!r} and {np.shape(rejected)!r} "
@@ -458,10 +463,11 @@ def render_records(
     no_room = np.zeros(0, dtype=np.int64)
     if count == 0:
         return bytearray(), no_room, no_room
-    t_ns = np.empty(3 * count, dtype=np.int64)
-    stamps = rec_f[:, [bk.R_STAMP, bk.R_GLSDC_STAMP, bk.R_EST_STAMP]].T.copy()
-    if not render_kernels.stamps_ns(stamps.ravel(), t_ns):
+    stamps = np.asarray(rec_ns, dtype=np.int64)
+    if count and not (0 <= int(stamps.min()) and int(stamps.max()) < 2**31 * 1_000_000_000):
         return None
+    # Every message of an epoch carries the epoch's stamp (SPEC §2).
+    t_ns = np.ascontiguousarray(np.broadcast_to(stamps, (3, count)))
     converged = rec_i[:, bk.RI_GLSDC] == bk.GLSDC_CONVERGED
     biases = mode == "ekf_imu"
     floats = np.empty((count, 4 + 12 * biases))
@@ -549,6 +555,7 @@ def warm_up() -> None:
     rec_f[0, bk.R_POSE + 6:bk.R_POSE + 42] = np.eye(6).ravel()
     rec_f[0, bk.R_P_BIAS:bk.R_P_BIAS + 36] = np.eye(6).ravel()
     rec_i = np.zeros((1, bk.RI_SIZE), dtype=np.int64)
-    got = render_records((rec_f, rec_i), "ekf_imu", EstimatorConfig(), GlsdcSettings(),
+    got = render_records((rec_f, rec_i, np.zeros(1, dtype=np.int64)), "ekf_imu",
+                         EstimatorConfig(), GlsdcSettings(),
                          np.zeros(1, dtype=np.int64), 1)
     assert got is not None
