@@ -14,8 +14,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
-from visnav_msgs_py import builders
 from visnav_msgs_py.los import LosSet
+
+from visnav_msgs_py import builders
 
 FloatArray = NDArray[np.float64]
 

@@ -17,7 +17,7 @@ from visnav_estimator import estimate_cli
 from visnav_msgs_py import builders
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure, ns
+from estimator_synthetic import BEACON_IDS, NOISE, imu_truth, measure
 
 PARAMS = Path(__file__).resolve().parents[1] / "config" / "approach.yaml"
 N_EPOCHS = 60
@@ -38,10 +38,10 @@ def bag_in(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for k in range(N_EPOCHS):
             t = float(run.truth.t[k]) + 100.0
             t_ns = builders.stamp_to_ns(t)
-            msg = builders.imu(t, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
+            msg = builders.imu(t_ns, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
             bag.write("/visnav/imu", t_ns, serialize(msg, "sensor_msgs/msg/Imu"))
             b = measure(rng, run.truth.p[k], run.truth.R[k])
-            los = LosSet(t, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, off)
+            los = LosSet(t_ns, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, off)
             bag.write("/visnav/los", t_ns, los_to_cdr(los))
         other = msg_class("std_msgs/msg/String")(data="not an input")
         bag.write_msg("/visnav/other", builders.stamp_to_ns(100.0), other)

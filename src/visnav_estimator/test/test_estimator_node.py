@@ -426,16 +426,16 @@ def test_bad_messages_are_rejected_and_counted(
         msg.fields = [f for f in msg.fields if f.name != "y"]
 
     unknown = last._replace(
-        stamp=last.stamp + 0.001,
+        stamp=last.stamp + 1_000_000,
         beacon_ids=np.where(last.beacon_ids == last.beacon_ids[0], 99, last.beacon_ids).astype(
             np.uint32
         ),
     )
     bad_los = [
-        _los_bytes(_restamped(last, last.stamp + 0.002), nan_vector),
-        _los_bytes(_restamped(last, last.stamp + 0.003), without_y),
+        _los_bytes(_restamped(last, last.stamp + 2_000_000), nan_vector),
+        _los_bytes(_restamped(last, last.stamp + 3_000_000), without_y),
         los_to_cdr(unknown),
-        los_to_cdr(_restamped(last, last.stamp - 0.05)),  # older than the last processed
+        los_to_cdr(_restamped(last, last.stamp - 50_000_000)),  # older than the last processed
         b"\x00\x01\x00\x00garbage",
     ]
     imu = deserialize(epochs[20].imu, "sensor_msgs/msg/Imu")
@@ -446,10 +446,10 @@ def test_bad_messages_are_rejected_and_counted(
     for data in bad_imu:
         h.pubs["imu"].publish(data)
     want = {
-        "rejected_malformed": "4",  # NaN vector, missing field, undecodable cloud and imu
+        "rejected_malformed": "3",  # missing field, undecodable cloud and imu
         "rejected_unknown_beacon": "1",
         "rejected_stale_stamp": "1",
-        "rejected_non_finite": "1",  # NaN acceleration
+        "rejected_non_finite": "2",  # NaN vector, NaN acceleration
     }
     status = h.wait_status(
         lambda v: all(v.get(k) == n for k, n in want.items()), f"rejection counts {want}"

@@ -25,7 +25,7 @@ def _random_set(rng: np.random.Generator, n: int, frame: str) -> LosSet:
     v = rng.normal(size=(n, 3))
     v /= np.linalg.norm(v, axis=1)[:, None]
     return LosSet(
-        float(rng.integers(0, 10**6)) * 0.01 + float(rng.uniform(0, 1e-3)),
+        int(rng.integers(0, 10**6)) * 10_000_000 + int(rng.integers(0, 10**6)),
         rng.permutation(np.arange(1, 40, dtype=np.uint32))[:n], v,
         rng.uniform(1e-4, 5e-3, n), rng.normal(size=n), rng.normal(size=n),
         rng.uniform(0, 1, n), rng.uniform(0, 0.01, n), frame,

@@ -179,11 +179,11 @@ def test_message_values_agree_with_the_builders_over_random_states() -> None:
     assert not render_kernels.filter_values(p, s, v, w, bad, np.empty(121))
     assert not render_kernels.pose_values(p, np.array([np.inf, 0, 0]), np.eye(6), np.empty(43))
     with pytest.raises(MessageBuildError, match="968 expected"):
-        builders.filter_messages_from_values(1.0, "t", "s", b"")
+        builders.filter_messages_from_values(1_000_000_000, "t", "s", b"")
     with pytest.raises(MessageBuildError, match="frame ids"):
-        builders.pose_values_cdr(1.0, "", pose.tobytes())
-    with pytest.raises(MessageBuildError, match="finite"):
-        builders.pose_values_cdr(-1.0, "t", pose.tobytes())
+        builders.pose_values_cdr(1_000_000_000, "", pose.tobytes())
+    with pytest.raises(MessageBuildError, match=r"within 0\.\."):
+        builders.pose_values_cdr(-1, "t", pose.tobytes())
 
 
 def test_an_unpublishable_epoch_raises_for_the_block() -> None:

@@ -70,14 +70,14 @@ def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         for k in range(N):
             t = float(run.truth.t[k])
             t_ns = builders.stamp_to_ns(t)
-            imu = builders.imu(t, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
+            imu = builders.imu(t_ns, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
             bag.write("/visnav/imu", t_ns, serialize(imu, "sensor_msgs/msg/Imu"))
             b = measure(rng, run.truth.p[k], run.truth.R[k])
-            los = LosSet(t, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, np.zeros(8))
+            los = LosSet(t_ns, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, np.zeros(8))
             bag.write("/visnav/los", t_ns, los_to_cdr(los))
             R = run.truth.R[k]
             odom = builders.odometry(
-                t,
+                t_ns,
                 "visnav_target",
                 "visnav_sensor",
                 run.truth.p[k],

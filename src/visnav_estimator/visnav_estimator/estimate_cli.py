@@ -59,7 +59,6 @@ from visnav_msgs_py.los import LosSet, los_from_cdr_many
 from visnav_estimator import block_kernels as bk
 from visnav_estimator.config import MODES, EstimatorConfig
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.estimator import (
     DONE_TAKEN,
     BlockRecords,
@@ -77,6 +76,7 @@ from visnav_estimator.outputs import (
     render_records,
 )
 from visnav_estimator.outputs import warm_up as warm_up_outputs
+from visnav_estimator.reasons import Reason, classify_decode_error
 
 __all__ = [
     "OUTPUT_TOPICS",

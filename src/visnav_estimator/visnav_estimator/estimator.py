@@ -70,7 +70,6 @@ from visnav_estimator.ekf import (
 )
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
-from visnav_estimator.reasons import Reason
 from visnav_estimator.glsdc import (
     GlsdcResult,
     GlsdcSettings,
@@ -78,6 +77,7 @@ from visnav_estimator.glsdc import (
     solve,
     too_few_result,
 )
+from visnav_estimator.reasons import Reason
 
 __all__ = [
     "COASTING_MESSAGE",

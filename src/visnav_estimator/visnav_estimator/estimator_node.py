@@ -53,11 +53,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import ClockChange, JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
-from rclpy.clock import ClockChange, JumpThreshold, TimeJump
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -372,20 +372,30 @@ class EstimatorNode(Node):
         """A time jump or IMU fault of the estimator: counted, logged once."""
         self._events[reason.value] = self._events.get(reason.value, 0) + 1
         self.get_logger().warning(f"{reason.value}: {text[:MAX_LOG_CHARS]}")
+        if reason in (Reason.TIME_JUMP_BACK, Reason.TIME_JUMP_FORWARD):
+            self._reset_ordering()
+
+    def _reset_ordering(self) -> None:
+        """Forget the stamps the two streams were ordered by (a new time base)."""
+        held = self._sequencer.flush(math.inf, force=True)
+        self._sequencer = MeasurementSequencer(
+            order_imu=self._config.mode == "ekf_imu", max_wait=self._sync_wait
+        )
+        self._los_seen = -math.inf
+        self._last_status_stamp = None
+        for item in held:  # epochs of the old time base: the estimator rejects them
+            self._process(item.kind, item.payload)
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """``/clock`` jumped back under use_sim_time: a new run (robot_localization's way)."""
         if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
             return
         self._estimator.reset()
-        self._sequencer = MeasurementSequencer(
-            order_imu=self._config.mode == "ekf_imu", max_wait=self._sync_wait
-        )
         self._imu_ahead.clear()
-        self._los_seen = -math.inf
         self._last = None
         self._on_event(Reason.TIME_JUMP_BACK, f"/clock jumped back "
                        f"{-jump.delta.nanoseconds / 1e9:.9g} s: estimator reset")
+        self._estimator.reset()  # the epochs held from before the jump are gone too
 
     def _ahead_of_clock(self, stamp: int) -> bool:
         """Whether ``stamp`` (ns) is too far ahead of the sim clock (use_sim_time only)."""

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
-from visnav_msgs_py.builders import state_cov_to_ros
+from visnav_msgs_py.builders import stamp_to_ns, state_cov_to_ros
 
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock
@@ -229,8 +229,11 @@ def _estimate(est: Estimator, epochs: Sequence[Any]) -> list[EstimatorOutput]:
     """
     inputs: list[Any] = []
     for ep in epochs:
-        inputs += [(smp.stamp, smp.accel, smp.gyro) for smp in ep.imu]
-        inputs.append(ep.los)
+        inputs += [(smp.stamp if isinstance(smp.stamp, int) else stamp_to_ns(smp.stamp),
+                    smp.accel, smp.gyro) for smp in ep.imu]
+        los = ep.los
+        # The simulator's epochs in float seconds: integer ns, as the estimator takes them.
+        inputs.append(los if isinstance(los.stamp, int) else los._replace(stamp=stamp_to_ns(los.stamp)))
     outs: list[EstimatorOutput] = []
     for i in range(0, len(inputs), _BLOCK):
         for res in est.process_block(InputBlock.from_inputs(inputs[i : i + _BLOCK])):
@@ -264,7 +267,7 @@ def run_seed(
         wall[mode] = time.perf_counter() - start
         idx = np.array([k for k, o in enumerate(outs) if o.estimate is not None], dtype=np.intp)
         ests = [outs[k].estimate for k in idx]
-        t = np.array([e.stamp for e in ests if e is not None])
+        t = np.array([e.stamp for e in ests if e is not None]) / 1e9
         tr = truth_at(sc, t)
         nees, dp, sp, dth, sth = _errors(
             t,

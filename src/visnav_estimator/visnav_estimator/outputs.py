@@ -464,7 +464,7 @@ def render_records(
     if count == 0:
         return bytearray(), no_room, no_room
     stamps = np.asarray(rec_ns, dtype=np.int64)
-    if count and not (0 <= int(stamps.min()) and int(stamps.max()) < 2**31 * 1_000_000_000):
+    if count and not (int(stamps.min()) >= 0 and int(stamps.max()) < 2**31 * 1_000_000_000):
         return None
     # Every message of an epoch carries the epoch's stamp (SPEC §2).
     t_ns = np.ascontiguousarray(np.broadcast_to(stamps, (3, count)))
