@@ -80,6 +80,7 @@ class Block:
     latencies: list[float]  # s, matched epochs
     published: int
     dropped: int
+    exact: int = 0     # poses whose stamp equals their los stamp
 
 
 class Scenario:
@@ -96,9 +97,10 @@ class Scenario:
         self.imu = [world.imu_samples(k)[-1] for k in range(1, n + 1)]
         self.next = 0
 
-    def take(self, count: int, start: float, period: float, with_imu: bool
+    def take(self, count: int, start: int, period: float, with_imu: bool
              ) -> tuple[list[bytes], list[bytes], list[int]]:
-        """Encode the next ``count`` epochs stamped ``start + i * period``.
+        """Encode the next ``count`` epochs stamped ``start + i * period`` (``start`` ns,
+        wall-clock like; the IMU sample of an epoch at the epoch's own stamp).
 
         Returns:
             (los CDR bytes, IMU CDR bytes (empty unless ``with_imu``), stamps in ns).
@@ -118,10 +120,10 @@ class Scenario:
         g_var = self.scenario.imu.gyro.white_sigma**2
         for i in range(count):
             k = self.next + i
-            stamp = round(start + i * period, 6)
+            stamp = start + i * round(period * 1e9)
             los = self.los[k]._replace(stamp=stamp, t_offset=self.los[k].t_offset * scale)
             los_bytes.append(los_to_cdr(los))
-            stamps.append(builders.stamp_to_ns(stamp))
+            stamps.append(stamp)
             if with_imu:
                 # Time compressed by `scale`: rates grow by 1/scale, accelerations by 1/scale².
                 s = self.imu[k]
@@ -194,6 +196,7 @@ class Harness:
             "estimator": self.node.create_publisher(Imu, "/visnav/imu", qos),
         }
         self.received: dict[str, list[tuple[int, bytes]]] = {"floor": [], "estimator": []}
+        self.exact: dict[str, int] = {"floor": 0, "estimator": 0}
         self.pose_sub = {
             who: self.node.create_subscription(
                 PoseStamped, topic, self._receiver(who), output_qos(), raw=True
@@ -256,12 +259,15 @@ class Harness:
                 seen, quiet_since = len(sink), time.perf_counter()
             time.sleep(0.01)
         first: dict[int, int] = {}
+        exact = 0
         for t_recv, raw in list(sink):
             sec = int.from_bytes(raw[:4], "little", signed=True)
             ns = sec * 1_000_000_000 + int.from_bytes(raw[4:], "little")
             k = bisect.bisect_right(stamps, ns) - 1
             if 0 <= k < len(stamps) and (k + 1 == len(stamps) or ns < stamps[k + 1]):
                 first.setdefault(k, t_recv)
+                exact += ns == stamps[k]
+        self.exact[who] = exact
         latencies = [(t - sent[k]) * 1e-9 for k, t in sorted(first.items())]
         return latencies, len(los) - len(first)
 
@@ -325,7 +331,8 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
     per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
     scen = Scenario(per_mode)
     blocks: list[Block] = []
-    clock = {"floor": 1.0, "estimator": 1.0}  # next stamp per node process, s
+    wall = time.time_ns() // 10**6 * 10**6 + 123_457  # wall-clock stamps, ns
+    clock = {"floor": wall, "estimator": wall}  # next stamp per node process, ns
     for spin, rates in (("wait", (100, 1000)), ("busy", (100,))):
         floor = Child(f"floor_{spin}", _floor_argv(spin))
         try:
@@ -338,7 +345,7 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
     return blocks
 
 
-def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode: str,
+def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, int], mode: str,
                  spin: str, rates: tuple[int, ...], rounds: int, seconds_100: float,
                  seconds_1k: float, warmup: float) -> list[Block]:
     """One estimator process's blocks, each beside a floor block of the same epochs."""
@@ -348,12 +355,12 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode
     try:
         harness.wait_matched("estimator", est, with_imu)
         scen.next = 0
-        clock["estimator"] = 1.0
+        clock["estimator"] = time.time_ns() // 10**6 * 10**6 + 123_457
         for who in ("floor", "estimator"):  # warm-up: filter initialization
             n = int(warmup * 100)
             los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu)
             harness.run_block(who, los, imu, stamps, 0.01)
-            clock[who] += n * 0.01
+            clock[who] += n * 10_000_000
             if who == "floor":
                 scen.next = 0
         for _ in range(rounds):
@@ -365,8 +372,9 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode
                     scen.next = start_geo
                     los, imu, stamps = scen.take(n, clock[who], period, with_imu)
                     lat, dropped = harness.run_block(who, los, imu, stamps, period)
-                    clock[who] = round(clock[who] + n * period + 0.01, 6)
-                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped))
+                    exact = harness.exact[who]
+                    clock[who] += n * round(period * 1e9) + 10_000_000
+                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped, exact))
     finally:
         rc = est.stop()
         if rc not in (0, -signal.SIGINT):
@@ -382,9 +390,9 @@ def print_table(blocks: list[Block]) -> None:
     """Estimator figures beside the floor measured in the alternate blocks."""
     print("\nLOS published -> pose received (ms), floor = pass-through node, same run, "
           "alternating blocks")
-    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'p50':>7} "
-            f"{'p99':>7} | {'floor p50':>9} {'p99':>7} {'drop':>5} | {'p50-floor':>9} "
-            f"{'target':>7}")
+    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'exact':>6} "
+            f"{'p50':>7} {'p90':>7} {'p99':>7} | {'floor p50':>9} {'p90':>7} {'drop':>5} | "
+            f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7}")
     print(head)
     print("-" * len(head))
     for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
@@ -400,12 +408,17 @@ def print_table(blocks: list[Block]) -> None:
         e_drop = sum(b.dropped for b in est)
         f_drop = sum(b.dropped for b in flo)
         n = sum(b.published for b in est)
+        exact = sum(b.exact for b in est)
         delta = _pct(e_lat, 50) - _pct(f_lat, 50)
-        ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
-        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
-              f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
-              f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
-    print("target: 0 dropped and p50 within 0.5 ms of the floor; p99 for information")
+        delta90 = _pct(e_lat, 90) - _pct(f_lat, 90)
+        ok = "met" if e_drop == 0 and delta <= 0.5 and delta90 <= 1.0 and exact == n - e_drop \
+            else "missed"
+        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {exact:>6} "
+              f"{_pct(e_lat, 50):>7.3f} {_pct(e_lat, 90):>7.3f} {_pct(e_lat, 99):>7.3f} | "
+              f"{_pct(f_lat, 50):>9.3f} {_pct(f_lat, 90):>7.3f} {f_drop:>5} | {delta:>9.3f} "
+              f"{delta90:>9.3f} {ok:>7}")
+    print("target: 0 dropped, every pose stamp == its los stamp (exact), p50 within 0.5 ms and "
+          "p90 within 1 ms of the floor; p99 for information")
     print("spin: wait = both processes block between messages (the estimator's default); "
           "busy = both poll (estimator spin:=busy), one core each kept at 100 %")
 
@@ -437,7 +450,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
         for idle in (0.0, 0.01):
             config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
             estimator = Estimator(config)
-            los_b, imu_b, _ = scen.take(n_epochs, 1.0, 0.01, with_imu=True)
+            los_b, imu_b, _ = scen.take(n_epochs, 1_800_000_000_123_456_789, 0.01, with_imu=True)
             scen.next = 0
             cost = np.zeros((n_epochs, 6))
             marks: list[float] = []
@@ -453,7 +466,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
                     imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it
                 t2 = clock()
                 if mode == "ekf_imu":
-                    estimator.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                    estimator.on_imu(imu.t_ns, imu.linear_acceleration, imu.angular_velocity)
                 t3 = clock()
                 out = estimator.on_los(los, lambda _e, mark=mark: mark(clock()))
                 t5 = clock()

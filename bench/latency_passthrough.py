@@ -39,7 +39,7 @@ STAMP_BYTES = slice(4, 12)
 
 def pose_template(frame_id: str = "visnav_target") -> bytes:
     """CDR bytes of an identity ``PoseStamped`` at stamp 0 in ``frame_id``."""
-    msg = builders.pose_stamped(0.0, frame_id, np.zeros(3), np.zeros(3))
+    msg = builders.pose_stamped(0, frame_id, np.zeros(3), np.zeros(3))
     return serialize(msg, "geometry_msgs/msg/PoseStamped")
 
 

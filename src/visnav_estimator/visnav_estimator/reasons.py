@@ -10,12 +10,12 @@ node's log lines start with its value, ``/diagnostics`` counts it under
 from __future__ import annotations
 
 import re
-from enum import Enum
+from enum import StrEnum
 
 __all__ = ["Reason", "classify_decode_error", "reason_table"]
 
 
-class Reason(str, Enum):
+class Reason(StrEnum):
     """A rejection reason or a time event; its value is the word logs and counters use."""
 
     MALFORMED = "malformed"
