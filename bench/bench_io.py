@@ -140,16 +140,16 @@ def _generic_render(
     data: list[bytes] = []
     if e is not None:
         data += [
-            serialize(builders.pose_stamped(e.stamp, target, e.position, e.sigma),
+            serialize(builders.pose_stamped(out.stamp, target, e.position, e.sigma),
                       OUTPUT_TOPICS["pose"]),
             serialize(builders.twist(e.velocity, e.omega), OUTPUT_TOPICS["twist"]),
-            serialize(builders.odometry(e.stamp, target, sensor, e.position, e.sigma,
+            serialize(builders.odometry(out.stamp, target, sensor, e.position, e.sigma,
                                         e.velocity, e.omega, e.P), OUTPUT_TOPICS["odom"]),
-            serialize(builders.pose_with_covariance(e.stamp, target, e.position, e.sigma,
+            serialize(builders.pose_with_covariance(out.stamp, target, e.position, e.sigma,
                                                     e.P[:6, :6]), OUTPUT_TOPICS["pose_cov"]),
         ]
     if g.converged:
-        data.append(serialize(builders.pose_with_covariance(out.glsdc_stamp, target, g.p,
+        data.append(serialize(builders.pose_with_covariance(out.stamp, target, g.p,
                                                             g.sigma, g.P),
                               OUTPUT_TOPICS["glsdc/pose"]))
     if diagnostics:
@@ -167,7 +167,7 @@ def _decoded(messages: list[BagMessage], config: EstimatorConfig) -> list[tuple[
     for m in messages:
         if m.topic == IMU_TOPIC:
             imu = imu_from_cdr(m.data)
-            inputs.append((imu.stamp, imu.linear_acceleration, imu.angular_velocity))
+            inputs.append((imu.t_ns, imu.linear_acceleration, imu.angular_velocity))
         else:
             inputs.append((next(los),))
     return inputs

@@ -19,6 +19,8 @@ from visnav_msgs_py.los import LosSet, los_to_cdr
 
 from visnav_msgs_py import builders
 
+T1 = 1_000_000_000
+
 
 def _record(path: Path, poses: int, odom: int) -> None:
     """A bag with every recorded topic: ``poses`` filter epochs, ``odom`` of them in odom."""
@@ -33,22 +35,22 @@ def _record(path: Path, poses: int, odom: int) -> None:
         "visualization_msgs/msg/MarkerArray", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     }
     assert set(types) == set(RECORDED_TOPICS)
-    odometry = serialize(builders.odometry(1_000_000_000, "t", "s", z, s, z, z, P), types["/visnav/odom"])
-    pose_cov = serialize(builders.pose_with_covariance(1_000_000_000, "t", z, s, P[:6, :6]),
+    odometry = serialize(builders.odometry(T1, "t", "s", z, s, z, z, P), types["/visnav/odom"])
+    pose_cov = serialize(builders.pose_with_covariance(T1, "t", z, s, P[:6, :6]),
                          types["/visnav/pose_cov"])
     once = {
-        "/visnav/los": los_to_cdr(LosSet(1_000_000_000, np.array([1], np.uint32), np.array([[1.0, 0, 0]]),
+        "/visnav/los": los_to_cdr(LosSet(T1, np.array([1], np.uint32), np.array([[1.0, 0, 0]]),
                                          np.array([2e-3]), *np.full((3, 1), np.nan),
                                          np.zeros(1))),
-        "/visnav/imu": serialize(builders.imu(1_000_000_000, "s", z, z, 1e-6, 1e-8), types["/visnav/imu"]),
+        "/visnav/imu": serialize(builders.imu(T1, "s", z, z, 1e-6, 1e-8), types["/visnav/imu"]),
         "/visnav/truth/odom": odometry,
         "/visnav/glsdc/pose": pose_cov,
-        "/visnav/beacons": serialize(builders.beacon_markers(1_000_000_000, "t", [1], np.zeros((1, 3))),
+        "/visnav/beacons": serialize(builders.beacon_markers(T1, "t", [1], np.zeros((1, 3))),
                                      types["/visnav/beacons"]),
-        "/diagnostics": serialize(builders.diagnostic_array(1_000_000_000, []), types["/diagnostics"]),
+        "/diagnostics": serialize(builders.diagnostic_array(T1, []), types["/diagnostics"]),
     }
     per_epoch = {
-        "/visnav/pose": serialize(builders.pose_stamped(1_000_000_000, "t", z, s), types["/visnav/pose"]),
+        "/visnav/pose": serialize(builders.pose_stamped(T1, "t", z, s), types["/visnav/pose"]),
         "/visnav/twist": serialize(builders.twist(z, z), types["/visnav/twist"]),
         "/visnav/pose_cov": pose_cov,
     }

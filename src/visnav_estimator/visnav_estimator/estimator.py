@@ -582,7 +582,7 @@ class Estimator:
                 Reason.MALFORMED, f"{what} stamp {t_ns!r} is not an integer of ns within "
                 f"builtin_interfaces/Time",
             )
-        t = int(t_ns)  # type: ignore[call-overload]
+        t: int = int(cast(int, t_ns))
         cfg = self._config
         if self._t0 is None:
             self._t0 = t

@@ -88,7 +88,7 @@ def _f64(b: U8Array, at: int) -> float:
 @kernel
 def _parse(
     raw: U8Array, fields: U8Array, sq_lo: float, sq_hi: float
-) -> tuple[int, float, int, int, NDArray[np.uint32], FloatArray, FloatArray]:
+) -> tuple[int, np.int64, int, int, NDArray[np.uint32], FloatArray, FloatArray]:
     """Decode the encoder's layout from CDR bytes ``raw``.
 
     Returns:
@@ -185,6 +185,7 @@ def decode_los(data: bytes, default_sigma: float | None = None) -> LosSet:
 def warm_up() -> None:
     """Compile (or load from the cache) the kernel once."""
     nan = np.full(2, np.nan)
-    los = LosSet(1_500_000_000, np.array([3, 4], dtype=np.uint32), np.array([[1.0, 0, 0], [0, 1.0, 0]]),
-                 np.full(2, 2e-3), nan, nan, nan, np.zeros(2), "visnav_sensor")
+    los = LosSet(1_500_000_000, np.array([3, 4], dtype=np.uint32),
+                 np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.full(2, 2e-3), nan, nan, nan,
+                 np.zeros(2), "visnav_sensor")
     decode_los(los_to_cdr(los), 2e-3)

@@ -233,7 +233,9 @@ def _estimate(est: Estimator, epochs: Sequence[Any]) -> list[EstimatorOutput]:
                     smp.accel, smp.gyro) for smp in ep.imu]
         los = ep.los
         # The simulator's epochs in float seconds: integer ns, as the estimator takes them.
-        inputs.append(los if isinstance(los.stamp, int) else los._replace(stamp=stamp_to_ns(los.stamp)))
+        inputs.append(
+            los if isinstance(los.stamp, int) else los._replace(stamp=stamp_to_ns(los.stamp))
+        )
     outs: list[EstimatorOutput] = []
     for i in range(0, len(inputs), _BLOCK):
         for res in est.process_block(InputBlock.from_inputs(inputs[i : i + _BLOCK])):

@@ -129,7 +129,7 @@ class DiagStatus(NamedTuple):
 # --------------------------------------------------------------------------- time stamps
 
 
-def stamp_to_ns(stamp: int) -> int:
+def stamp_to_ns(stamp: float) -> int:
     """ROS time in float seconds → integer nanoseconds, rounded exactly to the nearest ns.
 
     The binary value of ``stamp`` is rounded (half to even) without intermediate
