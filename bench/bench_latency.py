@@ -519,7 +519,7 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
     bad = 0
     for i in range(cases):
         frame, child = "t" * int(rng.integers(1, 12)), "s" * int(rng.integers(1, 12))
-        stamp = float(rng.uniform(0.0, 2e9)) if i % 2 else float(rng.integers(0, 10**6)) * 0.01
+        stamp = int(rng.integers(0, 2 * 10**18)) if i % 2 else int(rng.integers(0, 10**6)) * 10**7
         p = rng.normal(size=3) * 10 ** rng.uniform(-3, 3)
         sig = rng.normal(size=3) * rng.uniform(0.0, 1.5)
         v, w = rng.normal(size=3), rng.normal(size=3)

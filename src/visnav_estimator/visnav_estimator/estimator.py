@@ -602,7 +602,7 @@ class Estimator:
         jump = round(cfg.max_stamp_jump * NS_PER_S)
         if t - latest > jump:
             cand = self._candidate
-            if cand is not None and cand[0] < t <= cand[0] + jump:
+            if cand is not None and cand[0] <= t <= cand[0] + jump:
                 cand = (t, cand[1] + 1)
             else:
                 cand = (t, 1)
