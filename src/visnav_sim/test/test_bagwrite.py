@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 from visnav_msgs_py.attitude import quat_to_dcm
 from visnav_msgs_py.bag import BagMessage, BagReader
-from visnav_msgs_py.builders import stamp_to_ns, time_to_ns
-from visnav_msgs_py.cdr import deserialize
+from visnav_msgs_py.builders import time_to_ns
+from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.errors import BagError
 from visnav_msgs_py.los import los_from_cdr
 from visnav_sim.bagwrite import write_bag
 from visnav_sim.cli import main
-from visnav_sim.errors import SimError
 from visnav_sim.scenario import load_scenario
 from visnav_sim.sensor import ideal_los_dcm
 from visnav_sim.trajectory import truth_at
@@ -44,7 +43,7 @@ def test_approach_bag_has_6001_epochs_and_2e_3_rad_residuals(approach_bag: Path)
         los = [los_from_cdr(m.data) for m in bag.messages(["/visnav/los"])]
     assert len(los) == 6001
     ids = np.concatenate([s.beacon_ids for s in los])
-    t = np.concatenate([s.stamp + s.t_offset for s in los])
+    t = np.concatenate([s.stamp / 1e9 + s.t_offset for s in los])
     vec = np.concatenate([s.vectors for s in los])
     tr = truth_at(sc, t)
     idx = np.searchsorted(sc.beacon_ids, ids)
@@ -102,23 +101,21 @@ def test_same_seed_gives_identical_message_data(tmp_path: Path) -> None:
 
 def test_imu_messages_carry_the_world_samples(tmp_path: Path) -> None:
     sc = load_scenario("hold").with_duration(0.5)
-    world = World(sc, 2)
-    write_bag(world, tmp_path / "h", namespace="/robot", start_time=100.0)
+    world = World(sc, 2, start_time_ns=100_000_000_000)
+    write_bag(world, tmp_path / "h", namespace="/robot")
     imu = [deserialize(m.data, m.msgtype) for m in _read(tmp_path / "h")
            if m.topic == "/robot/imu"]
     assert len(imu) == world.imu_batch.t.size == 51
     acc = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
                      m.linear_acceleration.z] for m in imu])
     np.testing.assert_array_equal(acc, world.imu_batch.accel)
-    assert time_to_ns(imu[3].header.stamp) == stamp_to_ns(100.03)
+    assert time_to_ns(imu[3].header.stamp) == 100_030_000_000
     np.testing.assert_allclose(imu[0].linear_acceleration_covariance[[0, 4, 8]], 1e-6)
     assert imu[0].orientation_covariance[0] == -1.0
 
 
 def test_write_bag_errors(tmp_path: Path) -> None:
     world = World(load_scenario("approach").with_duration(0.1), 0)
-    with pytest.raises(SimError, match=r"start_time must be >= 0 s, got -1\.0"):
-        write_bag(world, tmp_path / "x", start_time=-1.0)
     (tmp_path / "exists").mkdir()
     with pytest.raises(BagError, match=r"exists already"):
         write_bag(world, tmp_path / "exists")
@@ -148,3 +145,38 @@ def test_cli_plots_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         main(["--help"])
     assert exc.value.code == 0
     assert "--scenario" in capsys.readouterr().out
+
+
+WALL = 1_800_000_000_000_000_000  # 1.8e9 s in ns
+
+
+def _unstamped(m: BagMessage) -> tuple[int, object]:
+    """The message's header stamp (int ns) and its content with the stamp zeroed."""
+    if m.topic.endswith("/los"):
+        los = los_from_cdr(m.data)
+        return los.stamp, los._replace(stamp=0)
+    msg = deserialize(m.data, m.msgtype)
+    stamp = time_to_ns(msg.header.stamp)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+    return stamp, serialize(msg, m.msgtype)
+
+
+def test_wall_clock_start_gives_exact_stamps_and_the_same_data(tmp_path: Path) -> None:
+    sc = load_scenario("approach").with_duration(0.5)
+    write_bag(World(sc, 3), tmp_path / "zero")
+    assert main(["--scenario", "approach", "--duration", "0.5", "--seed", "3",
+                 "--start-time-ns", str(WALL), "--out", str(tmp_path / "wall")]) == 0
+    a, b = _read(tmp_path / "zero"), _read(tmp_path / "wall")
+    assert len(a) == len(b) == 3 * 51
+    for ma, mb in zip(a, b, strict=True):
+        assert (ma.topic, mb.t_ns) == (mb.topic, ma.t_ns + WALL)
+        sa, ca = _unstamped(ma)
+        sb, cb = _unstamped(mb)
+        assert (sa, sb) == (ma.t_ns, mb.t_ns)
+        if ma.topic.endswith("/los"):
+            for field in ("vectors", "sigma", "v_y", "v_z", "intensity", "t_offset"):
+                np.testing.assert_array_equal(getattr(ca, field), getattr(cb, field))
+        else:
+            assert ca == cb
+    # Every stamp is start + k * 10 ms exactly (IMU and epochs at 100 Hz coincide).
+    assert sorted({m.t_ns for m in b}) == [WALL + k * 10_000_000 for k in range(51)]

@@ -84,6 +84,9 @@ class Listener(Node):
             self.done.set()
 
 
+WALL = 1_800_000_000_000_000_000  # 1.8e9 s in ns
+
+
 def test_rate_factor_10_delivers_every_epoch_and_a_monotonic_clock(ros: None) -> None:
     listener = Listener(expected_epochs=201)
     executor = SingleThreadedExecutor()
@@ -91,12 +94,12 @@ def test_rate_factor_10_delivers_every_epoch_and_a_monotonic_clock(ros: None) ->
     proc = subprocess.Popen(
         [*SIM, "--ros-args", "-r", "__ns:=/visnav", "-p", "rate_factor:=10.0",
          "-p", "duration:=2.0", "-p", "seed:=3", "-p", "wait_for_subscribers:=1",
-         "-p", "start_time:=50.0"],
+         "-p", f"start_time_ns:={WALL}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
         deadline = time.monotonic() + 60.0
-        last = 50_000_000_000 + 200 * 10_000_000
+        last = WALL + 200 * 10_000_000
 
         def complete() -> bool:
             return (
@@ -117,7 +120,8 @@ def test_rate_factor_10_delivers_every_epoch_and_a_monotonic_clock(ros: None) ->
     assert listener.done.is_set(), out
     assert proc.returncode == 0, out
     assert "finished: 201 epochs published" in out
-    expected = [50_000_000_000 + k * 10_000_000 for k in range(201)]
+    # Wall-clock-like stamps, exact: start + k * 10 ms in int ns.
+    expected = [WALL + k * 10_000_000 for k in range(201)]
     assert listener.los_stamps == expected  # every epoch, in order, none lost
     assert listener.imu_stamps == expected
     assert listener.odom_stamps == expected
@@ -148,6 +152,9 @@ def test_node_parameters_are_validated(ros: None) -> None:
     assert check_parameter("seed", -2) == "seed must be >= 0, got -2"
     assert check_parameter("sensor_frame", "") == "sensor_frame must not be empty"
     assert check_parameter("duration", 3.0) is None
+    assert check_parameter("start_time_ns", WALL) is None
+    reason = check_parameter("start_time_ns", -5)
+    assert reason is not None and reason.startswith("start_time_ns must be in [0, ")
 
 
 def test_invalid_start_exits_2_with_one_line_and_help_exits_0() -> None:

@@ -52,10 +52,11 @@ def test_time_multiplexing_gives_each_beacon_its_own_pose(approach: World) -> No
     sc = approach.scenario
     k = 2345
     ep = approach.epoch(k)
-    assert ep.stamp == pytest.approx(23.45, abs=1e-12)
+    assert ep.t == pytest.approx(23.45, abs=1e-12)
+    assert ep.t_ns == ep.los.stamp == 23_450_000_000
     idx = np.searchsorted(sc.beacon_ids, ep.los.beacon_ids)
     np.testing.assert_allclose(ep.los.t_offset, idx * 1e-3, atol=1e-15)
-    tr = truth_at(sc, ep.stamp + ep.los.t_offset)
+    tr = truth_at(sc, ep.t + ep.los.t_offset)
     expected = ideal_los_dcm(tr.p, tr.A, sc.beacon_positions[idx], per_beacon=True)
     np.testing.assert_allclose(approach.batch.b_true[k, idx], expected, atol=1e-14)
     # The last beacon's pose differs measurably from the epoch's pose (moving sensor).
@@ -73,7 +74,7 @@ def test_los_angular_noise_matches_sigma_within_5_percent() -> None:
     for ep in world.epochs():
         idx = np.searchsorted(world.scenario.beacon_ids, ep.los.beacon_ids)
         vec.append(ep.los.vectors)
-        true.append(B.b_true[round(ep.stamp * 100), idx])
+        true.append(B.b_true[round(ep.t * 100), idx])
         sig.append(ep.los.sigma)
     v, b, s = np.concatenate(vec), np.concatenate(true), np.concatenate(sig)
     assert v.shape[0] == 8 * world.n_epochs
@@ -112,7 +113,7 @@ def test_field_of_view_cut_off_in_the_world() -> None:
     world = World(narrow, 0)
     for k in (0, 100, 200):
         ep = world.epoch(k)
-        tr = truth_at(narrow, ep.stamp + world.batch.t_offset)
+        tr = truth_at(narrow, ep.t + world.batch.t_offset)
         b = ideal_los_dcm(tr.p, tr.A, narrow.beacon_positions, per_beacon=True)
         off_axis = np.degrees(np.arccos(b[:, 0]))
         assert ep.measured.tolist() == (off_axis <= 12.0).tolist()
@@ -167,13 +168,15 @@ def test_imu_samples_partition_the_run() -> None:
     sc = _short("approach", 1.0)
     fast = dataclasses.replace(sc, imu=dataclasses.replace(sc.imu, rate=1000.0))
     world = World(fast, 0)
-    stamps: list[float] = []
+    stamps: list[int] = []
     prev = -math.inf
     for ep in world.epochs():
-        assert all(prev < s.stamp <= ep.stamp + 1e-12 for s in ep.imu)
-        stamps += [s.stamp for s in ep.imu]
-        prev = ep.stamp
-    np.testing.assert_allclose(stamps, world.imu_batch.t, atol=0)
+        assert all(prev < s.t_ns <= ep.t_ns for s in ep.imu)
+        stamps += [s.t_ns for s in ep.imu]
+        prev = ep.t_ns
+    assert stamps == [1_000_000 * j for j in range(world.imu_batch.t.size)]
+    # The sample at an epoch's instant carries exactly the epoch's stamp.
+    assert all(ep.imu[-1].t_ns == ep.t_ns for ep in world.epochs())
     assert len(world.epoch(0).imu) == 1 and len(world.epoch(1).imu) == 10
 
 
@@ -196,3 +199,39 @@ def test_voltage_noise_matches_its_sigma_within_5_percent() -> None:
         assert z.size == 8 * world.n_epochs
         assert float(np.sqrt(np.mean(z**2))) == pytest.approx(1.0, rel=0.05)
         assert abs(float(np.mean(z))) < 5.0 / math.sqrt(z.size)
+
+
+WALL = 1_800_000_000_000_000_000  # 1.8e9 s in ns: wall-clock-like stamps
+
+
+def test_start_time_shifts_the_stamps_and_nothing_else() -> None:
+    sc = _short("approach", 2.0)
+    a, b = World(sc, 7), World(sc, 7, start_time_ns=WALL)
+    assert b.period_ns == 10_000_000 and b.start_time_ns == WALL
+    np.testing.assert_array_equal(b.epoch_t_ns - a.epoch_t_ns, WALL)
+    for k in (0, 1, 99, 200):
+        ea, eb = a.epoch(k), b.epoch(k)
+        # Exact: start + k * period in int ns, no float anywhere.
+        assert eb.t_ns == eb.los.stamp == WALL + k * 10_000_000
+        assert [s.t_ns for s in eb.imu] == [s.t_ns + WALL for s in ea.imu]
+        assert eb.t == ea.t == k / 100.0
+        for field in ("vectors", "sigma", "v_y", "v_z", "intensity", "t_offset", "beacon_ids"):
+            np.testing.assert_array_equal(getattr(ea.los, field), getattr(eb.los, field))
+        for s, t in zip(ea.imu, eb.imu, strict=True):
+            np.testing.assert_array_equal(s.accel, t.accel)
+            np.testing.assert_array_equal(s.gyro, t.gyro)
+        np.testing.assert_array_equal(ea.truth.p, eb.truth.p)
+    moved = a.epoch(5).shifted(WALL)
+    assert moved.t_ns == moved.los.stamp == b.epoch(5).t_ns
+    assert [s.t_ns for s in moved.imu] == [s.t_ns for s in b.epoch(5).imu]
+
+
+def test_bad_start_time_and_rates_are_refused() -> None:
+    sc = _short("approach", 0.1)
+    with pytest.raises(WorldError, match=r"start_time_ns must be an int of nanoseconds, got 1\.5"):
+        World(sc, 0, start_time_ns=1.5)  # type: ignore[arg-type]
+    with pytest.raises(WorldError, match=r"start_time_ns must be in \[0, "):
+        World(sc, 0, start_time_ns=-1)
+    odd = dataclasses.replace(sc, imu=dataclasses.replace(sc.imu, rate=300.0))
+    with pytest.raises(WorldError, match=r"rate 300\.0 Hz has no whole-nanosecond period"):
+        World(odd, 0)

@@ -3,15 +3,15 @@
 Public API::
 
     TOPIC_LOS, TOPIC_IMU, TOPIC_TRUTH        # "los", "imu", "truth/odom" (relative names)
-    imu_message(sample, scenario, start_time=0.0) -> sensor_msgs/msg/Imu
-    truth_odometry(truth, scenario, stamp) -> nav_msgs/msg/Odometry
-    epoch_messages(epoch, scenario, start_time=0.0) -> list[OutMessage]
-    write_bag(world, out, namespace="/visnav", start_time=0.0) -> BagSummary
+    imu_message(sample, scenario) -> sensor_msgs/msg/Imu
+    truth_odometry(truth, scenario, t_ns) -> nav_msgs/msg/Odometry
+    epoch_messages(epoch, scenario) -> list[OutMessage]
+    write_bag(world, out, namespace="/visnav") -> BagSummary
 
-Time: scenario time t (s since the start of the run) is published as ROS time
-``start_time + t``; the default ``start_time = 0`` makes the first epoch ROS time 0.
-Every message is logged at its own header stamp, in time order: an epoch's IMU samples
-(``t_{k−1} < t_j ≤ t_k``), then its ``los`` cloud, then its ``truth/odom``.
+Time: every stamp is the world's integer-nanosecond stamp, unchanged (the world's
+``start_time_ns`` sets the first epoch's ROS time; 0 by default). Every message is
+logged at its own header stamp, in time order: an epoch's IMU samples
+(``t_ns(k−1) < t_j ≤ t_ns(k)``), then its ``los`` cloud, then its ``truth/odom``.
 
 Truth odometry follows SPEC §1: pose of the sensor in the target frame, quaternion of
 ``Aᵀ``, twist (``A v`` and ω) in the sensor frame, with a 1e-12 covariance floor (the
@@ -31,7 +31,6 @@ from visnav_msgs_py.los import LosSet, los_to_cdr
 from visnav_msgs_py.types import IMU, ODOMETRY, POINTCLOUD2
 
 from visnav_msgs_py import builders
-from visnav_sim.errors import SimError
 from visnav_sim.imu import ImuSample
 from visnav_sim.scenario import Scenario
 from visnav_sim.trajectory import TruthState
@@ -46,6 +45,7 @@ __all__ = [
     "OutMessage",
     "epoch_messages",
     "imu_message",
+    "measurement_messages",
     "truth_odometry",
     "write_bag",
 ]
@@ -76,10 +76,10 @@ class BagSummary(NamedTuple):
     counts: dict[str, int]
 
 
-def imu_message(sample: ImuSample, scenario: Scenario, start_time: float = 0.0) -> Any:
-    """``sensor_msgs/Imu`` of one sample (frame = the scenario's sensor frame)."""
+def imu_message(sample: ImuSample, scenario: Scenario) -> Any:
+    """``sensor_msgs/Imu`` of one sample, stamped ``sample.t_ns`` (the sensor frame)."""
     return builders.imu(
-        start_time + sample.stamp,
+        sample.t_ns,
         scenario.sensor_frame,
         sample.accel,
         sample.gyro,
@@ -88,13 +88,18 @@ def imu_message(sample: ImuSample, scenario: Scenario, start_time: float = 0.0) 
     )
 
 
-def truth_odometry(truth: TruthState, scenario: Scenario, stamp: float) -> Any:
-    """``nav_msgs/Odometry`` of a true state (T = 1) at ROS time ``stamp`` (s)."""
+def truth_odometry(
+    truth: TruthState, scenario: Scenario, t_ns: int, child_frame: str | None = None
+) -> Any:
+    """``nav_msgs/Odometry`` of a true state (T = 1) at ROS time ``t_ns`` (int ns).
+
+    ``child_frame`` defaults to the scenario's sensor frame (the pose is the sensor's).
+    """
     v_sensor = truth.A[0] @ truth.v[0]
     return builders.odometry(
-        stamp,
+        t_ns,
         scenario.target_frame,
-        scenario.sensor_frame,
+        scenario.sensor_frame if child_frame is None else child_frame,
         truth.p[0],
         truth.sigma[0],
         v_sensor,
@@ -103,28 +108,24 @@ def truth_odometry(truth: TruthState, scenario: Scenario, stamp: float) -> Any:
     )
 
 
-def _shifted(los: LosSet, start_time: float) -> LosSet:
-    return los if start_time == 0.0 else los._replace(stamp=start_time + los.stamp)
-
-
-def epoch_messages(epoch: Epoch, scenario: Scenario, start_time: float = 0.0) -> list[OutMessage]:
-    """All messages of one epoch in publication order: IMU samples, ``los``, ``truth/odom``."""
+def measurement_messages(
+    los: LosSet | None, imu: list[ImuSample], truth: TruthState, t_ns: int, scenario: Scenario
+) -> list[OutMessage]:
+    """Messages of one epoch in publication order: IMU samples, ``los`` (when given),
+    ``truth/odom``, each logged at its own stamp (``t_ns`` is the epoch's)."""
     out = [
-        OutMessage(
-            TOPIC_IMU,
-            IMU,
-            builders.stamp_to_ns(start_time + s.stamp),
-            serialize(imu_message(s, scenario, start_time), IMU),
-        )
-        for s in epoch.imu
+        OutMessage(TOPIC_IMU, IMU, s.t_ns, serialize(imu_message(s, scenario), IMU)) for s in imu
     ]
-    stamp = start_time + epoch.stamp
-    t_ns = builders.stamp_to_ns(stamp)
-    los = los_to_cdr(_shifted(epoch.los, start_time))
-    odom = serialize(truth_odometry(epoch.truth, scenario, stamp), ODOMETRY)
-    out.append(OutMessage(TOPIC_LOS, POINTCLOUD2, t_ns, los))
+    if los is not None:
+        out.append(OutMessage(TOPIC_LOS, POINTCLOUD2, t_ns, los_to_cdr(los)))
+    odom = serialize(truth_odometry(truth, scenario, t_ns), ODOMETRY)
     out.append(OutMessage(TOPIC_TRUTH, ODOMETRY, t_ns, odom))
     return out
+
+
+def epoch_messages(epoch: Epoch, scenario: Scenario) -> list[OutMessage]:
+    """All messages of one epoch in publication order: IMU samples, ``los``, ``truth/odom``."""
+    return measurement_messages(epoch.los, epoch.imu, epoch.truth, epoch.t_ns, scenario)
 
 
 def _full(namespace: str, topic: str) -> str:
@@ -132,23 +133,18 @@ def _full(namespace: str, topic: str) -> str:
     return (ns.rstrip("/") + "/" + topic) if ns != "/" else "/" + topic
 
 
-def write_bag(
-    world: World, out: str | Path, namespace: str = "/visnav", start_time: float = 0.0
-) -> BagSummary:
+def write_bag(world: World, out: str | Path, namespace: str = "/visnav") -> BagSummary:
     """Write every epoch of ``world`` to a new rosbag2 MCAP bag directory ``out``.
 
     Args:
-        world: the world to run (beacons at their ideal powers).
+        world: the world to run (beacons at their ideal powers); its ``start_time_ns``
+            is the first epoch's stamp.
         out: bag directory; must not exist yet.
         namespace: topic namespace (``/visnav`` gives ``/visnav/los`` …).
-        start_time: ROS time of scenario time 0, s (>= 0).
 
     Raises:
-        SimError: negative start time.
         visnav_msgs_py.errors.BagError: the bag cannot be created or written.
     """
-    if not start_time >= 0.0:
-        raise SimError(f"start_time must be >= 0 s, got {start_time!r}")
     sc = world.scenario
     topics = {TOPIC_LOS: POINTCLOUD2, TOPIC_IMU: IMU, TOPIC_TRUTH: ODOMETRY}
     full = {rel: _full(namespace, rel) for rel in topics}
@@ -156,7 +152,7 @@ def write_bag(
         for rel, msgtype in topics.items():
             bag.add_topic(full[rel], msgtype)
         for epoch in world.epochs():
-            for m in epoch_messages(epoch, sc, start_time):
+            for m in epoch_messages(epoch, sc):
                 bag.write(full[m.topic], m.t_ns, m.data)
         counts = bag.message_counts
     return BagSummary(Path(out), counts)

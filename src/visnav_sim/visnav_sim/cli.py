@@ -7,15 +7,16 @@ Usage::
     visnav-sim --scenario my_scenario.yaml --plot plots/
 
 Topics (with ``--namespace``, default ``/visnav``): ``los``, ``imu``, ``truth/odom``.
-Message stamps are ROS time ``--start-time + t`` with t the scenario time (s since the
-start of the run, the first epoch at 0). Same scenario and seed → identical message data.
+Message stamps are integer nanoseconds of ROS time, ``--start-time-ns + k · period`` for
+epoch k (default 0; e.g. ``--start-time-ns 1800000000000000000`` for wall-clock-like
+stamps near 1.8e9 s). Same scenario and seed → identical message data, and another start
+time shifts the stamps only.
 Exits 0 on success, 2 with a one-line reason on bad input.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -50,8 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="shorten (or lengthen) the run to this many s")
     p.add_argument("--namespace", default="/visnav", help="topic namespace (default: /visnav)")
     p.add_argument(
-        "--start-time", type=float, default=0.0,
-        help="ROS time of scenario time 0, s (default: 0)",
+        "--start-time-ns", type=int, default=0,
+        help="ROS time of the first epoch, integer ns (default: 0)",
     )
     return p
 
@@ -64,16 +65,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("nothing to do: give --out DIR and/or --plot DIR")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed!r}")
-    if not (math.isfinite(args.start_time) and args.start_time >= 0.0):
-        parser.error(f"--start-time must be finite and >= 0, got {args.start_time!r}")
     try:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
         start = time.perf_counter()
-        world = World(scenario, args.seed)
+        world = World(scenario, args.seed, args.start_time_ns)
         if args.out is not None:
-            summary = write_bag(world, args.out, args.namespace, args.start_time)
+            summary = write_bag(world, args.out, args.namespace)
             counts = ", ".join(f"{k}: {v}" for k, v in summary.counts.items())
             print(
                 f"visnav-sim: wrote {summary.path} ({counts}) in "

@@ -12,9 +12,10 @@ it with ``--ros-args -r __ns:=/visnav`` to get SPEC §2's ``/visnav/...``):
   seed, epoch, lap, epochs published, beacons seen in the last epoch.
 
 The messages are built by the offline bag writer (:mod:`visnav_sim.bagwrite`): for the
-same scenario, seed and start time they are byte for byte those of the bag. Stamps: with
-``rate_factor == 1`` the node's clock at the start plus the scenario time; otherwise
-``start_time`` plus the scenario time on ``/clock``.
+same scenario, seed and start time they are byte for byte those of the bag. Stamps are
+integer nanoseconds, ``base + k · period`` for epoch k (no float accumulation): with
+``rate_factor == 1`` the base is the node's clock at the start; otherwise
+``start_time_ns``, on ``/clock``.
 Epochs are paced by a steady wall-clock timer; every epoch whose time has come is
 published in order (a late tick catches up, none is skipped).
 
@@ -26,7 +27,8 @@ invalid start exits with status 2 and a one-line explanation):
 - ``rate_factor`` (double, 1.0, > 0): simulated seconds per wall second;
 - ``duration`` (double, 0.0): run length in s; 0 keeps the scenario's own;
 - ``loop`` (bool, false): restart the scenario at its end instead of exiting;
-- ``start_time`` (double, 0.0, >= 0): ROS time of scenario time 0 on ``/clock``;
+- ``start_time_ns`` (int, 0, >= 0): ROS time of the first epoch on ``/clock``, ns
+  (``1800000000000000000`` gives wall-clock-like stamps near 1.8e9 s);
 - ``target_frame`` / ``sensor_frame`` (string, ``visnav_target`` / ``visnav_sensor``);
 - ``wait_for_subscribers`` (int, 0, >= 0): hold the start until that many
   subscriptions match each of ``los``, ``imu``, ``truth/odom`` (and ``/clock`` when
@@ -68,7 +70,7 @@ from visnav_msgs_py import builders
 from visnav_sim.bagwrite import TOPIC_IMU, TOPIC_LOS, TOPIC_TRUTH, epoch_messages
 from visnav_sim.errors import SimError
 from visnav_sim.scenario import load_scenario
-from visnav_sim.world import World
+from visnav_sim.world import World, WorldError, check_start_time_ns
 
 NODE_NAME = "sim_node"
 
@@ -85,7 +87,7 @@ PARAMETERS: dict[str, ParamDoc] = {
     "rate_factor": ParamDoc(1.0, "simulated seconds per wall second, > 0; != 1 publishes /clock"),
     "duration": ParamDoc(0.0, "run length, s; 0 keeps the scenario's own"),
     "loop": ParamDoc(False, "restart the scenario at its end instead of exiting"),
-    "start_time": ParamDoc(0.0, "ROS time of scenario time 0 on /clock, s, >= 0"),
+    "start_time_ns": ParamDoc(0, "ROS time of the first epoch on /clock, int ns, >= 0"),
     "target_frame": ParamDoc("visnav_target", "target (parent) frame id"),
     "sensor_frame": ParamDoc("visnav_sensor", "sensor (child) frame id"),
     "wait_for_subscribers": ParamDoc(0, "hold the start until this many subscriptions per topic"),
@@ -97,7 +99,7 @@ _TYPES = {
     "rate_factor": ParameterType.PARAMETER_DOUBLE,
     "duration": ParameterType.PARAMETER_DOUBLE,
     "loop": ParameterType.PARAMETER_BOOL,
-    "start_time": ParameterType.PARAMETER_DOUBLE,
+    "start_time_ns": ParameterType.PARAMETER_INTEGER,
     "target_frame": ParameterType.PARAMETER_STRING,
     "sensor_frame": ParameterType.PARAMETER_STRING,
     "wait_for_subscribers": ParameterType.PARAMETER_INTEGER,
@@ -116,8 +118,11 @@ def check_parameter(name: str, value: Any) -> str | None:
         return f"rate_factor must be a finite number > 0, got {value!r}"
     if name == "duration" and not (math.isfinite(value) and value >= 0.0):
         return f"duration must be >= 0 s (0: the scenario's own), got {value!r}"
-    if name == "start_time" and not (math.isfinite(value) and value >= 0.0):
-        return f"start_time must be >= 0 s, got {value!r}"
+    if name == "start_time_ns":
+        try:
+            check_start_time_ns(value)
+        except WorldError as err:
+            return str(err)
     if name in ("target_frame", "sensor_frame") and not value:
         return f"{name} must not be empty"
     if name == "wait_for_subscribers" and value < 0:
@@ -168,7 +173,7 @@ class SimNode(Node):
         self.loop = bool(values["loop"])
         self.sim_clock = self.rate_factor != 1.0
         self.wait_for = int(values["wait_for_subscribers"])
-        self._start_time = float(values["start_time"])
+        self._start_time_ns = int(values["start_time_ns"])
         self.finished = False
         self.epochs_published = 0
         self.last_clock_ns = -1
@@ -176,7 +181,7 @@ class SimNode(Node):
         self._lap = 0
         self._beacons_seen = 0
         self._wall_start: float | None = None
-        self._time_base = 0.0
+        self._time_base_ns = 0
 
         qos = measurement_qos("reliable")
         self._pubs = {
@@ -212,7 +217,12 @@ class SimNode(Node):
     @property
     def lap_length(self) -> float:
         """Scenario seconds from one lap's first epoch to the next lap's first epoch."""
-        return self.world.n_epochs / self.scenario.sensor.epoch_rate
+        return self.lap_ns / 1e9
+
+    @property
+    def lap_ns(self) -> int:
+        """Nanoseconds from one lap's first epoch to the next lap's first epoch."""
+        return self.world.n_epochs * self.world.period_ns
 
     def _publish_clock(self, t_ns: int) -> None:
         if self._clock_pub is None or t_ns <= self.last_clock_ns:
@@ -230,21 +240,19 @@ class SimNode(Node):
             if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
                 return
             self._wall_start = time.monotonic()
-            self._time_base = (
-                self._start_time
-                if self.sim_clock
-                else self.get_clock().now().nanoseconds * 1e-9
+            self._time_base_ns = (
+                self._start_time_ns if self.sim_clock else self.get_clock().now().nanoseconds
             )
             self.publish_diagnostics()
-        elapsed = (time.monotonic() - self._wall_start) * self.rate_factor
-        t = self.world.epoch_times
-        while not self.finished and self._lap * self.lap_length + t[self._k] <= elapsed + 1e-9:
+        elapsed_ns = round((time.monotonic() - self._wall_start) * self.rate_factor * 1e9)
+        k_ns = self.world.epoch_t_ns - self.world.start_time_ns
+        while not self.finished and self._lap * self.lap_ns + int(k_ns[self._k]) <= elapsed_ns:
             self._publish_epoch()
 
     def _publish_epoch(self) -> None:
-        epoch = self.world.epoch(self._k)
-        base = self._time_base + self._lap * self.lap_length
-        for msg in epoch_messages(epoch, self.scenario, base):
+        base = self._time_base_ns + self._lap * self.lap_ns - self.world.start_time_ns
+        epoch = self.world.epoch(self._k).shifted(base)
+        for msg in epoch_messages(epoch, self.scenario):
             self._publish_clock(msg.t_ns)
             self._pubs[msg.topic].publish(msg.data)
         self._beacons_seen = int(epoch.los.beacon_ids.size)
@@ -265,8 +273,8 @@ class SimNode(Node):
     def publish_diagnostics(self) -> None:
         """Publish the simulator's state on ``/diagnostics``."""
         stamp = (
-            self.last_clock_ns * 1e-9 if self.sim_clock and self.last_clock_ns >= 0
-            else self.get_clock().now().nanoseconds * 1e-9
+            self.last_clock_ns if self.sim_clock and self.last_clock_ns >= 0
+            else self.get_clock().now().nanoseconds
         )
         waiting = self._wall_start is None
         status = DiagStatus(

@@ -2,18 +2,25 @@
 
 Public API::
 
-    World(scenario, seed=0)
-        .n_epochs, .epoch_times (K,) s, .imu_batch (ImuBatch), .windows (dropouts)
+    World(scenario, seed=0, start_time_ns=0)
+        .n_epochs, .epoch_times (K,) s, .epoch_t_ns (K,) int64 ns, .period_ns,
+        .start_time_ns, .imu_batch (ImuBatch), .windows (dropouts)
         .epoch(k) -> Epoch                     # beacons at the ideal (target-level) power
         .run_epoch(k, power (N,)) -> Epoch     # beacons at externally commanded powers
         .epochs() -> Iterator[Epoch]           # every epoch in time order
         .batch                                 # WorldBatch: the per-epoch arrays
-    Epoch(stamp, los, imu, truth, power, level, saturated, measured)
+    Epoch(t_ns, los, imu, truth, power, level, saturated, measured)   # .t: s since start
 
-Time: scenario time, seconds since the start of the run (the first epoch is at 0).
-Epoch k is stamped ``t_k = k / epoch_rate``; beacon i (scenario order) is lit in slot i
-of the epoch and sampled at ``t_k + i · slot`` (``LosSet.t_offset``), seeing the pose of
-that instant. An epoch's IMU samples are those with ``t_{k−1} < t_j ≤ t_k``.
+Time. Stamps are integer nanoseconds of ROS time: epoch k is stamped
+``t_ns = start_time_ns + k · period_ns`` (``period_ns = 10⁹ / epoch_rate``, a whole number
+of ns or the scenario is refused), IMU sample j ``start_time_ns + j · imu_period_ns``;
+no float is accumulated, so stamps near 1.8e9 s are as exact as near 0. The physics runs
+on float seconds since the start of the run, ``t_k = (k · period_ns) / 10⁹`` (the
+correctly rounded ``k / epoch_rate``), identical for every start time: only the stamps
+shift. Beacon i (scenario order) is lit in slot i of the epoch and sampled at
+``t_k + i · slot`` (``LosSet.t_offset``, s), seeing the pose of that instant. An
+epoch's IMU samples are those stamped ``t_ns(k−1) < t_j ≤ t_ns(k)`` (compared in int
+ns, so the sample at an epoch's instant carries exactly the epoch's stamp).
 
 A beacon is measured when it is in the field of view, allowed by any dropout window
 covering ``t_k``, received above the detection threshold, and not saturated. Its
@@ -40,20 +47,36 @@ import numpy.typing as npt
 from visnav_msgs_py.los import LosSet
 
 from visnav_sim.energy import geometric_gain, snr_factor
-from visnav_sim.errors import WorldError
-from visnav_sim.imu import ImuBatch, ImuSample, imu_times, simulate_imu
+from visnav_sim.errors import SensorModelError, WorldError
+from visnav_sim.imu import ImuBatch, ImuSample, imu_times, period_ns, simulate_imu
 from visnav_sim.psd import TrueDistortion
 from visnav_sim.scenario import Scenario
 from visnav_sim.sensor import add_los_noise, ideal_los_dcm, in_fov, multiplex_offsets
 from visnav_sim.trajectory import DropoutWindow, TruthState, dropout_windows, truth_at
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["STREAMS", "Epoch", "World", "WorldBatch", "stream_rng"]
+__all__ = ["STREAMS", "Epoch", "World", "WorldBatch", "check_start_time_ns", "stream_rng"]
+
+#: Largest start time, int ns: builtin_interfaces/Time holds int32 seconds.
+MAX_START_TIME_NS = (2**31 - 1) * 10**9
 
 STREAMS: dict[str, int] = {"los": 0, "psd": 1, "imu_accel": 2, "imu_gyro": 3}
 """Fixed stream number of each random layer."""
+
+
+def check_start_time_ns(start_time_ns: object) -> int:
+    """``start_time_ns`` as an int, or a :class:`WorldError` saying why it is not valid."""
+    if isinstance(start_time_ns, bool) or not isinstance(start_time_ns, int | np.integer):
+        raise WorldError(f"start_time_ns must be an int of nanoseconds, got {start_time_ns!r}")
+    value = int(start_time_ns)
+    if not 0 <= value <= MAX_START_TIME_NS:
+        raise WorldError(
+            f"start_time_ns must be in [0, {MAX_START_TIME_NS}] ns, got {start_time_ns!r}"
+        )
+    return value
 
 
 def stream_rng(seed: int, stream: str) -> np.random.Generator:
@@ -65,18 +88,18 @@ class Epoch(NamedTuple):
     """One measurement epoch.
 
     Attributes:
-        stamp: epoch time, s since the start of the run.
+        t_ns: epoch stamp, ROS time in int ns (``los.stamp`` is the same value).
         los: the measured LOS set (noisy calibrated vectors, sigma, v_y/v_z, intensity,
             t_offset) of the beacons measured in this epoch.
-        imu: IMU samples since the previous epoch (stamps in ``(t_{k−1}, t_k]``).
-        truth: true state at ``stamp`` (T = 1).
+        imu: IMU samples since the previous epoch (stamps in ``(t_ns(k−1), t_ns(k)]``).
+        truth: true state at the epoch (T = 1; ``truth.t`` in s since the start).
         power: (N,) emitted power fraction of every scenario beacon.
         level: (N,) received level, fraction of saturation (clipped to 1).
         saturated: (N,) amplifier saturated by that beacon.
         measured: (N,) beacon present in ``los``.
     """
 
-    stamp: float
+    t_ns: int
     los: LosSet
     imu: list[ImuSample]
     truth: TruthState
@@ -84,6 +107,21 @@ class Epoch(NamedTuple):
     level: FloatArray
     saturated: BoolArray
     measured: BoolArray
+
+    @property
+    def t(self) -> float:
+        """Epoch time, s since the start of the run (the physics' clock)."""
+        return float(self.truth.t[0])
+
+    def shifted(self, offset_ns: int) -> Epoch:
+        """The same epoch with every stamp (epoch, ``los``, IMU samples) ``offset_ns`` later."""
+        if offset_ns == 0:
+            return self
+        return self._replace(
+            t_ns=self.t_ns + offset_ns,
+            los=self.los._replace(stamp=self.los.stamp + offset_ns),
+            imu=[s._replace(t_ns=s.t_ns + offset_ns) for s in self.imu],
+        )
 
 
 class WorldBatch(NamedTuple):
@@ -124,14 +162,18 @@ class World:
     Args:
         scenario: the scenario.
         seed: random seed (non-negative int).
+        start_time_ns: ROS time of the first epoch, int ns (>= 0); shifts every stamp
+            and changes nothing else.
 
     Raises:
-        WorldError: negative seed.
+        WorldError: negative seed or start time, or an epoch / IMU rate without a
+            whole-nanosecond period.
     """
 
-    def __init__(self, scenario: Scenario, seed: int = 0) -> None:
+    def __init__(self, scenario: Scenario, seed: int = 0, start_time_ns: int = 0) -> None:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise WorldError(f"seed must be a non-negative int, got {seed!r}")
+        self.start_time_ns = check_start_time_ns(start_time_ns)
         self.scenario = scenario
         self.seed = int(seed)
         sc = scenario
@@ -139,7 +181,14 @@ class World:
         N = sc.beacon_ids.size
         K = sc.n_epochs
         f = sen.focal_length
-        t = np.arange(K, dtype=np.float64) / sen.epoch_rate
+        try:
+            self.period_ns = period_ns(sen.epoch_rate)
+            imu_period = period_ns(sc.imu.rate)
+        except SensorModelError as err:
+            raise WorldError(str(err)) from err
+        k_ns = np.arange(K, dtype=np.int64) * self.period_ns
+        self.epoch_t_ns: IntArray = self.start_time_ns + k_ns
+        t = k_ns / 1e9
         t_off = multiplex_offsets(N, sen.multiplex_slot)
         ts = (t[:, None] + t_off).ravel()
         tr = truth_at(sc, ts)
@@ -174,13 +223,14 @@ class World:
             t, t_off, b, yz, fov & allowed, gain, sigma0, v_true, v_sigma0, n_los, n_psd, power
         )
         self._truth = truth_at(sc, t)
-        ti = imu_times(sc.imu.rate, sc.duration)
+        j_ns = np.arange(imu_times(sc.imu.rate, sc.duration).size, dtype=np.int64) * imu_period
         self.imu_batch: ImuBatch = simulate_imu(
-            sc.imu, truth_at(sc, ti), sc.gravity,
+            sc.imu, truth_at(sc, j_ns / 1e9), sc.gravity,
             stream_rng(self.seed, "imu_accel"), stream_rng(self.seed, "imu_gyro"),
+            self.start_time_ns + j_ns,
         )
-        # IMU samples of epoch k: [end[k-1], end[k]).
-        self._imu_end = np.searchsorted(ti, t + 1e-9, side="right")
+        # IMU samples of epoch k: [end[k-1], end[k]), stamps compared in int ns.
+        self._imu_end = np.searchsorted(self.imu_batch.t_ns, self.epoch_t_ns, side="right")
 
     @property
     def n_epochs(self) -> int:
@@ -207,7 +257,7 @@ class World:
             raise WorldError(f"epoch index must be in [0, {self.n_epochs}), got {k!r}")
 
     def imu_samples(self, k: int) -> list[ImuSample]:
-        """IMU samples of epoch k (stamps in ``(t_{k−1}, t_k]``)."""
+        """IMU samples of epoch k (stamps in ``(t_ns(k−1), t_ns(k)]``)."""
         self._check(k)
         start = 0 if k == 0 else int(self._imu_end[k - 1])
         return [self.imu_batch.sample(j) for j in range(start, int(self._imu_end[k]))]
@@ -255,7 +305,7 @@ class World:
         v = B.v_true[k, m] + (B.v_sigma0[k, m] * snr)[:, None] * B.n_psd[k, m]
         v = np.clip(v, -1.0, 1.0)
         los = LosSet(
-            stamp=float(B.t[k]),
+            stamp=int(self.epoch_t_ns[k]),
             beacon_ids=sc.beacon_ids[m],
             vectors=vectors,
             sigma=sigma,
@@ -266,6 +316,6 @@ class World:
             frame_id=sc.sensor_frame,
         )
         return Epoch(
-            float(B.t[k]), los, self.imu_samples(k), self.truth(k), power.copy(), level,
+            int(self.epoch_t_ns[k]), los, self.imu_samples(k), self.truth(k), power.copy(), level,
             saturated, measured,
         )
