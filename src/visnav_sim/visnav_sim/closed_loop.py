@@ -48,7 +48,7 @@ IMU measures the inertial motion of the sensor: ``f̃ = A_SI (a_I − g) + b_a +
 Dropouts and faults open on the range to the beacon centroid (time is not scripted):
 a dropout is centred on its range crossing (it opens when the range is within half its
 duration of travel at the current closing speed), a fault (blackout) opens at it; each
-opens once.
+opens once, on a crossing from above (not when the run starts inside its range).
 
 Contact: when the probe tip reaches the port plane (signed distance through zero inside
 a step) the crossing time is found by re-integrating that step (secant on the step
@@ -69,7 +69,6 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from visnav_msgs_py.attitude import dcm_to_mrp
 from visnav_msgs_py.los import LosSet
 
 from visnav_sim import plant
@@ -286,8 +285,9 @@ class ClosedLoopWorld:
         self._walk_a = np.zeros(3)
         self._walk_g = np.zeros(3)
         self._imu_buf: list[ImuSample] = []
-        self._windows: list[tuple[RangeWindow, int | None]] = [
-            (w, None) for w in (*scenario.dropouts, *scenario.faults)
+        # (window, armed: seen above its trigger range, epoch it opened or None)
+        self._windows: list[tuple[RangeWindow, bool, int | None]] = [
+            (w, False, None) for w in (*scenario.dropouts, *scenario.faults)
         ]
         # The IMU sample at t = 0 is due before the first epoch's return.
         self._imu_sample(self._x, self._dx, 0)
@@ -324,7 +324,7 @@ class ClosedLoopWorld:
         if cmd.kind not in KINDS:
             raise WorldError(f"command kind must be one of {KINDS!r}, got {cmd.kind!r}")
         sc = self.scenario
-        body_frames = {sc.sensor_frame, sc.body_frame}
+        body_frames = {sc.sensor_frame, sc.body_frame, sc.chaser_frame}
         if cmd.frame_id not in (*body_frames, sc.target_frame):
             raise WorldError(
                 f"command frame_id must be {sorted(body_frames)!r} or {sc.target_frame!r}, "
@@ -378,24 +378,49 @@ class ClosedLoopWorld:
         self._imu_buf = []
         self._update_windows(truth_kin, k)
         n_beacons = self.scenario.base.beacon_ids.size
-        poses_p = np.empty((n_beacons, 3))
-        poses_A = np.empty((n_beacons, 3, 3))
         n_los = self._rng_los.standard_normal((n_beacons, 2))
         n_psd = self._rng_psd.standard_normal((n_beacons, 2))
+        n = self._steps_per_epoch
+        noise = self._rng_act.standard_normal((n, 6)) * self._noise_scale
+        j0 = self._j
+        XA = np.empty((n + 1, plant.STATE))
+        DA = np.empty((n + 1, plant.STATE))
+        XA[0], DA[0] = self._x, self._dx
         timed_out = False
-        start_j = self._j
-        for i in range(self._steps_per_epoch + 1):
-            rel = self._j - start_j
-            if rel % self._slot_steps == 0 and rel // self._slot_steps < n_beacons:
-                b = rel // self._slot_steps
-                kin = self._kin(self.t, self._x, self._dx)
-                poses_p[b], poses_A[b] = kin.p, kin.A
-            if i == self._steps_per_epoch:
-                break
-            timed_out |= self._advance_one()
-            if self.contact is not None:
+        i = 0
+        while i < n:
+            j = j0 + i
+            timed_out |= self._update_command(j)
+            end = j0 + n
+            if self._pending:
+                end = min(end, self._pending[0][0])
+            if self._active_until is not None:
+                end = min(end, self._active_until)
+            m = max(end - j, 1)
+            X, D, n_done, dist = plant.run_segment(
+                self._x, j * self._h, self._h, m, self._cmd, noise[i:i + m], self._par
+            )
+            XA[i + 1:i + n_done + 1] = X[1:n_done + 1]
+            DA[i + 1:i + n_done + 1] = D[1:n_done + 1]
+            self._x, self._dx = X[n_done], D[n_done]
+            self._j = j + n_done
+            for r in range(i + 1, i + n_done + 1):
+                if (j0 + r) % self._imu_steps == 0:
+                    self._imu_sample(XA[r], DA[r], (j0 + r) // self._imu_steps)
+            if n_done < m:
+                self._contact_at(
+                    self._j * self._h, self._x, float(dist[n_done]), float(dist[n_done + 1]),
+                    noise[i + n_done],
+                )
                 self.done = True
                 return StepResult(None, imu, truth, self.contact, timed_out, t_k_ns)
+            i += m
+        rows = np.arange(n_beacons) * self._slot_steps
+        poses_p = np.empty((n_beacons, 3))
+        poses_A = np.empty((n_beacons, 3, 3))
+        for b, r in enumerate(rows):
+            kin = self._kin((j0 + int(r)) * self._h, XA[r], DA[r])
+            poses_p[b], poses_A[b] = kin.p, kin.A
         los = self._measure(poses_p, poses_A, n_los, n_psd, t_k_ns)
         self.epoch += 1
         if self.epoch >= self.max_epochs:
@@ -404,10 +429,8 @@ class ClosedLoopWorld:
 
     # ------------------------------------------------------------------ internals
 
-    def _advance_one(self) -> bool:
-        """One inner step under the command active at its start; True on a timeout."""
-        timed_out = False
-        j = self._j
+    def _update_command(self, j: int) -> bool:
+        """Make the command due at inner step ``j`` active; True when one timed out."""
         while self._pending and self._pending[0][0] <= j:
             _, self._cmd = self._pending.pop(0)
             self._active_until = j + self._timeout_steps
@@ -415,21 +438,8 @@ class ClosedLoopWorld:
             self._cmd = self._zero
             self._active_until = None
             self.timeouts += 1
-            timed_out = True
-        noise = (self._rng_act.standard_normal(6) * self._noise_scale).reshape(1, 6)
-        t0 = j * self._h
-        X, D, n_done, dist = plant.run_segment(
-            self._x, t0, self._h, 1, self._cmd, noise, self._par
-        )
-        if n_done == 0:
-            self._contact_at(t0, self._x, float(dist[0]), float(dist[1]), noise[0])
-            return timed_out
-        self._x = X[1]
-        self._dx = D[1]
-        self._j += 1
-        if self._j % self._imu_steps == 0:
-            self._imu_sample(self._x, self._dx, self._j // self._imu_steps)
-        return timed_out
+            return True
+        return False
 
     def _contact_at(
         self, t0: float, x0: FloatArray, d0: float, d1: float, noise: FloatArray
@@ -482,33 +492,15 @@ class ClosedLoopWorld:
         return pos, vel, axis
 
     def _kin(self, t: float, x: FloatArray, dx: FloatArray) -> _Kin:
-        ch, tg = self.scenario.chaser, self.scenario.target
-        A_bi = plant.attitude(x[6:10])
-        w_b, dw_b = x[10:13], dx[10:13]
-        s_b = ch.sensor_position
-        A_sb = ch.sensor_attitude
-        r_s = x[0:3] + A_bi.T @ s_b
-        v_s = x[3:6] + A_bi.T @ np.cross(w_b, s_b)
-        a_s = dx[3:6] + A_bi.T @ (np.cross(dw_b, s_b) + np.cross(w_b, np.cross(w_b, s_b)))
-        spin, c = tg.spin_rate, tg.spin_center
-        R = plant.target_rotation(t, spin)
-        rel = r_s - c
-        v_rel_i = v_s - np.cross(spin, rel)
-        a_rel_i = a_s - 2.0 * np.cross(spin, v_rel_i) - np.cross(spin, np.cross(spin, rel))
-        A_si = A_sb @ A_bi
-        A_st = A_si @ R
-        w_si = A_sb @ w_b
-        spin_s = A_si @ spin
-        omega = w_si - spin_s
-        alpha = A_sb @ dw_b + np.cross(w_si, spin_s)
-        return _Kin(
-            c + R.T @ rel, R.T @ v_rel_i, R.T @ a_rel_i, A_st, omega, alpha, a_s, A_si, w_si
-        )
+        ch = self.scenario.chaser
+        return _Kin(*plant.sensor_kinematics(
+            t, x, dx, self._par, ch.sensor_position, ch.sensor_attitude
+        ))
 
     def _truth(self, kin: _Kin) -> TruthState:
         return TruthState(
             np.array([self.t]), kin.p[None].copy(), kin.v[None].copy(), kin.a[None].copy(),
-            np.asarray(dcm_to_mrp(kin.A), dtype=np.float64)[None],
+            plant.dcm_mrp(kin.A)[None],
             kin.omega[None].copy(), kin.alpha[None].copy(), kin.A[None].copy(),
         )
 
@@ -539,18 +531,20 @@ class ClosedLoopWorld:
         d = kin.p - centroid
         rng = float(np.linalg.norm(d))
         closing = max(0.0, -float(d @ kin.v) / rng) if rng > 0.0 else 0.0
-        for i, (w, opened) in enumerate(self._windows):
+        for i, (w, armed, opened) in enumerate(self._windows):
             if opened is not None:
                 continue
             lead = 0.5 * w.duration * closing if w.centred else 0.0
-            if rng <= w.range + lead:
-                self._windows[i] = (w, k)
+            if rng > w.range + lead:
+                self._windows[i] = (w, True, None)
+            elif armed:
+                self._windows[i] = (w, True, k)
 
     def _allowed(self, k: int) -> npt.NDArray[np.bool_]:
         base = self.scenario.base
         allowed = np.ones(base.beacon_ids.size, dtype=np.bool_)
         rate = base.sensor.epoch_rate
-        for w, opened in self._windows:
+        for w, _, opened in self._windows:
             if opened is not None and k < opened + round(w.duration * rate):
                 allowed &= np.isin(base.beacon_ids, np.asarray(w.visible_ids, dtype=np.uint32))
         return allowed

@@ -180,7 +180,9 @@ class RangeWindow:
 
     ``centred``: the window is centred on the crossing of ``range`` (it opens when the
     range is within half a window of travel at the current closing speed); otherwise it
-    opens at the crossing. Only ``visible_ids`` may be measured while it is open.
+    opens at the crossing. A window opens once, and only on a crossing from above (a run
+    that starts inside the range never opens it). Only ``visible_ids`` may be measured
+    while it is open.
     """
 
     range: float
@@ -203,8 +205,10 @@ class DockScenario:
         chaser, target, envelope, initial: see their classes.
         dropouts: range-triggered windows, centred on the crossing (SPEC §7).
         faults: range-triggered windows opening at the crossing (blackouts).
-        body_frame: ``visnav_chaser`` when a mounting offset is configured, else the
-            sensor frame.
+        body_frame: the frame the chaser's state is published in: ``chaser_frame``
+            when a mounting offset is configured, else the sensor frame (SPEC §8).
+        chaser_frame: the chaser body's frame id (``visnav_chaser``); commands in it
+            are body-frame commands with or without a mounting offset.
     """
 
     name: str
@@ -219,6 +223,7 @@ class DockScenario:
     dropouts: tuple[RangeWindow, ...]
     faults: tuple[RangeWindow, ...]
     body_frame: str
+    chaser_frame: str
 
     @property
     def sensor_frame(self) -> str:
@@ -447,6 +452,7 @@ def dock_scenario_from_dict(data: Any, name: str = "dock") -> DockScenario:
         dropouts=dropouts,
         faults=faults,
         body_frame=body if chaser.mounted else base.sensor_frame,
+        chaser_frame=body,
     )
 
 

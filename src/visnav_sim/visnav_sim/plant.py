@@ -8,7 +8,9 @@ them)::
     partial_step(x0, t0, h, cmd, noise (6,), par) -> x
     derivative(t, x, cmd, noise (6,), par) -> dx (13,)
     target_rotation(t, spin) -> R (3, 3)            # target → inertial
+    sensor_kinematics(t, x, dx, par, s_b, A_sb) -> (p, v, a, A_st, ω, α, a_i, A_si, ω_si)
     attitude(q) -> A (3, 3)                         # inertial → body
+    dcm_mrp(A) -> σ (3,)                            # |σ| ≤ 1
 
 State, inertial frame (the target frame at t = 0): ``r`` the body origin (m), ``v`` its
 velocity (m/s), ``q = (e, w)`` the scalar-last quaternion of ``A_BI`` (inertial → body,
@@ -53,10 +55,12 @@ __all__ = [
     "PAR",
     "STATE",
     "attitude",
+    "dcm_mrp",
     "derivative",
     "partial_step",
     "probe_distance",
     "run_segment",
+    "sensor_kinematics",
     "target_rotation",
 ]
 
@@ -232,3 +236,69 @@ def run_segment(
             done = j
             break
     return X, D, done, dist
+
+
+@_kernel
+def sensor_kinematics(
+    t: float, x: FloatArray, dx: FloatArray, par: FloatArray, s_b: FloatArray,
+    A_sb: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+           FloatArray, FloatArray, FloatArray]:
+    """The sensor's motion at ``(t, x)`` with ``dx`` the state derivative there.
+
+    ``s_b`` (3,) and ``A_sb`` (3, 3) are the sensor's position and attitude in the body.
+    Returns, relative to the target (target frame for p, v, a; sensor frame for the
+    rates): ``p, v, a, A_st`` (target → sensor), ``omega, alpha``; and inertial:
+    ``a_i`` (sensor point, inertial frame), ``A_si`` (inertial → sensor), ``w_si``
+    (inertial rate, sensor frame).
+    """
+    A_bi = attitude(x[6:10])
+    w_b = x[10:13]
+    dw_b = dx[10:13]
+    r_s = x[0:3] + A_bi.T @ s_b
+    v_s = x[3:6] + A_bi.T @ _cross(w_b, s_b)
+    a_s = dx[3:6] + A_bi.T @ (_cross(dw_b, s_b) + _cross(w_b, _cross(w_b, s_b)))
+    spin = par[P_SPIN:P_SPIN + 3]
+    c = par[P_CENTER:P_CENTER + 3]
+    R = target_rotation(t, spin)
+    rel = r_s - c
+    v_rel = v_s - _cross(spin, rel)
+    a_rel = a_s - 2.0 * _cross(spin, v_rel) - _cross(spin, _cross(spin, rel))
+    A_si = A_sb @ A_bi
+    A_st = A_si @ R
+    w_si = A_sb @ w_b
+    spin_s = A_si @ spin
+    omega = w_si - spin_s
+    alpha = A_sb @ dw_b + _cross(w_si, spin_s)
+    return c + R.T @ rel, R.T @ v_rel, R.T @ a_rel, A_st, omega, alpha, a_s, A_si, w_si
+
+
+@_kernel
+def dcm_mrp(A: FloatArray) -> FloatArray:
+    """MRP σ (|σ| ≤ 1) of the attitude matrix ``A`` (the convention of :func:`attitude`)."""
+    tr = A[0, 0] + A[1, 1] + A[2, 2]
+    q = np.empty(4)
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q[3] = 0.25 * s
+        q[0] = (A[1, 2] - A[2, 1]) / s
+        q[1] = (A[2, 0] - A[0, 2]) / s
+        q[2] = (A[0, 1] - A[1, 0]) / s
+    else:
+        i = 0
+        if A[1, 1] > A[i, i]:
+            i = 1
+        if A[2, 2] > A[i, i]:
+            i = 2
+        j = (i + 1) % 3
+        k = (i + 2) % 3
+        s = 2.0 * math.sqrt(1.0 + A[i, i] - A[j, j] - A[k, k])
+        q[i] = 0.25 * s
+        q[3] = (A[j, k] - A[k, j]) / s
+        q[j] = (A[i, j] + A[j, i]) / s
+        q[k] = (A[i, k] + A[k, i]) / s
+    if q[3] < 0.0:
+        q = -q
+    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    q = q / n
+    return q[0:3] / (1.0 + q[3])
