@@ -75,8 +75,8 @@ def test_writes_every_output_topic(bag_in: Path, tmp_path: Path) -> None:
     ]
     last = odom[-1]
     assert (last.header.frame_id, last.child_frame_id) == ("visnav_target", "visnav_sensor")
-    # Stamped at the epoch's last sample time (t_offset 7 ms).
-    assert builders.time_to_stamp(last.header.stamp) == pytest.approx(100.0 + 0.59 + 0.007)
+    # Stamped with its epoch's own stamp, exactly (SPEC §2).
+    assert abs(builders.time_to_ns(last.header.stamp) - 100_590_000_000) <= 1
     run = imu_truth(np.random.default_rng(41), N_EPOCHS)
     p = last.pose.pose.position
     cov = np.asarray(last.pose.covariance).reshape(6, 6)

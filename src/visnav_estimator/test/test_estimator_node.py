@@ -70,7 +70,7 @@ EVENT_TIMEOUT = 10.0  # s, bound of every wait for an event
 class Epoch:
     """One simulated epoch as wire bytes: the IMU sample, the line-of-sight set, truth."""
 
-    stamp: float
+    stamp: int
     imu: bytes
     los: bytes
     truth: Any
@@ -304,15 +304,22 @@ def test_outputs_frames_covariances_and_accuracy(
     twist = h.received["twist"][-1]
     assert math.isfinite(twist.linear.x) and math.isfinite(twist.angular.z)
 
+    # Every output carries its los stamp exactly (SPEC §2).
+    los_stamps = [e.stamp for e in epochs[:150]]
+    for t in ("pose", "odom", "pose_cov", "glsdc/pose"):
+        assert [builders.time_to_ns(m.header.stamp) for m in h.received[t]] == los_stamps, t
     # After convergence the filter pose is within 3 sigma of the truth, epoch by epoch
-    # (truth interpolated to the estimate's stamp, the epoch's last beacon sample time).
+    # (truth interpolated to the time the estimate refers to, the epoch's last beacon
+    # sample time).
     t_true = np.array([_stamp(e.truth.header.stamp) for e in epochs])
     p_true = np.array([_xyz(e.truth.pose.pose.position) for e in epochs])
     q_true = np.array([_quat(e.truth.pose.pose.orientation) for e in epochs])
+    last_offset = {e.stamp: float(np.max(los_from_cdr(e.los).t_offset)) for e in epochs}
     checked = 0
     for m in h.received["odom"][100:]:
-        t = _stamp(m.header.stamp)
-        k = int(np.searchsorted(t_true, t)) - 1
+        t_ns = builders.time_to_ns(m.header.stamp)
+        t = t_ns / 1e9 + last_offset[t_ns]
+        k = int(np.searchsorted(t_true, t, side="right")) - 1
         w = (t - t_true[k]) / (t_true[k + 1] - t_true[k])
         assert 0.0 <= w < 1.0
         p_t = np.array([np.interp(t, t_true, p_true[:, i]) for i in range(3)])

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from visnav_estimator.errors import ConfigError
 from visnav_estimator.estimator import (
     Estimator,
     EstimatorOutput,
@@ -16,11 +17,10 @@ from visnav_estimator.estimator import (
     shown,
 )
 from visnav_estimator.outputs import render_epoch
+from visnav_estimator.reasons import Reason, classify_decode_error, reason_table
 from visnav_msgs_py.los import LosSet
 
 from visnav_estimator.config import EstimatorConfig
-from visnav_estimator.errors import ConfigError
-from visnav_estimator.reasons import Reason, classify_decode_error, reason_table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from estimator_synthetic import BEACON_IDS, IMU_CFG, NOISE, imu_truth, measure

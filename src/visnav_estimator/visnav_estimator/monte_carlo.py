@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
-from visnav_msgs_py.builders import stamp_to_ns, state_cov_to_ros
+from visnav_msgs_py.builders import state_cov_to_ros
 
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock
@@ -229,13 +229,8 @@ def _estimate(est: Estimator, epochs: Sequence[Any]) -> list[EstimatorOutput]:
     """
     inputs: list[Any] = []
     for ep in epochs:
-        inputs += [(smp.stamp if isinstance(smp.stamp, int) else stamp_to_ns(smp.stamp),
-                    smp.accel, smp.gyro) for smp in ep.imu]
-        los = ep.los
-        # The simulator's epochs in float seconds: integer ns, as the estimator takes them.
-        inputs.append(
-            los if isinstance(los.stamp, int) else los._replace(stamp=stamp_to_ns(los.stamp))
-        )
+        inputs += [(smp.t_ns, smp.accel, smp.gyro) for smp in ep.imu]
+        inputs.append(ep.los)
     outs: list[EstimatorOutput] = []
     for i in range(0, len(inputs), _BLOCK):
         for res in est.process_block(InputBlock.from_inputs(inputs[i : i + _BLOCK])):
@@ -305,7 +300,7 @@ def run_seed(
         )
         if i == 0:
             gidx = np.array([k for k, o in enumerate(outs) if o.glsdc.converged], dtype=np.intp)
-            gt = np.array([outs[k].glsdc_stamp for k in gidx])
+            gt = np.array([outs[k].glsdc_stamp for k in gidx]) / 1e9
             gtr = truth_at(sc, gt)
             g = [outs[k].glsdc for k in gidx]
             nees, dp, sp, dth, sth = _errors(
