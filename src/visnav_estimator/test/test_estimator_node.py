@@ -493,6 +493,36 @@ def test_use_sim_time_follows_clock(harness_factory: Callable[..., Harness]) -> 
     assert stamps[1] - stamps[0] == pytest.approx(1.0, abs=0.15)
 
 
+def test_clock_jump_back_resets_and_stamps_ahead_of_the_clock_are_refused(
+    harness_factory: Callable[..., Harness], epochs: list[Epoch]
+) -> None:
+    """Under use_sim_time: a stamp more than max_clock_ahead past /clock is a future stamp;
+    /clock jumping back (a bag replayed in a loop) resets the estimator, logged once."""
+    h = harness_factory(use_sim_time=True)
+    h.spin_until(lambda: h.pubs["clock"].get_subscription_count() > 0, what="/clock reader")
+    state = {"t": epochs[0].stamp + 40 * 10**9}  # the inputs lag the clock: allowed
+
+    def advance() -> None:  # /clock at 5x real time, from state["t"] on
+        state["t"] += 100_000_000
+        sec, nanosec = divmod(state["t"], 10**9)
+        h.pubs["clock"].publish(Clock(clock=TimeMsg(sec=sec, nanosec=nanosec)))
+
+    timer = h.probe.create_timer(0.02, advance)
+    h.spin_until(lambda: h.node.get_clock().now().nanoseconds > 0, what="/clock")
+    h.feed(epochs[:20])
+    now = h.node.get_clock().now().nanoseconds
+    ahead = _restamped(los_from_cdr(epochs[20].los), now + 5 * 10**9)
+    h.pubs["los"].publish(los_to_cdr(ahead))  # 5 s past the clock: max_clock_ahead is 1 s
+    h.wait_status(lambda v: v.get("rejected_future_stamp") == "1", "rejected_future_stamp")
+    h.feed(epochs[20:40])  # the filter never saw it
+    state["t"] -= 30 * 10**9  # /clock jumps back by 30 s
+    status = h.wait_status(lambda v: v.get("events_time_jump_back") == "1", "a jump back")
+    h.probe.destroy_timer(timer)
+    assert status["rejected_total"] == "1"
+    assert h.count("pose") == 40
+    assert h.node.context.ok()
+
+
 # --------------------------------------------------------------------------- process
 def _run_node(tmp_path: Path, yaml_text: str, *extra: str) -> subprocess.CompletedProcess[str]:
     params = tmp_path / "params.yaml"

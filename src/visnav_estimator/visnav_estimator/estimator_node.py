@@ -383,19 +383,19 @@ class EstimatorNode(Node):
         )
         self._los_seen = -math.inf
         self._last_status_stamp = None
-        for item in held:  # epochs of the old time base: the estimator rejects them
-            self._process(item.kind, item.payload)
+        for item in held:  # epochs of the old time base
+            self._reject(Reason.STALE_STAMP, f"los stamp {item.stamp} ns is from before the "
+                         f"time jump")
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """``/clock`` jumped back under use_sim_time: a new run (robot_localization's way)."""
         if jump.clock_change != ClockChange.ROS_TIME_NO_CHANGE:
             return
-        self._estimator.reset()
         self._imu_ahead.clear()
         self._last = None
         self._on_event(Reason.TIME_JUMP_BACK, f"/clock jumped back "
                        f"{-jump.delta.nanoseconds / 1e9:.9g} s: estimator reset")
-        self._estimator.reset()  # the epochs held from before the jump are gone too
+        self._estimator.reset()
 
     def _ahead_of_clock(self, stamp: int) -> bool:
         """Whether ``stamp`` (ns) is too far ahead of the sim clock (use_sim_time only)."""
