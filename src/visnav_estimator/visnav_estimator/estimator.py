@@ -385,6 +385,12 @@ def _valid_ns(stamp: object) -> bool:
     )
 
 
+def _max_step(new: list[float], old: FloatArray) -> float:
+    """``max |new − old|`` over the three axes (the block kernel's comparison)."""
+    o = old.tolist()
+    return float(max(abs(new[0] - o[0]), abs(new[1] - o[1]), abs(new[2] - o[2])))
+
+
 #: ``done`` of an input the estimator took through :meth:`Estimator.on_imu` /
 #: :meth:`Estimator.on_los` (its result is in :attr:`BlockRecords.taken`).
 DONE_TAKEN = bk.DONE_TAKEN
@@ -633,8 +639,9 @@ class Estimator:
             RejectedMeasurement: ``imu_out_of_range`` or ``imu_spike``.
         """
         cfg = self._config
-        a_max = float(np.max(np.abs(a)))
-        g_max = float(np.max(np.abs(g)))
+        af, gf = a.tolist(), g.tolist()  # three floats each: cheaper than numpy calls
+        a_max = max(abs(af[0]), abs(af[1]), abs(af[2]))
+        g_max = max(abs(gf[0]), abs(gf[1]), abs(gf[2]))
         if a_max > cfg.accel_range or g_max > cfg.gyro_range:
             self._imu_rejected()
             raise RejectedMeasurement(
@@ -646,14 +653,14 @@ class Estimator:
         held = self._imu_held
         if held is None:
             return
-        da = float(np.max(np.abs(a - held[1])))
-        dg = float(np.max(np.abs(g - held[2])))
+        da = _max_step(af, held[1])
+        dg = _max_step(gf, held[2])
         if da <= cfg.accel_max_step and dg <= cfg.gyro_max_step:
             return
         suspect = self._imu_suspect
         if suspect is not None and (
-            float(np.max(np.abs(a - suspect[0]))) <= cfg.accel_max_step
-            and float(np.max(np.abs(g - suspect[1]))) <= cfg.gyro_max_step
+            _max_step(af, suspect[0]) <= cfg.accel_max_step
+            and _max_step(gf, suspect[1]) <= cfg.gyro_max_step
         ):
             return  # two samples agree on the new level: a real step
         self._imu_suspect = (a, g)
