@@ -252,32 +252,6 @@ def test_records_that_cannot_be_rendered_as_they_are_are_left_to_the_outputs(inp
     assert buffer == bytearray() and which.shape == ends.shape == (0,)
 
 
-def test_exact_ns_rounds_as_the_builders() -> None:
-    """The compiled stamp conversion equals builders.stamp_to_ns (exact, ties to even)."""
-    from visnav_estimator.render_kernels import exact_ns, stamps_ns
-
-    from visnav_msgs_py import builders
-
-    rng = np.random.default_rng(7)
-    values = np.concatenate((
-        rng.uniform(0.0, 2.0**31, 20000),
-        rng.uniform(0.0, 100.0, 20000),
-        10.0 ** rng.uniform(-12, 9, 20000),
-        np.arange(1, 20001) / 1024.0,  # exact half-nanosecond ties: k / 1024 s
-        np.arange(1, 20001) * 0.01 + 1.7e9,  # wall-clock stamps, ulp ~ 240 ns
-        rng.integers(0, 2**31, 2000) + 0.5e-9,
-        [0.0, 1e-10, 4.9e-10, 5e-10, 5.1e-10, 1.5e-9, 2.5e-9, 2.0**31 - 2.0**-22, 1.0, 0.1],
-    ))
-    got = np.array([exact_ns(float(v)) for v in values])
-    expected = np.array([builders.stamp_to_ns(float(v)) for v in values])
-    assert np.array_equal(got, expected)
-    for v in (-1e-300, -1.0, 2.0**31, math.inf, math.nan):
-        assert exact_ns(v) == -1
-    out = np.empty(2, dtype=np.int64)
-    assert stamps_ns(np.array([1.0, 2.5]), out) and out.tolist() == [10**9, 2500000000]
-    assert not stamps_ns(np.array([1.0, math.nan]), out)
-
-
 def test_from_inputs_takes_the_decoders_blocks_in_a_few_array_operations(inputs) -> None:
     """Blocks of well-formed inputs take the array path, others the input-by-input one;
     both give the same block."""

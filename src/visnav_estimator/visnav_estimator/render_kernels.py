@@ -25,8 +25,6 @@ element, is refused (``False``): the builders raise their error for it.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 from visnav_msgs_py.builders import COVARIANCE_FLOOR
@@ -36,7 +34,7 @@ from visnav_estimator._jit import kernel
 from visnav_estimator.diagnostics_cdr import KvArrays, kv_epoch
 from visnav_estimator.ekf_kernels import all_finite
 
-__all__ = ["exact_ns", "filter_values", "frame_records", "pose_values", "stamps_ns", "warm_up"]
+__all__ = ["filter_values", "frame_records", "pose_values", "warm_up"]
 
 FloatArray = NDArray[np.float64]
 
@@ -183,63 +181,6 @@ def pose_values(p: FloatArray, s: FloatArray, P: FloatArray, out: FloatArray) ->
         return False
     _pose_into(p, s, P, out, np.empty((3, 3)))
     return True
-
-
-# ------------------------------------------------------------------ stamps
-_SPLIT = 134217729.0  # 2**27 + 1: Veltkamp's splitting constant for float64
-_NS_HI = _SPLIT * 1e9 - (_SPLIT * 1e9 - 1e9)  # 1e9 = _NS_HI + _NS_LO, each 26 bits
-_NS_LO = 1e9 - _NS_HI
-_TWO52 = 4503599627370496.0
-_STAMP_LIMIT = 2147483648.0  # builtin_interfaces/Time.sec is int32
-
-
-@kernel
-def exact_ns(value: float) -> int:
-    """``round(value · 10⁹)`` exactly, ties to even (``builders.stamp_to_ns``), or ``-1``
-    when ``value`` is not within ``[0, 2³¹)``.
-
-    ``value · 10⁹ = hi + lo`` exactly (Dekker's product: both factors split into 26-bit
-    halves, every partial product exact), ``hi`` the rounded product and
-    ``|lo| <= ulp(hi)/2``; the nearest integer follows from the fractional part of ``hi``
-    and the sign of ``lo``, or, once ``hi >= 2⁵²`` is an integer, from ``lo`` alone.
-    """
-    if not 0.0 <= value < _STAMP_LIMIT:
-        return -1
-    if value < 1e-10:  # below 0.1 ns (and clear of underflow in the split)
-        return 0
-    hi = value * 1e9
-    c = _SPLIT * value
-    vh = c - (c - value)
-    vl = value - vh
-    lo = ((vh * _NS_HI - hi) + vh * _NS_LO + vl * _NS_HI) + vl * _NS_LO
-    f = math.floor(hi)
-    q = int(f)
-    if hi < _TWO52:
-        d = hi - f  # exact; a multiple of ulp(hi), as 0.5 is
-        if d > 0.5 or (d == 0.5 and (lo > 0.0 or (lo == 0.0 and q & 1))):
-            q += 1
-        return q
-    lf = math.floor(lo)
-    k = int(lf)
-    ld = lo - lf
-    if ld > 0.5 or (ld == 0.5 and (q + k) & 1):
-        k += 1
-    return q + k
-
-
-@kernel
-def stamps_ns(stamps: FloatArray, out: NDArray[np.int64]) -> bool:
-    """:func:`exact_ns` of each stamp into ``out``; False when one is not a valid
-    ``builtin_interfaces/Time`` (``out`` then partly written)."""
-    for i in range(stamps.shape[0]):
-        t = exact_ns(stamps[i])
-        if t < 0 or t > _MAX_NS:
-            return False
-        out[i] = t
-    return True
-
-
-_MAX_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
 
 
 # ------------------------------------------------------------------ record rendering
