@@ -159,7 +159,7 @@ def _generic_render(
 
 
 def _decoded(messages: list[BagMessage], config: EstimatorConfig) -> list[tuple[Any, ...]]:
-    """The inputs as the tool hands them to the estimator: IMU ``(stamp, accel, gyro)``
+    """The inputs as the tool hands them to the estimator: IMU ``(t_ns, accel, gyro)``
     and line-of-sight sets, in log-time order."""
     los = iter(los_from_cdr_many([m.data for m in messages if m.topic == LOS],
                                  default_sigma=config.default_sigma))

@@ -7,9 +7,11 @@ mode:=M``) and so does the pass-through node ``bench/latency_passthrough.py`` (n
 DDS on this machine. This process publishes line-of-sight sets (and in ``ekf_imu`` mode
 IMU samples, to the pass-through node too, which takes and drops them) that
 ``visnav_sim``'s World makes for the ``approach`` scenario (8 beacons) and receives the
-poses; a pose is matched to its epoch by header stamp (the estimate is stamped within
-the epoch, at its last beacon's sample time), and its latency is receive time minus
-publish time, both on this process's monotonic clock.
+poses; a pose is matched to its epoch by header stamp (SPEC §2: the epoch's stamp
+exactly; the table counts the poses whose stamp is exact), and its latency is receive
+time minus publish time, both on this process's monotonic clock. Stamps are integer ns
+near the wall clock (~1.8e9 s), and in ``ekf_imu`` mode each epoch's IMU sample is
+stamped at the epoch's own stamp.
 
 Blocks alternate: for each estimator mode, at 100 Hz and at 1 kHz, a pass-through
 block then an estimator block, repeated ``--rounds`` times. 1 kHz epochs reuse the
@@ -27,8 +29,9 @@ default ``spin:=wait``); then the 100 Hz blocks run again with both polling
 (``estimator_node`` ``spin:=busy``, the pass-through ``--busy``), which keeps a core
 busy each and spares them the slow start after an idle wait.
 
-Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
-at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
+Targets (benchmark, not a test): no dropped epoch, every pose stamp equal to its los
+stamp, a p50 within 0.5 ms and a p90 within 1 ms of the floor, at 100 Hz and 1 kHz.
+The script also prints the per-epoch cost of the node's stages,
 measured in this process on the same epochs, back to back and after 10 ms of idle (what
 a 100 Hz stream leaves between epochs: this machine runs the same code several times
 slower just after idling), and checks the CDR fast paths of
@@ -64,7 +67,7 @@ PASSTHROUGH = Path(__file__).resolve().parent / "latency_passthrough.py"
 #: An epoch is dropped when no pose has arrived for this long after its block, s.
 DRAIN = 0.5
 #: Seconds to wait for a child's topics to be matched.
-DISCOVERY_TIMEOUT = 30.0
+DISCOVERY_TIMEOUT = 120.0  # s: a node process loads its kernels first (slow on a loaded machine)
 #: Epoch period of the scenario's geometry, s.
 BASE_PERIOD = 0.01
 
