@@ -101,6 +101,35 @@ def test_deterministic(bag_in: Path, tmp_path: Path) -> None:
     assert _messages(a) == _messages(b)
 
 
+@pytest.mark.parametrize("mode", ["ekf", "ekf_imu"])
+def test_a_bag_at_wall_clock_stamps_gives_the_same_bytes_shifted(tmp_path: Path,
+                                                                 mode: str) -> None:
+    """The simulator's bag at stamps from 0 and from 1.8e9 s: every output message is the
+    same bytes but for header.stamp, which is shifted exactly (log times too)."""
+    from visnav_sim import cli as sim_cli
+
+    shift = 1_800_000_000_123_456_789
+    outs = []
+    for start in (0, shift):
+        bag = tmp_path / f"sim_{start}"
+        assert sim_cli.main(["--scenario", "approach", "--seed", "2", "--duration", "1",
+                             "--start-time-ns", str(start), "--out", str(bag)]) == 0
+        out = tmp_path / f"est_{start}"
+        assert estimate_cli.main(["--bag", str(bag), "--out", str(out), "--params",
+                                  str(PARAMS), "--mode", mode, "--quiet"]) == 0
+        outs.append(_messages(out))
+    near_zero, wall = outs
+    assert len(near_zero) == len(wall) > 500
+    for (ta, la, da), (tb, lb, db) in zip(near_zero, wall, strict=True):
+        assert ta == tb and lb - la == shift
+        if ta.endswith("/twist"):  # no header
+            assert da == db
+            continue
+        stamp = [int.from_bytes(d[4:8], "little") * 10**9 + int.from_bytes(d[8:12], "little")
+                 for d in (da, db)]
+        assert stamp[1] - stamp[0] == shift and da[12:] == db[12:]
+
+
 def test_mode_override(bag_in: Path, tmp_path: Path) -> None:
     out = tmp_path / "g"
     assert estimate_cli.main(
