@@ -42,6 +42,34 @@ Process-noise defaults (tuned; the seed's values are kept in mind but do not fit
   Table 6 biases are sinusoids, drifting up to 3e-3 m/s³ and 3.5e-4 rad/s², far faster
   than their 1e-8 random walk; a bias random walk must cover that drift over the filter's
   memory (q ≈ drift² × 10 s). With 1e-6 / 1e-9 the IMU filter's NEES is about 2400.
+
+Time and input checks (defaults and why):
+
+* ``time_jump_back = 1.0`` s: DDS reordering or a late sample steps back by
+  milliseconds (a stale stamp, dropped); a bag replayed in a loop or a restarted clock
+  jumps back by its length, seconds or more (robot_localization resets on any jump back
+  of ROS time); 1 s separates the two with margin either way.
+* ``max_stamp_jump = 5.0`` s: a stamp further ahead of the recent inputs is garbage or a
+  new time base; 5 s is ``max_coast_time``, a gap the filter could not coast across
+  anyway, so a real dropout that long loses nothing by the reset that follows.
+* ``future_confirm = 3``: an IMU sample and a set of one epoch share a stamp, so three
+  consistent inputs mean at least two epochs' worth (20 ms at 100 Hz): a real jump is
+  taken within a few epochs, a single bad stamp never.
+* ``max_clock_ahead = 1.0`` s (``use_sim_time`` only): a stamp ahead of /clock by more
+  than the simulator's publish period with margin is from the future.
+* ``accel_range = 39.2266`` m/s² (4 g) and ``gyro_range = 3.4907`` rad/s (200 °/s): twice
+  the full scale of the seed's IMU class (Table 4, Crossbow IMU-300CB: ±2 g, ±100 °/s); a
+  sensor reports nothing beyond its full scale (it saturates), so a value past twice it
+  is not a measurement.
+* ``accel_max_step = 19.6133`` m/s² (2 g) and ``gyro_max_step = 1.7453`` rad/s (100 °/s):
+  one full scale between two samples; a single sample that far from its neighbours is a
+  spike (bridged by the held sample), a level the next sample confirms is a real step.
+* ``imu_fault_run = 5`` samples (50 ms at 100 Hz) and ``imu_recover_time = 0.1`` s: one or
+  two bad samples are bridged; longer, the held sample is too old to integrate and
+  ``ekf_imu`` publishes GLSDC poses (honest covariance) until the IMU has been good for
+  ten samples.
+* ``max_los_points = 1024``: far above any beacon constellation (8 here, a few dozen
+  for a large target), far below a set that would cost megabytes to decode.
 """
 
 from __future__ import annotations
