@@ -3,9 +3,23 @@
 :class:`Estimator` turns line-of-sight sets (:class:`visnav_msgs_py.los.LosSet`) and IMU
 samples into state estimates, in the order they arrive:
 
-1. **Validate** each input; a bad one raises :class:`RejectedMeasurement` with a reason
-   (unknown or duplicate beacon id, a stamp not later than the last one processed,
-   non-finite values) and leaves the estimator unchanged, so a node can count and log it.
+1. **Validate** each input; a bad one raises :class:`RejectedMeasurement` with a
+   :class:`~visnav_estimator.reasons.Reason` (unknown or duplicate beacon id, a stamp
+   not later than the last one processed, non-finite values, an implausible IMU sample)
+   and leaves the estimate unchanged, so a node can count and log it.
+
+   **Time** is integer nanoseconds (``header.stamp``): an output carries its set's stamp
+   exactly. The filters compute in float seconds after the run's time reference (its
+   first input), so their arithmetic is the same at 1.8e9 s as at 0. A stamp back by
+   more than ``time_jump_back`` starts a new run (reset, an event); a stamp more than
+   ``max_stamp_jump`` ahead is a ``future_stamp``, dropped, and becomes the new time base
+   only when ``future_confirm`` consistent inputs confirm it.
+
+   **IMU samples** beyond ``accel_range``/``gyro_range``, or a spike beyond
+   ``accel_max_step``/``gyro_max_step`` from the last good sample (not confirmed by the
+   next), are dropped: the filter bridges them with the held sample. ``imu_fault_run``
+   rejected samples in a row are an IMU fault: ``ekf_imu`` publishes GLSDC poses
+   (health ``degraded``) until the IMU has been good for ``imu_recover_time``.
 2. **GLSDC** every epoch (seed §4.4): warm-started from the previous converged solution
    (or the filter's pose), cold-started from the Table 5 guess otherwise. Its result is
    reported with every output (``/visnav/glsdc/pose``, diagnostics).
@@ -82,6 +96,7 @@ from visnav_estimator.reasons import Reason
 __all__ = [
     "COASTING_MESSAGE",
     "DONE_TAKEN",
+    "NS_PER_S",
     "UNKNOWN_VARIANCE",
     "BlockRecords",
     "Estimator",
@@ -91,6 +106,7 @@ __all__ = [
     "RejectedMeasurement",
     "StateEstimate",
     "degraded_message",
+    "shown",
     "warm_up",
 ]
 
