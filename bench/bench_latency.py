@@ -309,11 +309,19 @@ class Harness:
         self.rclpy.try_shutdown()
 
 
+#: IMU plausibility limits for the time-compressed 1 kHz blocks: their specific force is
+#: the scenario's times 100 (its 0.3 m/s² bias becomes 30 m/s²) and their rate times 10,
+#: beyond the defaults sized for a real IMU; the limits scale alike.
+_COMPRESSED_IMU = ("accel_range:=4000.0", "accel_max_step:=2000.0", "gyro_range:=35.0",
+                   "gyro_max_step:=17.5")
+
+
 def _estimator_argv(mode: str, spin: str) -> list[str]:
+    imu = [arg for p in _COMPRESSED_IMU for arg in ("-p", p)]
     return [
         sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
         "-r", "__ns:=/visnav", "--params-file", str(PARAMS), "-p", f"mode:={mode}",
-        "-p", f"spin:={spin}", "--log-level", "warn",
+        "-p", f"spin:={spin}", *imu, "--log-level", "warn",
     ]
 
 
