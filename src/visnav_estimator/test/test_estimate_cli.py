@@ -38,10 +38,10 @@ def bag_in(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for k in range(N_EPOCHS):
             t = float(run.truth.t[k]) + 100.0
             t_ns = builders.stamp_to_ns(t)
-            msg = builders.imu(t, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
+            msg = builders.imu(t_ns, "visnav_sensor", run.accel[k], run.gyro[k], 1e-6, 2e-8)
             bag.write("/visnav/imu", t_ns, serialize(msg, "sensor_msgs/msg/Imu"))
             b = measure(rng, run.truth.p[k], run.truth.R[k])
-            los = LosSet(t, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, off)
+            los = LosSet(t_ns, BEACON_IDS, b, np.full(8, NOISE), nan, nan, nan, off)
             bag.write("/visnav/los", t_ns, los_to_cdr(los))
         other = msg_class("std_msgs/msg/String")(data="not an input")
         bag.write_msg("/visnav/other", builders.stamp_to_ns(100.0), other)
@@ -75,8 +75,8 @@ def test_writes_every_output_topic(bag_in: Path, tmp_path: Path) -> None:
     ]
     last = odom[-1]
     assert (last.header.frame_id, last.child_frame_id) == ("visnav_target", "visnav_sensor")
-    # Stamped at the epoch's last sample time (t_offset 7 ms).
-    assert builders.time_to_stamp(last.header.stamp) == pytest.approx(100.0 + 0.59 + 0.007)
+    # Stamped with its epoch's own stamp, exactly (SPEC §2).
+    assert abs(builders.time_to_ns(last.header.stamp) - 100_590_000_000) <= 1
     run = imu_truth(np.random.default_rng(41), N_EPOCHS)
     p = last.pose.pose.position
     cov = np.asarray(last.pose.covariance).reshape(6, 6)
@@ -99,6 +99,35 @@ def test_deterministic(bag_in: Path, tmp_path: Path) -> None:
             ["--bag", str(bag_in), "--out", str(out), "--params", str(PARAMS), "--quiet"]
         ) == 0
     assert _messages(a) == _messages(b)
+
+
+@pytest.mark.parametrize("mode", ["ekf", "ekf_imu"])
+def test_a_bag_at_wall_clock_stamps_gives_the_same_bytes_shifted(tmp_path: Path,
+                                                                 mode: str) -> None:
+    """The simulator's bag at stamps from 0 and from 1.8e9 s: every output message is the
+    same bytes but for header.stamp, which is shifted exactly (log times too)."""
+    from visnav_sim import cli as sim_cli
+
+    shift = 1_800_000_000_123_456_789
+    outs = []
+    for start in (0, shift):
+        bag = tmp_path / f"sim_{start}"
+        assert sim_cli.main(["--scenario", "approach", "--seed", "2", "--duration", "1",
+                             "--start-time-ns", str(start), "--out", str(bag)]) == 0
+        out = tmp_path / f"est_{start}"
+        assert estimate_cli.main(["--bag", str(bag), "--out", str(out), "--params",
+                                  str(PARAMS), "--mode", mode, "--quiet"]) == 0
+        outs.append(_messages(out))
+    near_zero, wall = outs
+    assert len(near_zero) == len(wall) > 500
+    for (ta, la, da), (tb, lb, db) in zip(near_zero, wall, strict=True):
+        assert ta == tb and lb - la == shift
+        if ta.endswith("/twist"):  # no header
+            assert da == db
+            continue
+        stamp = [int.from_bytes(d[4:8], "little") * 10**9 + int.from_bytes(d[8:12], "little")
+                 for d in (da, db)]
+        assert stamp[1] - stamp[0] == shift and da[12:] == db[12:]
 
 
 def test_mode_override(bag_in: Path, tmp_path: Path) -> None:
@@ -162,7 +191,7 @@ def _reference_run(bag: Path, mode: str) -> list[tuple[str, int, bytes]]:
                 if m.topic == "/visnav/imu":
                     imu = deserialize(m.data, "sensor_msgs/msg/Imu")
                     a, w = imu.linear_acceleration, imu.angular_velocity
-                    est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z),
+                    est.on_imu(builders.time_to_ns(imu.header.stamp), (a.x, a.y, a.z),
                                (w.x, w.y, w.z))
                     continue
                 out = est.on_los(los_from_cdr(m.data, default_sigma=config.default_sigma))

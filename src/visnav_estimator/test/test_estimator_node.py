@@ -70,7 +70,7 @@ EVENT_TIMEOUT = 10.0  # s, bound of every wait for an event
 class Epoch:
     """One simulated epoch as wire bytes: the IMU sample, the line-of-sight set, truth."""
 
-    stamp: float
+    stamp: int
     imu: bytes
     los: bytes
     truth: Any
@@ -304,15 +304,22 @@ def test_outputs_frames_covariances_and_accuracy(
     twist = h.received["twist"][-1]
     assert math.isfinite(twist.linear.x) and math.isfinite(twist.angular.z)
 
+    # Every output carries its los stamp exactly (SPEC §2).
+    los_stamps = [e.stamp for e in epochs[:150]]
+    for t in ("pose", "odom", "pose_cov", "glsdc/pose"):
+        assert [builders.time_to_ns(m.header.stamp) for m in h.received[t]] == los_stamps, t
     # After convergence the filter pose is within 3 sigma of the truth, epoch by epoch
-    # (truth interpolated to the estimate's stamp, the epoch's last beacon sample time).
+    # (truth interpolated to the time the estimate refers to, the epoch's last beacon
+    # sample time).
     t_true = np.array([_stamp(e.truth.header.stamp) for e in epochs])
     p_true = np.array([_xyz(e.truth.pose.pose.position) for e in epochs])
     q_true = np.array([_quat(e.truth.pose.pose.orientation) for e in epochs])
+    last_offset = {e.stamp: float(np.max(los_from_cdr(e.los).t_offset)) for e in epochs}
     checked = 0
     for m in h.received["odom"][100:]:
-        t = _stamp(m.header.stamp)
-        k = int(np.searchsorted(t_true, t)) - 1
+        t_ns = builders.time_to_ns(m.header.stamp)
+        t = t_ns / 1e9 + last_offset[t_ns]
+        k = int(np.searchsorted(t_true, t, side="right")) - 1
         w = (t - t_true[k]) / (t_true[k + 1] - t_true[k])
         assert 0.0 <= w < 1.0
         p_t = np.array([np.interp(t, t_true, p_true[:, i]) for i in range(3)])
@@ -426,16 +433,16 @@ def test_bad_messages_are_rejected_and_counted(
         msg.fields = [f for f in msg.fields if f.name != "y"]
 
     unknown = last._replace(
-        stamp=last.stamp + 0.001,
+        stamp=last.stamp + 1_000_000,
         beacon_ids=np.where(last.beacon_ids == last.beacon_ids[0], 99, last.beacon_ids).astype(
             np.uint32
         ),
     )
     bad_los = [
-        _los_bytes(_restamped(last, last.stamp + 0.002), nan_vector),
-        _los_bytes(_restamped(last, last.stamp + 0.003), without_y),
+        _los_bytes(_restamped(last, last.stamp + 2_000_000), nan_vector),
+        _los_bytes(_restamped(last, last.stamp + 3_000_000), without_y),
         los_to_cdr(unknown),
-        los_to_cdr(_restamped(last, last.stamp - 0.05)),  # older than the last processed
+        los_to_cdr(_restamped(last, last.stamp - 50_000_000)),  # older than the last processed
         b"\x00\x01\x00\x00garbage",
     ]
     imu = deserialize(epochs[20].imu, "sensor_msgs/msg/Imu")
@@ -446,10 +453,10 @@ def test_bad_messages_are_rejected_and_counted(
     for data in bad_imu:
         h.pubs["imu"].publish(data)
     want = {
-        "rejected_malformed": "4",  # NaN vector, missing field, undecodable cloud and imu
+        "rejected_malformed": "3",  # missing field, undecodable cloud and imu
         "rejected_unknown_beacon": "1",
         "rejected_stale_stamp": "1",
-        "rejected_non_finite": "1",  # NaN acceleration
+        "rejected_non_finite": "2",  # NaN vector, NaN acceleration
     }
     status = h.wait_status(
         lambda v: all(v.get(k) == n for k, n in want.items()), f"rejection counts {want}"
@@ -484,6 +491,36 @@ def test_use_sim_time_follows_clock(harness_factory: Callable[..., Harness]) -> 
     assert all(start <= s <= state["t"] for s in stamps), (stamps, state["t"])
     # The once-a-second timer runs on /clock: consecutive summaries 1 s of sim time apart.
     assert stamps[1] - stamps[0] == pytest.approx(1.0, abs=0.15)
+
+
+def test_clock_jump_back_resets_and_stamps_ahead_of_the_clock_are_refused(
+    harness_factory: Callable[..., Harness], epochs: list[Epoch]
+) -> None:
+    """Under use_sim_time: a stamp more than max_clock_ahead past /clock is a future stamp;
+    /clock jumping back (a bag replayed in a loop) resets the estimator, logged once."""
+    h = harness_factory(use_sim_time=True)
+    h.spin_until(lambda: h.pubs["clock"].get_subscription_count() > 0, what="/clock reader")
+    state = {"t": epochs[0].stamp + 40 * 10**9}  # the inputs lag the clock: allowed
+
+    def advance() -> None:  # /clock at 5x real time, from state["t"] on
+        state["t"] += 100_000_000
+        sec, nanosec = divmod(state["t"], 10**9)
+        h.pubs["clock"].publish(Clock(clock=TimeMsg(sec=sec, nanosec=nanosec)))
+
+    timer = h.probe.create_timer(0.02, advance)
+    h.spin_until(lambda: h.node.get_clock().now().nanoseconds > 0, what="/clock")
+    h.feed(epochs[:20])
+    now = h.node.get_clock().now().nanoseconds
+    ahead = _restamped(los_from_cdr(epochs[20].los), now + 5 * 10**9)
+    h.pubs["los"].publish(los_to_cdr(ahead))  # 5 s past the clock: max_clock_ahead is 1 s
+    h.wait_status(lambda v: v.get("rejected_future_stamp") == "1", "rejected_future_stamp")
+    h.feed(epochs[20:40])  # the filter never saw it
+    state["t"] -= 30 * 10**9  # /clock jumps back by 30 s
+    status = h.wait_status(lambda v: v.get("events_time_jump_back") == "1", "a jump back")
+    h.probe.destroy_timer(timer)
+    assert status["rejected_total"] == "1"
+    assert h.count("pose") == 40
+    assert h.node.context.ok()
 
 
 # --------------------------------------------------------------------------- process
@@ -572,7 +609,7 @@ def _expected_odom(epochs: list[Epoch], config: EstimatorConfig) -> list[bytes]:
     for e in epochs:
         imu = deserialize(e.imu, "sensor_msgs/msg/Imu")
         a, w = imu.linear_acceleration, imu.angular_velocity
-        est.on_imu(builders.time_to_stamp(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
+        est.on_imu(builders.time_to_ns(imu.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z))
         result = est.on_los(los_from_cdr(e.los, default_sigma=config.default_sigma))
         out += [m.data for m in render_epoch(result, config, diagnostics=False)
                 if m.topic == "odom"]

@@ -229,7 +229,7 @@ def _estimate(est: Estimator, epochs: Sequence[Any]) -> list[EstimatorOutput]:
     """
     inputs: list[Any] = []
     for ep in epochs:
-        inputs += [(smp.stamp, smp.accel, smp.gyro) for smp in ep.imu]
+        inputs += [(smp.t_ns, smp.accel, smp.gyro) for smp in ep.imu]
         inputs.append(ep.los)
     outs: list[EstimatorOutput] = []
     for i in range(0, len(inputs), _BLOCK):
@@ -264,7 +264,7 @@ def run_seed(
         wall[mode] = time.perf_counter() - start
         idx = np.array([k for k, o in enumerate(outs) if o.estimate is not None], dtype=np.intp)
         ests = [outs[k].estimate for k in idx]
-        t = np.array([e.stamp for e in ests if e is not None])
+        t = np.array([e.stamp for e in ests if e is not None]) / 1e9
         tr = truth_at(sc, t)
         nees, dp, sp, dth, sth = _errors(
             t,
@@ -300,7 +300,7 @@ def run_seed(
         )
         if i == 0:
             gidx = np.array([k for k, o in enumerate(outs) if o.glsdc.converged], dtype=np.intp)
-            gt = np.array([outs[k].glsdc_stamp for k in gidx])
+            gt = np.array([outs[k].glsdc_stamp for k in gidx]) / 1e9
             gtr = truth_at(sc, gt)
             g = [outs[k].glsdc for k in gidx]
             nees, dp, sp, dth, sth = _errors(
