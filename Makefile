@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( ($$$$ % 100) + 1 )))
 export MPLBACKEND := Agg
 
-.PHONY: setup test lint typecheck pytest demo bench sweep clean
+.PHONY: setup kernels soak test lint typecheck pytest demo bench sweep clean
 
 setup: $(STAMP)
 
@@ -23,7 +23,17 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py)
 	$(PY) -m pip install -q --upgrade pip==26.3
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	$(KERNELS)
 	touch $(STAMP)
+
+# The numba kernels, compiled once here into the sources' __pycache__ (where the editable
+# installs run them from), so that no node or test compiles them at its start. colcon
+# builds do the same through the packages' setup.py install hooks.
+KERNELS := env -u NUMBA_CACHE_DIR $(PY) -c "from visnav_driver.kernels import warm_up as d; \
+	from visnav_estimator.estimator import warm_up as e; d(); e()"
+
+kernels: setup
+	$(KERNELS)
 
 lint: setup
 	$(VENV)/bin/ruff check src test bench conftest.py

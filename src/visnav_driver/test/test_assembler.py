@@ -72,7 +72,7 @@ def test_cycle_to_los_matches_colinearity_by_hand() -> None:
     asm.push(_m(1_002_000, 99, 0, 2, 0))  # not a configured beacon
     asm.push(_m(1_003_000, 3, 0, 3, 0, (0.0, 0.0, 1.0, 1.0)))  # zero pair sum
     (cyc,) = asm.push(MeasurementNormalized(1_004_000, 4, 0, 4, EOC, -0.25, 0.5, 0.8))
-    res = cycle_to_los(cyc, cal, stamp=12.5, frame_id="s", beacon_ids=[1, 2, 3, 4])
+    res = cycle_to_los(cyc, cal, stamp=12_500_000_000, frame_id="s", beacon_ids=[1, 2, 3, 4])
     assert (res.saturated, res.unknown_beacon, res.invalid, res.out_of_domain) == (1, 1, 1, 0)
     los = res.los
     np.testing.assert_array_equal(los.beacon_ids, [1, 4])
@@ -87,27 +87,33 @@ def test_cycle_to_los_matches_colinearity_by_hand() -> None:
     np.testing.assert_allclose(los.intensity, [0.7, 0.8], rtol=1e-6)
     r = np.array([0.01, np.hypot(0.005, 0.01)])
     np.testing.assert_allclose(los.sigma, cal.sigma_los(r))
-    assert los.stamp == 12.5 and los.frame_id == "s"
+    assert los.stamp == 12_500_000_000 and los.frame_id == "s"
 
 
 def test_all_saturated_cycle_gives_empty_set() -> None:
     asm = CycleAssembler()
     (cyc,) = asm.push(_m(0, 1, 0, 0, SAT | EOC, e=1.0))
-    res = cycle_to_los(cyc, LinearCalibration(0.01, scale=0.014), 0.0)
+    res = cycle_to_los(cyc, LinearCalibration(0.01, scale=0.014), 0)
     assert res.saturated == 1 and res.los.beacon_ids.shape == (0,)
     assert res.los.vectors.shape == (0, 3)
 
 
-def test_sensor_clock_tracks_least_delay_and_drift() -> None:
+@pytest.mark.parametrize("base", [0, 1_800_000_000 * 10**9])
+def test_sensor_clock_tracks_least_delay_and_drift(base: int) -> None:
+    # The same arrivals near 0 and near 1.8e9 s (wall clock) map to the same host times,
+    # shifted by exactly the base: integer nanoseconds, no float rounding.
     clock = SensorClock(drift=1e-4)
     with pytest.raises(AssemblyError, match="1234"):
         clock.to_host(1234)
-    clock.observe(1_000_000, 101.010)  # 10 ms latency
-    clock.observe(2_000_000, 102.002)  # 2 ms latency: the offset drops to it
-    assert clock.offset == pytest.approx(100.002)
-    clock.observe(3_000_000, 103.050)  # a late frame does not move it beyond the drift
-    assert clock.offset == pytest.approx(100.002 + 1e-4)
-    assert clock.to_host(4_000_000) == pytest.approx(104.0021)
+    clock.observe(1_000_000, base + 101_010_000_000)  # 10 ms latency
+    clock.observe(2_000_000, base + 102_002_000_000)  # 2 ms latency: the offset drops to it
+    assert clock.offset == base + 100_002_000_000
+    clock.observe(3_000_000, base + 103_050_000_000)  # a late frame: the offset grows by the drift
+    assert clock.offset == base + 100_002_000_000 + 100_000
+    assert clock.to_host(4_000_000) == base + 104_002_100_000
+    assert isinstance(clock.to_host(4_000_000), int)
+    with pytest.raises(AssemblyError, match="integer of nanoseconds"):
+        clock.observe(5_000_000, 105.0)
     clock.reset()
     assert clock.offset is None
     with pytest.raises(AssemblyError, match="-1"):

@@ -128,19 +128,19 @@ def _drive(world: World, calibration: LineOfSightModel, start: int, stop: int) -
     power = np.clip(world.batch.power, sc.energy.min_power, 1.0)
     sensor = EmulatedSensor(world, start)
     core = DriverCore(calibration, ids.tolist(), None, sc.sensor_frame, "sensor")
-    core.link_up(0.0)
+    core.link_up(0)
     x0: tuple[FloatArray, FloatArray] | None = None
     t_mid, p_est, s_est = [], [], []
     for k in range(start, stop):
         sensor.power[:] = power[k]
-        for los in core.feed(sensor.next_cycle(), float(world.batch.t[k])).los:
+        for los in core.feed(sensor.next_cycle(), round(float(world.batch.t[k]) * 1e9)).los:
             rows = order[np.searchsorted(ids[order], los.beacon_ids.astype(np.int64))]
             res = solve(los.vectors, los.sigma, positions[rows], x0)
             if not res.converged:
                 x0 = None
                 continue
             x0 = (res.p, res.sigma)
-            t_mid.append(los.stamp + float(np.mean(los.t_offset)))
+            t_mid.append(los.stamp * 1e-9 + float(np.mean(los.t_offset)))
             p_est.append(res.p)
             s_est.append(res.sigma)
     truth = truth_at(sc, np.asarray(t_mid))

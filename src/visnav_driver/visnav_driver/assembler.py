@@ -256,7 +256,7 @@ class CycleResult(NamedTuple):
 def cycle_to_los(
     cycle: Cycle,
     calibration: LineOfSightModel,
-    stamp: float,
+    stamp: int,
     frame_id: str = "visnav_sensor",
     beacon_ids: Sequence[int] | npt.NDArray[np.integer] | None = None,
 ) -> CycleResult:
@@ -265,7 +265,7 @@ def cycle_to_los(
     Args:
         cycle: The closed cycle.
         calibration: Voltage → LOS model (:class:`visnav_driver.calibration.Calibration`).
-        stamp: ROS time of the cycle's first sample, s (``header.stamp``).
+        stamp: ROS time of the cycle's first sample, integer ns (``header.stamp``).
         frame_id: Sensor frame id.
         beacon_ids: Accepted beacon ids; ``None`` or empty accepts every id.
 
@@ -318,12 +318,15 @@ def cycle_to_los(
 
 
 class SensorClock:
-    """Map the sensor clock (µs, unwrapped) to host time (s).
+    """Map the sensor clock (µs, unwrapped) to host time (integer ns).
 
     The offset ``host − sensor`` is tracked as the minimum over received frames (the
     least-delayed frame), allowed to rise by ``drift`` seconds per sensor second so a
     sensor clock slower than the host is followed:
     ``offset_k = min(offset_{k−1} + drift·Δt_k, host_k − sensor_k)``.
+
+    Times are integers of nanoseconds throughout, so a host stamp of about 1.8e9 s (wall
+    clock) is as exact as one near 0: only the drift allowance is rounded, to 1 ns.
 
     Args:
         drift: Allowed clock-rate difference, s/s (> 0; 1e-4 = 100 ppm).
@@ -333,34 +336,36 @@ class SensorClock:
         if not drift > 0.0:
             raise AssemblyError(f"clock drift allowance must be > 0, got {drift!r}")
         self._drift = drift
-        self._offset: float | None = None
-        self._last_sensor: float | None = None
+        self._offset: int | None = None
+        self._last_sensor: int | None = None
 
     @property
-    def offset(self) -> float | None:
-        """Current ``host − sensor`` offset, s (``None`` before the first observation)."""
+    def offset(self) -> int | None:
+        """Current ``host − sensor`` offset, integer ns (``None`` before the first observation)."""
         return self._offset
 
-    def observe(self, sensor_us: int, host_s: float) -> None:
-        """Record that a frame stamped ``sensor_us`` (µs) arrived at host time ``host_s`` (s)."""
-        sensor = sensor_us * 1e-6
-        candidate = host_s - sensor
+    def observe(self, sensor_us: int, host_ns: int) -> None:
+        """Record that a frame stamped ``sensor_us`` (µs) arrived at host time ``host_ns`` (ns)."""
+        if isinstance(host_ns, bool) or not isinstance(host_ns, int | np.integer):
+            raise AssemblyError(f"host time must be an integer of nanoseconds, got {host_ns!r}")
+        sensor = int(sensor_us)
+        candidate = int(host_ns) - sensor * 1000
         if self._offset is None or self._last_sensor is None:
             self._offset = candidate
         else:
-            grown = self._offset + self._drift * max(sensor - self._last_sensor, 0.0)
+            grown = self._offset + round(self._drift * 1000.0 * max(sensor - self._last_sensor, 0))
             self._offset = min(grown, candidate)
         self._last_sensor = sensor
 
-    def to_host(self, sensor_us: int) -> float:
-        """Host time of sensor time ``sensor_us`` (µs), s.
+    def to_host(self, sensor_us: int) -> int:
+        """Host time of sensor time ``sensor_us`` (µs), integer ns.
 
         Raises:
             AssemblyError: No frame has been observed yet.
         """
         if self._offset is None:
             raise AssemblyError(f"no clock observation yet to map sensor time {sensor_us!r}")
-        return sensor_us * 1e-6 + self._offset
+        return int(sensor_us) * 1000 + self._offset
 
     def reset(self) -> None:
         """Forget the offset (a new connection, perhaps a rebooted sensor)."""

@@ -14,6 +14,11 @@ Per closed beacon cycle:
    (and counting) saturated samples, so none reaches the estimator;
 3. a non-empty set is returned for publication, stamped with the host time of the
    cycle's first sample (:class:`visnav_driver.assembler.SensorClock`).
+
+Host times are integers of nanoseconds of ROS time (``Time.nanoseconds``), and a set's
+stamp is derived from them in integers, so a wall-clock stamp (about 1.8e9 s) is exact.
+The orchestrator's timing arithmetic uses float seconds relative to the first host time
+the core saw, where a double resolves far below a microsecond.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 from visnav_msgs_py.builders import DiagLevel, DiagStatus
 from visnav_msgs_py.los import LosSet
 from visnav_msgs_py.serial_protocol import (
@@ -124,7 +130,8 @@ class DriverCore:
         self.counters = DriverCounters()
         self._cmd_seq = 0
         self.connected = False
-        self._down_since: float | None = None
+        self._down_since: int | None = None
+        self._t_ref: int | None = None  # first host time seen, ns: the orchestrator's zero
 
     # ----------------------------------------------------------------- commands
 
@@ -152,23 +159,56 @@ class DriverCore:
 
     # ----------------------------------------------------------------- link events
 
-    def link_up(self, host_time: float) -> None:
-        """The port was (re)opened at ``host_time`` (s)."""
+    def _host(self, host_ns: int | None, host_time: float | None) -> int:
+        """Host time as integer ns from either argument (exactly one given)."""
+        if (host_ns is None) == (host_time is None):
+            raise AssemblyError("give exactly one of host_ns (int ns) and host_time (s)")
+        if host_ns is None:
+            assert host_time is not None
+            value = round(float(host_time) * 1e9)
+        elif isinstance(host_ns, bool) or not isinstance(host_ns, int | np.integer):
+            raise AssemblyError(f"host_ns must be an integer of nanoseconds, got {host_ns!r}")
+        else:
+            value = int(host_ns)
+        if self._t_ref is None:
+            self._t_ref = value
+        return value
+
+    def _rel(self, t_ns: int) -> float:
+        """Seconds since the core's reference time (the first host time it saw)."""
+        assert self._t_ref is not None
+        return (t_ns - self._t_ref) * 1e-9
+
+    def _rel_array(self, t_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        """:meth:`_rel` of an integer array (exact differences, then seconds)."""
+        assert self._t_ref is not None
+        out: npt.NDArray[np.float64] = (t_ns - self._t_ref).astype(np.float64) * 1e-9
+        return out
+
+    def link_up(self, host_ns: int | None = None, *, host_time: float | None = None) -> None:
+        """The port was (re)opened at host time ``host_ns`` (integer ns of ROS time).
+
+        ``host_time`` (float seconds) is accepted instead, rounded to the nanosecond.
+        """
+        now = self._host(host_ns, host_time)
         self.counters.connects += 1
         if self._down_since is not None:
-            gap = max(host_time - self._down_since, 0.0)
+            gap = max(now - self._down_since, 0) * 1e-9
             self.counters.last_outage_seconds = gap
             self.counters.outage_seconds += gap
             self._down_since = None
         self.connected = True
         self.clock.reset()
 
-    def link_down(self, host_time: float, reason: str) -> list[LosSet]:
-        """The port was lost at ``host_time`` (s); returns the set of the open cycle."""
+    def link_down(
+        self, host_ns: int | None = None, reason: str = "", *, host_time: float | None = None
+    ) -> list[LosSet]:
+        """The port was lost at ``host_ns`` (integer ns); returns the set of the open cycle."""
+        now = self._host(host_ns, host_time)
         out: list[LosSet] = []
         if self.connected:
             self.counters.outages += 1
-            self._down_since = host_time
+            self._down_since = now
             self.counters.link_errors = [*self.counters.link_errors[-4:], reason]
         self.connected = False
         self.parser.flush()
@@ -180,8 +220,18 @@ class DriverCore:
 
     # ----------------------------------------------------------------- data
 
-    def feed(self, data: bytes, host_time: float) -> CoreOutput:
-        """Process bytes that arrived at ``host_time`` (s)."""
+    def feed(
+        self, data: bytes, host_ns: int | None = None, *, host_time: float | None = None
+    ) -> CoreOutput:
+        """Process bytes that arrived at host time ``host_ns`` (integer ns of ROS time).
+
+        ``host_time`` (float seconds) is accepted instead, rounded to the nanosecond.
+
+        Raises:
+            AssemblyError: neither or both of ``host_ns`` and ``host_time`` given, or
+                ``host_ns`` is not an integer.
+        """
+        now = self._host(host_ns, host_time)
         los: list[LosSet] = []
         commands: list[BeaconCommand] = []
         push = self.assembler.push
@@ -203,25 +253,26 @@ class DriverCore:
         # so the orchestrator sees its steps of the read's first cycles as still pending
         # in the later ones, and host stamps are as early as the data allows.
         for cycle in cycles:
-            self.clock.observe(int(cycle.t_us[-1]), host_time)
+            self.clock.observe(int(cycle.t_us[-1]), now)
         for cycle in cycles:
-            sets, cmds = self._process(cycle, host_time)
+            sets, cmds = self._process(cycle, now)
             los += sets
             commands += cmds
         return CoreOutput(los, self.encode_commands(commands) if commands else b"")
 
     def _process(
-        self, cycle: Cycle, host_time: float | None = None
+        self, cycle: Cycle, host_ns: int | None = None
     ) -> tuple[list[LosSet], list[BeaconCommand]]:
         c = self.counters
         c.cycles += 1
         c.cycles_incomplete += 0 if cycle.complete else 1
         cmds: list[BeaconCommand] = []
         if self.orchestrator is not None:
-            if self.clock.offset is not None and host_time is not None:
-                taken = cycle.t_us.astype(np.float64) * 1e-6 + self.clock.offset
+            offset = self.clock.offset
+            if offset is not None and host_ns is not None:
+                taken = self._rel_array(cycle.t_us.astype(np.int64) * 1000 + offset)
                 cmds = self.orchestrator.update(
-                    cycle.beacon_ids, cycle.energy, cycle.saturated, taken, host_time
+                    cycle.beacon_ids, cycle.energy, cycle.saturated, taken, self._rel(host_ns)
                 )
             else:
                 cmds = self.orchestrator.update(cycle.beacon_ids, cycle.energy, cycle.saturated)
@@ -229,7 +280,7 @@ class DriverCore:
         if self.stamp_source == "host" and self.clock.offset is not None:
             stamp = self.clock.to_host(t0)
         else:
-            stamp = t0 * 1e-6
+            stamp = t0 * 1000
         res = cycle_to_los(cycle, self.calibration, stamp, self.frame_id, self.beacon_ids)
         c.saturated_dropped += res.saturated
         c.unknown_beacon += res.unknown_beacon

@@ -160,8 +160,9 @@ class DriverNode(LifecycleNode):
         """The serial link (``None`` while unconfigured)."""
         return self._link
 
-    def _now(self) -> float:
-        return float(self.get_clock().now().nanoseconds) * 1e-9
+    def _now(self) -> int:
+        """ROS time now, integer ns (exact at wall-clock magnitudes)."""
+        return int(self.get_clock().now().nanoseconds)
 
     # ----------------------------------------------------------------- transitions
 
