@@ -48,7 +48,7 @@ def _los(rng: np.random.Generator, i: int, n: int = 8) -> LosSet:
     vectors = rng.normal(size=(n, 3))
     vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
     return LosSet(
-        stamp=i * 0.01,
+        stamp=i * 10_000_000,
         beacon_ids=np.arange(1, n + 1, dtype=np.uint32),
         vectors=vectors,
         sigma=np.full(n, 2e-3),
@@ -402,7 +402,9 @@ def test_writer_layout_is_read_alike_by_every_reader(tmp_path: Path) -> None:
         assert summary.statistics.channel_message_counts == {1: 2500, 2: 2500, 3: 0}
         assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
         assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
-        assert {c.metadata["offered_qos_profiles"] for c in summary.channels.values()} == {""}
+        # no profile given: an empty list, as rosbag2 version 9 writes it
+        qos = {c.metadata["offered_qos_profiles"] for c in summary.channels.values()}
+        assert qos == {"[]"}
         assert reader.get_header().profile == "ros2"
         rows = [(c.topic, m.log_time, m.data) for _s, c, m in reader.iter_messages()]
     expected = [(m.topic, m.t_ns, m.data) for m in written]
@@ -443,7 +445,7 @@ def test_writer_matches_the_rosbags_layout_record_for_record(tmp_path: Path) -> 
     from visnav_msgs_py.types import TYPESTORE
 
     written = _write_sample(tmp_path / "bag", count=300)
-    ref = Writer(tmp_path / "ref", version=8, storage_plugin=StoragePlugin.MCAP)
+    ref = Writer(tmp_path / "ref", version=9, storage_plugin=StoragePlugin.MCAP)
     ref.open()
     connections = {t: ref.add_connection(t, ty, typestore=TYPESTORE) for t, ty in TOPICS.items()}
     for m in written:
@@ -503,8 +505,11 @@ def test_writer_rejects_bad_data_and_times(tmp_path: Path) -> None:
             bag.write("/a", 1, "text")  # type: ignore[arg-type]
         with pytest.raises(BagError, match="got True"):
             bag.write("/a", True, b"")
-        with pytest.raises(BagError, match=r"got 18446744073709551616"):
-            bag.write("/a", 2**64, b"")
+        for t in (2**63, 2**64):  # beyond ROS time (int64 ns, as rosbag2 keeps it)
+            with pytest.raises(BagError, match=rf"log time {t} ns is beyond ROS time"):
+                bag.write("/a", t, b"")
+        with pytest.raises(BagError, match=r"got -1"):
+            bag.write("/a", -1, b"")
         bag.write("/a", 2, bytearray(serialize(_imu(2), IMU)))
         bag.write("/a", 3, memoryview(serialize(_imu(3), IMU)))
         assert bag.message_counts == {"/a": 2}
@@ -545,7 +550,7 @@ def test_write_block_writes_the_file_write_does(tmp_path: Path, block: int) -> N
 
 def test_write_block_mixes_with_write_and_takes_large_times(tmp_path: Path) -> None:
     datas = [serialize(_imu(i), IMU) for i in range(6)]
-    times = [0, 5, 2**64 - 1, 7, 7, 2**63]
+    times = [0, 5, 2**63 - 1, 7, 7, 2**62]
     for name in ("ref", "mixed"):
         with BagWriter(tmp_path / name / "bag") as bag:
             bag.add_topic("/a", IMU)
@@ -577,6 +582,8 @@ def test_write_block_refuses_bad_blocks_and_writes_nothing(tmp_path: Path) -> No
             ((["/a"], [0], [1, 2], buffer, ends), "shapes"),
             ((["/a"], [0, 0], [1, -2], buffer, ends), "non-negative"),
             ((["/a"], [0, 0], [1.0, 2.0], buffer, ends), "integer arrays"),
+            ((["/a"], [0, 0], np.array([1, 2**63], dtype=np.uint64), buffer, ends),
+             "log time 9223372036854775808 ns is beyond ROS time"),
             ((["/a"], [0, 0], [1, 2], bytes(buffer), ends), "bytearray"),
             ((["/a"], [0, 0], [1, 2], buffer, ends - 1), "end at the buffer"),
             ((["/a"], [0, 0], [1, 2], buffer, np.array([10, ends[1]])), "at least 31"),

@@ -13,7 +13,13 @@ recorder killed, a disk filled: no summary, no footer, a record cut short) is re
 record by record with the :mod:`mcap` record readers, yielding every whole message
 before the cut and emitting one :class:`BagTruncatedWarning` per file. A missing or
 garbled ``metadata.yaml`` is replaced by the channels and schemas of the MCAP files
-themselves.
+themselves, and a file whose summary lacks Channel or Schema records (or has no summary
+at all) is read record by record, with the schemas and channels found in its chunks.
+
+Whatever the input, the reader raises :class:`BagError` (never another exception) for a
+file it cannot read. Times are ROS times, signed 64-bit nanoseconds (as rosbag2 keeps
+them): a message logged at ``2**63`` ns or later is refused by the writer and, in a file
+written elsewhere, by the reader, each with a :class:`BagError` naming the time.
 """
 
 from __future__ import annotations
@@ -35,7 +41,6 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
@@ -54,8 +59,25 @@ __all__ = [
     "BagWriter",
 ]
 
-#: rosbag2 metadata format version written (read by ROS 2 Jazzy and later).
-ROSBAG2_VERSION = 8
+#: rosbag2 metadata format version written (ROS 2 Jazzy's: QoS policies as names).
+ROSBAG2_VERSION = 9
+
+#: The keys of one offered QoS profile, in rosbag2's order (``rosbag2_storage/qos.cpp``).
+QOS_KEYS = (
+    "history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
+    "liveliness_lease_duration", "avoid_ros_namespace_conventions",
+)
+#: The accepted names of each policy (rmw's ``*_to_str``, as version 9 writes them).
+QOS_POLICY_NAMES: dict[str, tuple[str, ...]] = {
+    "history": ("system_default", "keep_last", "keep_all", "unknown"),
+    "reliability": ("system_default", "reliable", "best_effort", "unknown", "best_available"),
+    "durability": ("system_default", "transient_local", "volatile", "unknown", "best_available"),
+    "liveliness": (
+        "system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
+        "best_available",
+    ),
+}
+_QOS_DURATIONS = ("deadline", "lifespan", "liveliness_lease_duration")
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER = 0x01
@@ -127,6 +149,65 @@ _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _NO_MESSAGE_TIME = 2**63 - 1  # start time of a bag or chunk without messages (as rosbags)
+#: First time beyond ROS time (``builtin_interfaces/Time`` as rosbag2's int64 nanoseconds).
+TIME_LIMIT = 2**63
+
+
+def _time_error(t_ns: int, where: str) -> BagError:
+    return BagError(
+        f"{where}: log time {t_ns} ns is beyond ROS time (signed 64-bit nanoseconds, at most "
+        f"2**63 - 1 = {TIME_LIMIT - 1})"
+    )
+
+
+def check_qos_profiles(profiles: Any) -> list[dict[str, Any]]:
+    """Validate offered QoS profiles and return them as rosbag2 (version 9) writes them.
+
+    Args:
+        profiles: a sequence of mappings with the keys :data:`QOS_KEYS`: ``history``,
+            ``reliability``, ``durability`` and ``liveliness`` a name of
+            :data:`QOS_POLICY_NAMES`; ``depth`` a non-negative integer; ``deadline``,
+            ``lifespan`` and ``liveliness_lease_duration`` mappings ``{sec, nsec}`` of
+            non-negative integers; ``avoid_ros_namespace_conventions`` a bool.
+
+    Returns:
+        New dicts with the keys in rosbag2's order.
+
+    Raises:
+        BagError: a profile lacks a key, or a value is not of its kind.
+    """
+    if isinstance(profiles, str | bytes | dict) or not hasattr(profiles, "__iter__"):
+        raise BagError(f"offered QoS profiles must be a list of mappings, got {profiles!r}")
+    out = []
+    for profile in profiles:
+        if not hasattr(profile, "keys"):
+            raise BagError(f"an offered QoS profile must be a mapping, got {profile!r}")
+        missing = [k for k in QOS_KEYS if k not in profile]
+        if missing:
+            raise BagError(f"offered QoS profile lacks {missing!r}: {dict(profile)!r}")
+        clean: dict[str, Any] = {}
+        for key in QOS_KEYS:
+            value = profile[key]
+            if key in QOS_POLICY_NAMES:
+                if value not in QOS_POLICY_NAMES[key]:
+                    raise BagError(
+                        f"QoS {key} must be one of {list(QOS_POLICY_NAMES[key])!r}, got {value!r}"
+                    )
+            elif key in _QOS_DURATIONS:
+                parts = (value.get("sec"), value.get("nsec")) if hasattr(value, "get") else ()
+                if len(parts) != 2 or not all(
+                    isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in parts
+                ):
+                    raise BagError(f"QoS {key} must be {{sec, nsec}} integers, got {value!r}")
+                value = {"sec": parts[0], "nsec": parts[1]}
+            elif key == "depth":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise BagError(f"QoS depth must be a non-negative integer, got {value!r}")
+            elif not isinstance(value, bool):
+                raise BagError(f"QoS {key} must be a bool, got {value!r}")
+            clean[key] = value
+        out.append(clean)
+    return out
 
 
 def _string(text: str) -> bytes:
@@ -162,12 +243,15 @@ def _yaml(data: Any) -> str:
 class _Topic:
     """One channel of the bag being written: its id and this chunk's message index."""
 
-    __slots__ = ("channel_id", "count", "index", "msgtype", "topic")
+    __slots__ = ("channel_id", "count", "index", "msgtype", "qos", "topic")
 
-    def __init__(self, channel_id: int, topic: str, msgtype: str) -> None:
+    def __init__(
+        self, channel_id: int, topic: str, msgtype: str, qos: list[dict[str, Any]]
+    ) -> None:
         self.channel_id = channel_id
         self.topic = topic
         self.msgtype = msgtype
+        self.qos = qos
         self.count = 0  # messages in chunks already written
         self.index: list[int] = []  # this chunk: log time, offset, log time, offset, ...
 
@@ -285,16 +369,23 @@ class BagWriter:
     ) -> None:
         self.close()
 
-    def add_topic(self, topic: str, msgtype: str) -> None:
+    def add_topic(
+        self, topic: str, msgtype: str, offered_qos_profiles: Iterable[Any] = ()
+    ) -> None:
         """Register a topic and its message type.
 
         Args:
             topic: full topic name, e.g. ``"/visnav/imu"``.
             msgtype: a ROS 2 Jazzy message type known to
                 :data:`visnav_msgs_py.types.TYPESTORE`, e.g. ``"sensor_msgs/msg/Imu"``.
+            offered_qos_profiles: the QoS profiles the topic's publishers offered (see
+                :func:`check_qos_profiles`), kept in the MCAP channel and in
+                ``metadata.yaml`` as rosbag2 keeps them, so ``ros2 bag play`` offers the
+                same (e.g. transient-local) QoS.
 
         Raises:
-            BagError: the bag is not open, the topic was added before, or the type is unknown.
+            BagError: the bag is not open, the topic was added before, the type is
+                unknown, or a QoS profile is malformed.
         """
         if self._file is None:
             raise BagError(f"bag {str(self.path)!r} is not open")
@@ -305,6 +396,7 @@ class BagWriter:
             raise BagError(f"topic {topic!r} was added already as {known.msgtype!r}")
         if msgtype not in TYPESTORE.types:
             raise BagError(f"unknown message type {msgtype!r} for topic {topic!r}")
+        qos = check_qos_profiles(offered_qos_profiles)
         schema_id = self._schemas.get(msgtype)
         if schema_id is None:
             schema_id = len(self._schemas) + 1
@@ -316,14 +408,14 @@ class BagWriter:
             self._schemas[msgtype] = schema_id
             self._schema_records.append(record)
             self._chunk += record
-        entry = _Topic(len(self._order) + 1, topic, msgtype)
+        entry = _Topic(len(self._order) + 1, topic, msgtype, qos)
         record = _record(
             _OP_CHANNEL,
             _U16.pack(entry.channel_id)
             + _U16.pack(schema_id)
             + _string(topic)
             + _string("cdr")
-            + _string_map({"offered_qos_profiles": ""}),
+            + _string_map({"offered_qos_profiles": _yaml(qos).strip()}),
         )
         self._channel_records.append(record)
         self._chunk += record
@@ -335,8 +427,8 @@ class BagWriter:
 
         Args:
             topic: a topic added with :meth:`add_topic`.
-            t_ns: log time, non-negative integer nanoseconds of ROS time (also the
-                publish time of the record).
+            t_ns: log time, non-negative integer nanoseconds of ROS time, below ``2**63``
+                (also the publish time of the record).
             data: the message's little-endian CDR bytes.
 
         Raises:
@@ -350,7 +442,9 @@ class BagWriter:
             raise BagError(f"topic {topic!r} was not added to bag {str(self.path)!r}")
         if (
             t_ns.__class__ is not int and (isinstance(t_ns, bool) or not isinstance(t_ns, int))
-        ) or not 0 <= t_ns < 2**64:
+        ) or not 0 <= t_ns < TIME_LIMIT:
+            if isinstance(t_ns, int) and not isinstance(t_ns, bool) and t_ns >= TIME_LIMIT:
+                raise _time_error(t_ns, f"topic {topic!r}")
             raise BagError(f"t_ns must be a non-negative integer of nanoseconds, got {t_ns!r}")
         if data.__class__ is not bytes:
             try:
@@ -387,7 +481,7 @@ class BagWriter:
         Args:
             topics: the topics the block writes to, each added with :meth:`add_topic`.
             which: (M,) index into ``topics`` of each message's topic.
-            t_ns: (M,) log time of each message, integer nanoseconds in ``[0, 2**64)``.
+            t_ns: (M,) log time of each message, integer nanoseconds in ``[0, 2**63)``.
             buffer: the records, ``ends[-1]`` bytes (the heads are written in place).
             ends: (M,) end offset of each record in ``buffer``, increasing by at least
                 :data:`MESSAGE_HEAD_SIZE` from one record to the next.
@@ -428,6 +522,8 @@ class BagWriter:
             raise BagError(f"topic indexes must be within 0..{len(entries) - 1}")
         if times.dtype.kind == "i" and int(times.min()) < 0:
             raise BagError(f"t_ns must be non-negative, got {int(times.min())}")
+        if int(times.max()) >= TIME_LIMIT:
+            raise _time_error(int(times.max()), f"write_block on {topics!r}")
         stops = stops.astype(np.int64)
         starts = np.zeros(m, dtype=np.int64)
         starts[1:] = stops[:-1]
@@ -562,7 +658,7 @@ class BagWriter:
                         "name": t.topic,
                         "type": t.msgtype,
                         "serialization_format": "cdr",
-                        "offered_qos_profiles": "",
+                        "offered_qos_profiles": t.qos,
                         "type_description_hash": _type_info(t.msgtype)[1],
                     },
                     "message_count": t.count,
@@ -712,6 +808,8 @@ class _Walker:
         topic, msgtype = self.channels.get(message.channel_id, ("", ""))
         if not topic:
             raise BagError(f"message on undeclared MCAP channel {message.channel_id!r}")
+        if message.log_time >= TIME_LIMIT:
+            raise _time_error(message.log_time, f"topic {topic!r}")
         if self.wanted is None or topic in self.wanted:
             self.messages.append(BagMessage(topic, msgtype, message.log_time, message.data))
 
@@ -907,6 +1005,8 @@ def _plan_messages(buf: memoryview, plan: _ChunkPlan) -> Iterator[BagMessage]:
             pairs += pairs_of(buf[start : start + size])
         pairs.sort()
         found: list[BagMessage] = []
+        if pairs and pairs[-1][0] >= TIME_LIMIT:
+            raise _time_error(pairs[-1][0], f"chunk at byte {offset}")
         for t_ns, at in pairs:
             opcode, length, cid, _sequence, log_time = unpack_head(records, at)
             stop = at + 9 + length
@@ -966,7 +1066,7 @@ class BagReader:
                 str(entry["topic_metadata"]["name"]): str(entry["topic_metadata"]["type"])
                 for entry in info.get("topics_with_message_count") or []
             }
-        except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
+        except Exception:  # missing or garbled in any way: the MCAP files say the same
             return []
         files = [self.path / name for name in names]
         compressed = [str(f) for f in files if f.suffix != ".mcap"]
@@ -1057,28 +1157,40 @@ class BagReader:
         return dict(self._topics)
 
     def _file_topics(self, file: Path, buf: memoryview) -> dict[str, str]:
-        if _has_footer(buf):
-            try:
-                with file.open("rb") as stream:
-                    summary = SeekingReader(stream).get_summary()
-            except (McapError, struct.error, ValueError) as err:
-                raise BagError(f"cannot read MCAP summary of {str(file)!r}: {err}") from err
+        try:
+            summary = self._summary(file, buf)
             if summary is not None:
                 return {
-                    ch.topic: summary.schemas[ch.schema_id].name
-                    if ch.schema_id in summary.schemas
-                    else ""
+                    ch.topic: summary.schemas[ch.schema_id].name if ch.schema_id else ""
                     for ch in summary.channels.values()
                 }
-        return self._walk(file, buf, ()).topics
+            return self._walk(file, buf, ()).topics
+        except BagError:
+            raise
+        except Exception as err:  # a garbled file: whatever the decoders raise
+            raise _read_error(file, err) from err
+
+    def _summary(self, file: Path, buf: memoryview) -> Any:
+        """The file's MCAP summary when it lists every channel and schema; else ``None``.
+
+        ``None`` (no footer, no summary, or one without the Channel or Schema records of
+        some channel) sends the file to the record-by-record walk.
+        """
+        if not _has_footer(buf):
+            return None
+        with file.open("rb") as stream:
+            summary = SeekingReader(stream).get_summary()
+        if summary is None or not _summary_complete(summary):
+            return None
+        return summary
 
     def _walk(self, file: Path, buf: memoryview, topics: Iterable[str] | None) -> _Scan:
         try:
             return _Walker(buf, topics).scan()
         except BagError as err:
             raise BagError(f"cannot read {str(file)!r}: {err}") from err
-        except (McapError, struct.error, ValueError, UnicodeDecodeError) as err:
-            raise BagError(f"cannot read {str(file)!r}: {err}") from err
+        except Exception as err:  # a garbled file: whatever the decoders raise
+            raise _read_error(file, err) from err
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Iterate over the bag's messages in log-time order.
@@ -1107,43 +1219,78 @@ class BagReader:
     def _file_messages(
         self, file: Path, buf: memoryview, wanted: frozenset[str] | None
     ) -> Iterator[BagMessage]:
-        if _has_footer(buf):
-            try:
-                with file.open("rb") as stream:
-                    summary = SeekingReader(stream).get_summary()
-                plan = None if summary is None else _chunk_plan(buf, summary, wanted)
-            except (OSError, McapError, struct.error, ValueError, UnicodeDecodeError) as err:
-                raise BagError(f"cannot read {str(file)!r}: {err}") from err
+        try:
+            yield from self._file_messages_unchecked(file, buf, wanted)
+        except (BagError, Warning):
+            raise  # a BagTruncatedWarning under -W error stays what it is
+        except Exception as err:  # a garbled file: whatever the decoders raise
+            raise _read_error(file, err) from err
+
+    def _file_messages_unchecked(
+        self, file: Path, buf: memoryview, wanted: frozenset[str] | None
+    ) -> Iterator[BagMessage]:
+        summary = self._summary(file, buf)
+        if summary is not None:
+            plan = _chunk_plan(buf, summary, wanted)
             if plan is not None:
                 try:
                     yield from _plan_messages(buf, plan)
-                except (McapError, struct.error, ValueError) as err:
-                    raise BagError(f"cannot read {str(file)!r}: {err}") from err
                 except BagError as err:
                     raise BagError(f"cannot read {str(file)!r}: {err}") from err
                 return
-            try:
-                with file.open("rb") as stream:
-                    reader = SeekingReader(stream)
-                    for schema, channel, message in reader.iter_messages(
-                        topics=None if wanted is None else sorted(wanted), log_time_order=True
-                    ):
-                        yield BagMessage(
-                            channel.topic,
-                            schema.name if schema is not None else "",
-                            message.log_time,
-                            message.data,
-                        )
-            except (OSError, McapError, struct.error, ValueError, UnicodeDecodeError) as err:
-                raise BagError(f"cannot read {str(file)!r}: {err}") from err
+            with file.open("rb") as stream:
+                reader = SeekingReader(stream)
+                for schema, channel, message in reader.iter_messages(
+                    topics=None if wanted is None else sorted(wanted), log_time_order=True
+                ):
+                    if message.log_time >= TIME_LIMIT:
+                        raise _time_error(message.log_time, f"{str(file)!r}, {channel.topic!r}")
+                    yield BagMessage(
+                        channel.topic,
+                        schema.name if schema is not None else "",
+                        message.log_time,
+                        message.data,
+                    )
             return
         scan = self._walk(file, buf, wanted)
+        if _has_footer(buf) and scan.data_end:
+            # a whole file whose summary does not describe it: read record by record
+            yield from sorted(scan.messages, key=lambda m: m.t_ns)
+            return
         latest = max((m.t_ns for m in scan.messages), default=None)
         reached = "" if latest is None else f", the latest at t_ns={latest}"
         warnings.warn(
             f"bag {str(self.path)!r}: {file.name!r} is truncated ({scan.where}); "
             f"read {len(scan.messages)} whole message(s) before the cut{reached}",
             BagTruncatedWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         yield from sorted(scan.messages, key=lambda m: m.t_ns)
+
+
+def _read_error(file: Path, err: Exception) -> BagError:
+    """The :class:`BagError` for an exception a decoder raised on a garbled file."""
+    text = str(err)
+    if len(text) > 200:
+        text = text[:200] + "..."
+    return BagError(f"cannot read {str(file)!r}: {type(err).__name__}: {text}")
+
+
+def _summary_complete(summary: Any) -> bool:
+    """Whether the summary declares every channel the file's indexes and statistics name,
+    and the schema of each of them."""
+    channels = summary.channels
+    for chunk in summary.chunk_indexes:
+        if not channels.keys() >= chunk.message_index_offsets.keys():
+            return False
+    stats = summary.statistics
+    if stats is not None:
+        if not channels.keys() >= stats.channel_message_counts.keys():
+            return False
+        if stats.channel_count > len(channels) or stats.schema_count > len(summary.schemas):
+            return False
+        if stats.message_count and not channels:
+            return False
+    elif not channels:
+        return False
+    return all(ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in channels.values())
