@@ -37,6 +37,8 @@ from visnav_msgs_py.los import LosSet, los_from_pointcloud, los_to_pointcloud
 from visnav_msgs_py.ros import measurement_qos, output_qos, to_rclpy
 
 TIMEOUT = 30.0  # s, upper bound of every wait; the waits end on events, far earlier
+WALL_S = 1_800_000_000  # header stamps at wall-clock times (2027), s
+WALL = WALL_S * 10**9  # ns
 
 
 class Recorder:
@@ -121,7 +123,7 @@ def _los(i: int) -> LosSet:
     vectors = rng.normal(size=(4, 3))
     vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
     return LosSet(
-        stamp=100.0 + 0.01 * i,
+        stamp=WALL + 123_456_789 + 10_000_000 * i,
         beacon_ids=np.array([1, 2, 5, 7], dtype=np.uint32),
         vectors=vectors,
         sigma=np.full(4, 2e-3),
@@ -134,7 +136,8 @@ def _los(i: int) -> LosSet:
 
 def _pose(i: int) -> PoseStamped:
     msg = PoseStamped()
-    msg.header.stamp.sec = 100 + i
+    msg.header.stamp.sec = WALL_S + i
+    msg.header.stamp.nanosec = 999_999_999
     msg.header.frame_id = "visnav_target"
     msg.pose.position.x = 1.0 + i
     msg.pose.position.y = -2.5
@@ -146,7 +149,8 @@ def _pose(i: int) -> PoseStamped:
 
 def _imu(i: int) -> Imu:
     msg = Imu()
-    msg.header.stamp.sec = 100 + i
+    msg.header.stamp.sec = WALL_S + i
+    msg.header.stamp.nanosec = 1
     msg.header.frame_id = "visnav_sensor"
     msg.linear_acceleration.x = 0.5 * i
     msg.linear_acceleration.z = -9.80665
@@ -209,12 +213,13 @@ def test_records_pose_los_and_late_imu_then_stops_on_sigint(
         by_topic.setdefault(d.channel.topic, []).append(d.ros_msg)
     assert {t: len(v) for t, v in by_topic.items()} == expected
     for i, msg in enumerate(by_topic["/rt/pose"]):
-        assert (msg.header.stamp.sec, msg.header.frame_id) == (100 + i, "visnav_target")
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        assert (stamp, msg.header.frame_id) == ((WALL_S + i, 999_999_999), "visnav_target")
         p = msg.pose.position
         assert (p.x, p.y, p.z) == (1.0 + i, -2.5, 0.125 * i)
         assert (msg.pose.orientation.z, msg.pose.orientation.w) == (0.6, 0.8)
     for i, msg in enumerate(by_topic["/rt/imu"]):
-        assert msg.header.stamp.sec == 100 + i
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (WALL_S + i, 1)
         assert msg.linear_acceleration.x == 0.5 * i
         assert msg.linear_acceleration.z == -9.80665
         assert msg.angular_velocity.y == 0.01 * i
@@ -223,11 +228,70 @@ def test_records_pose_los_and_late_imu_then_stops_on_sigint(
         sent = _los(i)
         assert (msg.width, msg.point_step) == (4, 68)
         got = los_from_pointcloud(msg)
-        assert got.stamp == pytest.approx(sent.stamp, abs=1e-9)
+        assert got.stamp == sent.stamp  # integer ns, exact at a wall-clock time
         np.testing.assert_array_equal(got.vectors, sent.vectors)
         np.testing.assert_array_equal(got.beacon_ids, sent.beacon_ids)
         np.testing.assert_array_equal(got.v_y, sent.v_y)
         assert np.isnan(got.v_z).all()
+
+
+def test_offered_qos_of_a_latched_topic_is_recorded_and_honoured(
+    tmp_path: Path, test_node: tuple[Node, SingleThreadedExecutor]
+) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    node, executor = test_node
+    out = tmp_path / "latched"
+    latched = QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
+    pub = node.create_publisher(MarkerArray, "/rt/beacons", latched)
+    beacons = MarkerArray(markers=[Marker(id=k, ns="beacons") for k in (1, 2, 3)])
+    pub.publish(beacons)  # once, before the recorder exists (as the estimator does)
+    diagnostics = Diagnostics(node)
+    recorder = Recorder("topics:=[/rt/beacons]", f"output:={out}")
+    try:
+        _spin_until(
+            executor, lambda: diagnostics.counts == {"/rt/beacons": 1},
+            "the recorder to take the latched sample",
+        )  # fmt: skip
+        assert recorder.stop(signal.SIGINT) == 0, recorder.output
+    finally:
+        recorder.kill()
+    assert "1 publisher(s), transient-local" in recorder.output
+    info = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9
+    (entry,) = info["topics_with_message_count"]
+    (profile,) = entry["topic_metadata"]["offered_qos_profiles"]
+    assert list(profile) == [
+        "avoid_ros_namespace_conventions", "deadline", "depth", "durability", "history",
+        "lifespan", "liveliness", "liveliness_lease_duration", "reliability",
+    ]  # fmt: skip  (keys sorted, as rosbags writes metadata.yaml)
+    assert profile["durability"] == "transient_local"
+    assert profile["reliability"] == "reliable"
+    assert profile["liveliness"] == "automatic"
+    infinite = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
+    assert profile["deadline"] == profile["lifespan"] == infinite
+    assert profile["avoid_ros_namespace_conventions"] is False
+    # The MCAP channel carries the same profiles as YAML text, as rosbag2's MCAP plugin.
+    from mcap.reader import make_reader
+
+    with (out / "latched.mcap").open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    (channel,) = summary.channels.values()
+    assert yaml.safe_load(channel.metadata["offered_qos_profiles"]) == [profile]
+    # ... and a rosbag2 reader (rosbags) reads the policies back.
+    from rosbags.interfaces import QosDurability, QosReliability
+    from rosbags.rosbag2 import Reader
+
+    with Reader(out) as reader:
+        (connection,) = reader.connections
+        (qos,) = connection.ext.offered_qos_profiles
+        assert qos.durability == QosDurability.TRANSIENT_LOCAL
+        assert qos.reliability == QosReliability.RELIABLE
+        assert [m[1] for m in reader.messages()] != []
 
 
 def test_sigterm_closes_the_bag_cleanly(
@@ -263,7 +327,7 @@ def test_use_sim_time_stamps_messages_with_clock_time(
     clock_pub = node.create_publisher(Clock, "/clock", 10)
     pub = node.create_publisher(Imu, "/rt/sim_imu", measurement_qos("reliable"))
     diagnostics = Diagnostics(node)
-    sim_ns = 1234 * 10**9 + 500_000_000
+    sim_ns = WALL + 123_456_789  # a /clock at a wall-clock time: logged to the nanosecond
     tick = Clock()
     tick.clock.sec, tick.clock.nanosec = divmod(sim_ns, 10**9)
     recorder = Recorder("topics:=[/rt/sim_imu]", f"output:={out}", "use_sim_time:=true")

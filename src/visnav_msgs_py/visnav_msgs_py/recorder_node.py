@@ -8,11 +8,17 @@ an invalid start exits with status 2 and a one-line explanation):
 - ``qos`` (string): ``reliable`` (default) or ``sensor_data`` subscriptions.
 
 Each topic's type is discovered from the ROS graph; a topic that appears only later is
-recorded from then on. Messages are taken as serialized CDR bytes (no decoding, any
-type known to the ROS 2 Jazzy type store) and logged at the node clock's time, so
-``use_sim_time`` is honoured. SIGINT and SIGTERM close the bag cleanly (summary and
-``metadata.yaml`` written) after taking the messages already delivered. Per-topic
-counts are published on ``/diagnostics`` once a second and logged at exit.
+recorded from then on. The QoS profiles its publishers offer at that moment are kept in
+the bag (``offered_qos_profiles`` of ``metadata.yaml`` and of the MCAP channel, as
+rosbag2 writes them), so a player can offer the same QoS; when every publisher offers
+transient-local durability (a latched topic such as ``beacons``), the subscription asks
+for it too, as ``ros2 bag record`` does, and so records the sample published before.
+Messages are taken as serialized CDR bytes (no decoding, any type known to the ROS 2
+Jazzy type store) and logged at the node clock's time as integer nanoseconds (exact at
+wall-clock times), so ``use_sim_time`` is honoured. SIGINT and SIGTERM close the bag
+cleanly (summary and ``metadata.yaml`` written) after taking the messages already
+delivered. Per-topic counts are published on ``/diagnostics`` once a second and logged
+at exit.
 
 Usage::
 
@@ -34,6 +40,7 @@ from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from visnav_msgs_py.bag import BagWriter
@@ -43,6 +50,7 @@ from visnav_msgs_py.ros import (
     MEASUREMENT_QOS_NAMES,
     StopSignals,
     measurement_qos,
+    offered_qos_profile,
     output_qos,
     rclpy_class,
     run_node,
@@ -222,9 +230,19 @@ class RecorderNode(Node):
                 "to the bag writer"
             )
             return
+        publishers = self.get_publishers_info_by_topic(topic)
+        offered = [offered_qos_profile(info.qos_profile) for info in publishers]
+        qos = self._qos
+        if publishers and all(
+            info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for info in publishers
+        ):
+            qos = QoSProfile(
+                history=qos.history, depth=qos.depth, reliability=qos.reliability,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            )  # fmt: skip
         try:
             cls = rclpy_class(msgtype)
-            self.bag.add_topic(topic, msgtype)
+            self.bag.add_topic(topic, msgtype, offered)
         except (ValueError, BagError) as err:
             self._skipped.add(topic)
             self.get_logger().error(f"not recording {topic!r}: {err}")
@@ -235,9 +253,12 @@ class RecorderNode(Node):
             self._write(topic, data)
 
         self._recording_subscriptions.append(
-            self.create_subscription(cls, topic, on_message, self._qos, raw=True)
+            self.create_subscription(cls, topic, on_message, qos, raw=True)
         )
-        self.get_logger().info(f"recording {topic!r} ({msgtype})")
+        durability = "transient-local" if qos is not self._qos else "volatile"
+        self.get_logger().info(
+            f"recording {topic!r} ({msgtype}; {len(offered)} publisher(s), {durability})"
+        )
 
     def _write(self, topic: str, data: bytes) -> None:
         t_ns = self.get_clock().now().nanoseconds

@@ -38,11 +38,44 @@ __all__ = [
     "from_rclpy",
     "measurement_qos",
     "msgtype_of",
+    "offered_qos_profile",
     "output_qos",
     "rclpy_class",
     "run_node",
     "to_rclpy",
 ]
+
+def _duration(value: Any) -> dict[str, int]:
+    """``{sec, nsec}`` of an rclpy Duration (rmw_time_t as rosbag2 writes it)."""
+    sec, nsec = divmod(int(value.nanoseconds), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def offered_qos_profile(profile: QoSProfile) -> dict[str, Any]:
+    """A publisher's QoS as rosbag2 (metadata version 9, ROS 2 Jazzy) records it.
+
+    Args:
+        profile: e.g. ``node.get_publishers_info_by_topic(topic)[i].qos_profile``.
+
+    Returns:
+        ``{history, depth, reliability, durability, deadline, lifespan, liveliness,
+        liveliness_lease_duration, avoid_ros_namespace_conventions}``: policies by their
+        lower-case names (``"keep_last"``, ``"transient_local"``, ...), durations as
+        ``{sec, nsec}`` (an infinite one is ``{sec: 9223372036, nsec: 854775807}``, rmw's
+        ``RMW_DURATION_INFINITE``), for :meth:`visnav_msgs_py.bag.BagWriter.add_topic`.
+    """
+    return {
+        "history": profile.history.name.lower(),
+        "depth": int(profile.depth),
+        "reliability": profile.reliability.name.lower(),
+        "durability": profile.durability.name.lower(),
+        "deadline": _duration(profile.deadline),
+        "lifespan": _duration(profile.lifespan),
+        "liveliness": profile.liveliness.name.lower(),
+        "liveliness_lease_duration": _duration(profile.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(profile.avoid_ros_namespace_conventions),
+    }
+
 
 #: Accepted values of a node's ``measurement_qos`` parameter.
 MEASUREMENT_QOS_NAMES: tuple[str, ...] = ("reliable", "sensor_data")
