@@ -210,7 +210,7 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
             np.testing.assert_array_equal(s.beacon_ids, [1, 2, 3])
             np.testing.assert_allclose(s.vectors, _expected_vectors(), atol=1e-7)
             np.testing.assert_allclose(s.t_offset, [0.0, 0.001, 0.002], atol=1e-12)
-            assert s.stamp == pytest.approx(1.0 + 0.01 * k, abs=1e-9)
+            assert s.stamp == 1_000_000_000 + 10_000_000 * k  # integer ns, exact
             np.testing.assert_allclose(s.intensity, 0.9, rtol=1e-6)
             assert np.all(s.sigma > 0)
         # level 0.9 > 0.75·1.01: the driver steps every beacon down, one step per cycle
