@@ -259,7 +259,7 @@ def drive(
     power = np.clip(world.batch.power, sc.energy.min_power, 1.0)
     sensor = EmulatedSensor(world, start)
     core = DriverCore(calibration, ids.tolist(), None, sc.sensor_frame, "sensor")
-    core.link_up(0.0)
+    core.link_up(0)
     x0: tuple[FloatArray, FloatArray] | None = None
     stamps: list[float] = []
     p_est: list[FloatArray] = []
@@ -267,7 +267,7 @@ def drive(
     failed = 0
     for k in range(start, stop):
         sensor.power[:] = power[k]  # powers held at the ideal level
-        out = core.feed(sensor.next_cycle(), float(world.batch.t[k]))
+        out = core.feed(sensor.next_cycle(), round(float(world.batch.t[k]) * 1e9))
         for los in out.los:
             rows = order[np.searchsorted(ids[order], los.beacon_ids.astype(np.int64))]
             res = solve(los.vectors, los.sigma, positions[rows], x0)
@@ -276,7 +276,7 @@ def drive(
                 x0 = None
                 continue
             x0 = (res.p, res.sigma)
-            stamps.append(los.stamp + float(np.mean(los.t_offset)))
+            stamps.append(los.stamp * 1e-9 + float(np.mean(los.t_offset)))
             p_est.append(res.p)
             s_est.append(res.sigma)
     t_mid = np.asarray(stamps, dtype=np.float64)

@@ -217,7 +217,7 @@ def main() -> int:
     per_node: list[float] = []
     for k, data in enumerate(cycles):
         t = time.perf_counter()
-        out = core.feed(data, 100.0 + k * 0.01)
+        out = core.feed(data, 100_000_000_000 + k * 10_000_000)
         t1 = time.perf_counter()
         for los in out.los:
             to_rclpy(los_to_pointcloud(los), "sensor_msgs/msg/PointCloud2")
