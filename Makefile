@@ -36,7 +36,7 @@ kernels: setup
 	$(KERNELS)
 
 lint: setup
-	$(VENV)/bin/ruff check src test bench conftest.py
+	$(VENV)/bin/ruff check src test bench soak conftest.py
 
 typecheck: setup
 	$(VENV)/bin/mypy --strict $(PURE_PATHS)
@@ -63,6 +63,14 @@ bench: setup $(BENCH_STAMP)
 SEEDS ?= 5
 sweep: setup
 	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)
+
+# The soak (not part of make test): sim_node, estimator_node (ekf_imu) and recorder_node
+# over SOAK_MINUTES of scenario time at SOAK_RATE x real time, stamps from 1.8e9 s;
+# soak/out/soak.png and soak/out/soak.md, exit 1 when it does not hold.
+SOAK_MINUTES ?= 30
+SOAK_RATE ?= 10
+soak: setup
+	$(PY) soak/soak.py --minutes $(SOAK_MINUTES) --rate $(SOAK_RATE)
 
 clean:
 	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache
