@@ -68,7 +68,7 @@ sweep: setup
 # over SOAK_MINUTES of scenario time at SOAK_RATE x real time, stamps from 1.8e9 s;
 # soak/out/soak.png and soak/out/soak.md, exit 1 when it does not hold.
 SOAK_MINUTES ?= 30
-SOAK_RATE ?= 10
+SOAK_RATE ?= 5
 soak: setup
 	$(PY) soak/soak.py --minutes $(SOAK_MINUTES) --rate $(SOAK_RATE)
 

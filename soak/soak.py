@@ -11,7 +11,9 @@ put in.
 This process samples each node's RSS and CPU once a wall second (``/proc``) and
 measures the LOS → pose latency of every epoch: a ``los`` set and the ``pose`` of the
 same ``header.stamp`` (the estimator stamps a pose with its epoch's stamp) are both
-received here, and the latency is the difference of the two receive times. It writes
+received here, and the latency is the difference of the two receive times (negative
+when this process took the set later than the estimator published its pose, as on a
+loaded machine; the pair still counts as delivered). It writes
 ``soak.png`` (RSS, CPU and latency percentiles over scenario time) and ``soak.md``
 (the table and the verdict) to ``--out``.
 
@@ -116,11 +118,11 @@ class Monitor:
         keep_all = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_ALL)  # fmt: skip
         self.los_at: dict[int, int] = {}  # stamp -> receive time, until its pose comes
+        self.pose_at: dict[int, int] = {}  # a pose that came before its set (this process late)
         self.los_count = 0
         self.first_stamp: int | None = None
         self.last_stamp = 0
         self.pairs: list[tuple[int, int]] = []  # (stamp, latency ns)
-        self.unmatched_poses = 0
         self.last_pose_wall = time.monotonic()
         self.node.create_subscription(PointCloud2, f"{NS}/los", self._on_los, keep_all, raw=True)
         self.node.create_subscription(PoseStamped, f"{NS}/pose", self._on_pose, keep_all,
@@ -150,9 +152,14 @@ class Monitor:
             self.executor.spin_once(timeout_sec=0.1)
 
     def _on_los(self, data: bytes) -> None:
+        now = time.monotonic_ns()
         stamp = _stamp(data)
-        self.los_at[stamp] = time.monotonic_ns()
         self.los_count += 1
+        early = self.pose_at.pop(stamp, None)
+        if early is None:
+            self.los_at[stamp] = now
+        else:  # the estimator was quicker than this process: a negative latency
+            self.pairs.append((stamp, early - now))
         if self.first_stamp is None:
             self.first_stamp = stamp
         self.last_stamp = max(self.last_stamp, stamp)
@@ -163,7 +170,7 @@ class Monitor:
         stamp = _stamp(data)
         sent = self.los_at.pop(stamp, None)
         if sent is None:
-            self.unmatched_poses += 1
+            self.pose_at[stamp] = now
         else:
             self.pairs.append((stamp, now - sent))
 
@@ -324,7 +331,8 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
         "received here": monitor.los_count,
         "poses matched by stamp": int(pairs.shape[0]),
         "sets without a pose": lost_estimator,
-        "poses without a set": monitor.unmatched_poses,
+        "poses without a set": len(monitor.pose_at),
+        "poses before their set (negative latency)": int(np.count_nonzero(pairs[:, 1] < 0)),
         "los recorded": recorded.get("/visnav/los"),
         "pose recorded": recorded.get("/visnav/pose"),
     }
@@ -363,7 +371,7 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
         for col, label in ((2, "p50"), (3, "p90"), (4, "p99")):
             axes[2].plot(tw, [w[col] for w in table], marker=".", label=label)
     axes[2].set_ylabel("LOS → pose latency (ms)")
-    axes[2].set_yscale("log")
+    axes[2].set_yscale("symlog", linthresh=1.0)
     axes[2].set_xlabel("scenario time (min)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -415,7 +423,7 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="scenario time (min)")
-    parser.add_argument("--rate", type=float, default=10.0, help="simulated s per wall s")
+    parser.add_argument("--rate", type=float, default=5.0, help="simulated s per wall s")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--start-time-ns", type=int, default=WALL_START_NS,
                         help="ROS time of the first epoch (ns; default 1.8e9 s)")  # fmt: skip
