@@ -354,7 +354,7 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
         else []  # fmt: skip
     p50_first = first[0][2] if first else float("nan")
     p50_last = last[0][2] if last else float("nan")
-    latency_ok = abs(p50_last - p50_first) <= P50_TOLERANCE * p50_first
+    latency_ok = abs(p50_last - p50_first) <= P50_TOLERANCE * p50_first  # either way
     holds = no_loss and rss_ok and latency_ok
     table = _windows(pairs, t0, seconds / 30.0, seconds) if pairs.size else []
 
@@ -364,14 +364,19 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
         axes[0].plot(t, [s[1] for s in n.samples], label=n.name)
         axes[1].plot(t, [s[2] for s in n.samples], label=n.name)
     axes[0].axvline(warm / 60.0, color="grey", linestyle=":", label="end of warm-up")
+    after = [s[1] for n in nodes for s in n.samples if s[0] >= warm]
+    if after:  # a start-up peak (the simulator building its scenario) would flatten the rest
+        axes[0].set_ylim(0.0, 1.3 * max(after))
+        peaks = [f"{n.name} {max(s[1] for s in n.samples):.0f} MB" for n in nodes if n.samples]
+        axes[0].set_title("peak RSS: " + ", ".join(peaks), fontsize=9)
     axes[0].set_ylabel("RSS (MB)")
     axes[1].set_ylabel("CPU (% of a core)")
     if table:
         tw = np.array([(w[0] + seconds / 60.0) / 60.0 for w in table])  # window centres
         for col, label in ((2, "p50"), (3, "p90"), (4, "p99")):
-            axes[2].plot(tw, [w[col] for w in table], marker=".", label=label)
+            axes[2].plot(tw, np.maximum([w[col] for w in table], 1e-2), marker=".", label=label)
     axes[2].set_ylabel("LOS → pose latency (ms)")
-    axes[2].set_yscale("symlog", linthresh=1.0)
+    axes[2].set_yscale("log")
     axes[2].set_xlabel("scenario time (min)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -409,7 +414,8 @@ def report(args: argparse.Namespace, out: Path, nodes: list[Node], monitor: Moni
         f"- RSS growth after warm-up < {RSS_LIMIT_MB:g} MB: {'yes' if rss_ok else 'NO'} "
         f"({', '.join(f'{k} {v:+.2f}' for k, v in growth.items())})",
         f"- latency p50, first {width / 60:g} min {p50_first:.3f} ms, last {p50_last:.3f} ms "
-        f"(within {P50_TOLERANCE:.0%}: {'yes' if latency_ok else 'NO'})",
+        f"({(p50_last / p50_first - 1):+.1%}; within {P50_TOLERANCE:.0%}: "
+        f"{'yes' if latency_ok else 'NO'})",
         f"- **the soak {'holds' if holds else 'does NOT hold'}**",
     ]
     (out / "soak.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
