@@ -244,3 +244,70 @@ def test_mutated_files_never_leak_another_exception(data: bytes) -> None:
 @given(st.binary(max_size=400))
 def test_random_bytes_never_leak_another_exception(data: bytes) -> None:
     _check_any_bytes(b"\x89MCAP0\r\n" + data)
+
+
+@pytest.mark.parametrize("version", [8, 9])
+def test_offered_qos_read_from_rosbag2_metadata_of_either_version(
+    tmp_path: Path, version: int
+) -> None:
+    """rosbags writes version 8 (policies numbered, YAML text) and 9 (named, a list)."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )  # fmt: skip
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Rosbag2Writer
+
+    forever = QosTime(9223372036, 854775807)
+    qos = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+              forever, forever, QosLiveliness.AUTOMATIC, forever, False)  # fmt: skip
+    writer = Rosbag2Writer(tmp_path / "bag", version=version, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conn = writer.add_connection("/imu", IMU, typestore=TYPESTORE, offered_qos_profiles=[qos])
+    writer.add_connection("/plain", IMU, typestore=TYPESTORE)
+    writer.write(conn, WALL, _imu(0))
+    writer.close()
+    with BagReader(tmp_path / "bag") as reader:
+        offered = reader.offered_qos
+    infinite = {"sec": 9223372036, "nsec": 854775807}
+    assert offered == {
+        "/imu": [{
+            "history": "keep_last", "depth": 1, "reliability": "reliable",
+            "durability": "transient_local", "deadline": infinite, "lifespan": infinite,
+            "liveliness": "automatic", "liveliness_lease_duration": infinite,
+            "avoid_ros_namespace_conventions": False,
+        }],
+        "/plain": [],
+    }  # fmt: skip
+
+
+def test_offered_qos_of_own_bags_and_bad_profiles(tmp_path: Path) -> None:
+    good = {
+        "history": "keep_all", "depth": 0, "reliability": "best_effort",
+        "durability": "volatile", "deadline": {"sec": 1, "nsec": 5},
+        "lifespan": {"sec": 0, "nsec": 0}, "liveliness": "manual_by_topic",
+        "liveliness_lease_duration": {"sec": 2, "nsec": 0},
+        "avoid_ros_namespace_conventions": True,
+    }  # fmt: skip
+    with BagWriter(tmp_path / "own") as bag:
+        bag.add_topic("/a", IMU, [good, good])
+        bag.add_topic("/b", IMU)
+        bad: list[tuple[Any, str]] = [
+            ("text", "list of mappings"),
+            ([{**good, "durability": "sticky"}], "durability must be one of"),
+            ([{k: v for k, v in good.items() if k != "depth"}], r"lacks \['depth'\]"),
+            ([{**good, "depth": -1}], "depth must be a non-negative integer"),
+            ([{**good, "deadline": {"sec": 1}}], "deadline must be"),
+            ([{**good, "avoid_ros_namespace_conventions": "no"}], "must be a bool"),
+            ([3], "must be a mapping"),
+        ]
+        for i, (profiles, match) in enumerate(bad):
+            with pytest.raises(BagError, match=match):
+                bag.add_topic(f"/bad{i}", IMU, profiles)
+        assert bag.topics == {"/a": IMU, "/b": IMU}  # nothing of a refused topic is kept
+    with BagReader(tmp_path / "own") as reader:
+        assert reader.offered_qos == {"/a": [good, good], "/b": []}

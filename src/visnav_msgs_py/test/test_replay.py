@@ -16,13 +16,16 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, PointCloud2
 from visnav_msgs_py.bag import BagWriter
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.los import LosSet, los_from_cdr, los_to_cdr
 from visnav_msgs_py.types import IMU, POINTCLOUD2, msg_class
+from visualization_msgs.msg import MarkerArray
+
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 
 TIMEOUT = 30.0
 WALL = 1_800_000_000 * 10**9 + 123_456_789  # ns: no float holds this exactly
@@ -76,9 +79,19 @@ def test_replay_publishes_exact_clock_and_messages_at_wall_clock_times(
     node, executor = listener
     bag = tmp_path / "wall"
     sent: list[tuple[str, int, bytes]] = []
+    latched = [{
+        "history": "keep_last", "depth": 1, "reliability": "reliable",
+        "durability": "transient_local", "deadline": {"sec": 0, "nsec": 0},
+        "lifespan": {"sec": 0, "nsec": 0}, "liveliness": "automatic",
+        "liveliness_lease_duration": {"sec": 0, "nsec": 0},
+        "avoid_ros_namespace_conventions": False,
+    }]  # fmt: skip
+    markers = serialize(msg_class(MARKER_ARRAY)(markers=[]), MARKER_ARRAY)
     with BagWriter(bag) as writer:
         writer.add_topic("/rp/los", POINTCLOUD2)
         writer.add_topic("/rp/imu", IMU)
+        writer.add_topic("/rp/beacons", MARKER_ARRAY, latched)
+        writer.write("/rp/beacons", WALL - 1, markers)
         for k in range(40):
             t_ns = WALL + 2_500_001 * k  # odd nanoseconds throughout
             topic, data = ("/rp/imu", _imu(t_ns)) if k % 2 else ("/rp/los", _los(t_ns))
@@ -94,22 +107,37 @@ def test_replay_publishes_exact_clock_and_messages_at_wall_clock_times(
     node.create_subscription(
         Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), qos
     )
+    beacons: list[bytes] = []
+    node.create_subscription(MarkerArray, "/rp/beacons", beacons.append, qos, raw=True)
+    durability: list[object] = []
+
+    def offered() -> bool:  # the replay's beacons publisher, as the graph shows it
+        infos = node.get_publishers_info_by_topic("/rp/beacons")
+        durability[:] = [i.qos_profile.durability for i in infos]
+        return bool(infos)
+
     proc = subprocess.Popen(
         [sys.executable, "-m", "visnav_msgs_py.replay", "--bag", str(bag), "--rate", "0",
-         "--topics", "/rp/los", "/rp/imu"],
+         "--topics", "/rp/beacons", "/rp/los", "/rp/imu"],
         env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + TIMEOUT
-        while (len(got) < len(sent) or len(clocks) < len(sent)) and time.monotonic() < deadline:
+        while (len(got) < len(sent) or len(clocks) < len(sent) + 1) and (
+            time.monotonic() < deadline
+        ):
             executor.spin_once(timeout_sec=0.05)
+            if not durability:
+                offered()
         output = proc.communicate(timeout=TIMEOUT)[0]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, output
-    assert clocks == [t for _, t, _ in sent]  # the bag's log times, to the nanosecond
+    assert clocks == [WALL - 1] + [t for _, t, _ in sent]  # the bag's log times, to the ns
+    assert [b[: len(markers)] for b in beacons] == [markers]
+    assert durability == [DurabilityPolicy.TRANSIENT_LOCAL]  # recorded latched: replayed so
     for name in ("/rp/los", "/rp/imu"):  # each topic in order, the bytes as recorded
         received = [d for t, d in got if t == name]
         recorded = [d for t, _, d in sent if t == name]

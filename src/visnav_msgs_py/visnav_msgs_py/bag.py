@@ -1044,6 +1044,7 @@ class BagReader:
         if not self.path.exists():
             raise BagError(f"bag {str(self.path)!r} does not exist")
         self._metadata_topics: dict[str, str] | None = None
+        self._metadata_qos: dict[str, list[dict[str, Any]]] = {}
         if self.path.is_file():
             if self.path.suffix != ".mcap":
                 raise BagError(f"bag {str(self.path)!r} is neither a directory nor a .mcap file")
@@ -1076,6 +1077,9 @@ class BagReader:
         if missing:
             raise BagError(f"bag {str(self.path)!r}: storage files {missing!r} are missing")
         self._metadata_topics = topics
+        for entry in info.get("topics_with_message_count") or []:
+            meta = entry["topic_metadata"]
+            self._metadata_qos[str(meta["name"])] = _qos_entry(meta.get("offered_qos_profiles"))
         return files
 
     @property
@@ -1137,6 +1141,19 @@ class BagReader:
             (file, memoryview(mapped) if mapped is not None else memoryview(b""))
             for file, (_handle, mapped) in zip(self.files, self._handles, strict=True)
         ]
+
+    @property
+    def offered_qos(self) -> dict[str, list[dict[str, Any]]]:
+        """The QoS profiles each topic's publishers offered when it was recorded.
+
+        From ``metadata.yaml`` (rosbag2 version 9 lists or version 8 YAML text), as
+        :func:`check_qos_profiles` returns them; a topic without (valid) profiles maps to
+        ``[]``, and so does every topic of a bag without a readable ``metadata.yaml``.
+
+        Raises:
+            BagError: as :attr:`topics`.
+        """
+        return {topic: list(self._metadata_qos.get(topic, [])) for topic in self.topics}
 
     @property
     def topics(self) -> dict[str, str]:
@@ -1266,6 +1283,30 @@ class BagReader:
             stacklevel=4,
         )
         yield from sorted(scan.messages, key=lambda m: m.t_ns)
+
+
+def _qos_entry(value: Any) -> list[dict[str, Any]]:
+    """``offered_qos_profiles`` of a metadata entry (a list, or YAML text); ``[]`` if unusable."""
+    try:
+        if isinstance(value, str):
+            value = yaml.safe_load(value) if value.strip() else []
+            if isinstance(value, list):  # version 8 numbers the policies (rmw's enums)
+                value = [_qos_from_numbers(p) for p in value]
+        return check_qos_profiles(value or [])
+    except Exception:  # garbled: the profiles are a hint for a player, not the data
+        return []
+
+
+def _qos_from_numbers(profile: Any) -> Any:
+    """A version-8 profile (policies as rmw enum numbers) with the policies named."""
+    if not isinstance(profile, dict):
+        return profile
+    named = dict(profile)
+    for key, names in QOS_POLICY_NAMES.items():
+        value = named.get(key)
+        if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < len(names):
+            named[key] = names[value]
+    return named
 
 
 def _read_error(file: Path, err: Exception) -> BagError:

@@ -15,7 +15,13 @@ Pacing:
   subscriber may drop the oldest unread ones if it falls behind.
 
 ``/clock`` carries the bag time of the message about to be published and is published
-first, so a subscriber's clock never lags the message it receives.
+first, so a subscriber's clock never lags the message it receives. Times are the bag's
+integer nanoseconds, exact at wall-clock magnitudes.
+
+A topic whose recorded publishers all offered transient-local durability (a latched
+topic such as ``beacons``; ``offered_qos_profiles`` in the bag's ``metadata.yaml``) is
+republished transient-local too, as ``ros2 bag play`` does, so a late subscriber still
+gets its last sample.
 """
 
 from __future__ import annotations
@@ -111,7 +117,7 @@ def _publish(
     """Publish ``wanted`` from ``reader`` until the end or a stop signal; exit status."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     node = rclpy.create_node("visnav_replay")
@@ -125,7 +131,22 @@ def _publish(
         qos = QoSProfile(
             depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL
         )
-        pubs = {t: node.create_publisher(_message_class(reader.topics[t]), t, qos) for t in wanted}
+        latched = QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )  # fmt: skip
+        offered = reader.offered_qos
+        pubs = {}
+        for t in wanted:
+            profiles = offered.get(t, [])
+            transient = bool(profiles) and all(
+                p["durability"] == "transient_local" for p in profiles
+            )
+            if transient:
+                node.get_logger().info(f"{t!r} was recorded transient-local: replayed so")
+            pubs[t] = node.create_publisher(
+                _message_class(reader.topics[t]), t, latched if transient else qos
+            )
         clock_pub = None if args.no_clock else node.create_publisher(Clock, "/clock", qos)
         if args.wait_subscribers > 0:
             deadline = time.monotonic() + args.wait_subscribers
