@@ -256,6 +256,36 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
         listener.node.destroy_node()
 
 
+def test_host_stamps_are_integer_ns_at_wall_clock_time(ros: Context, pty: Pty) -> None:
+    # stamp_source host: the node's clock is system time (about 1.8e9 s), and a stamp is
+    # the sensor time mapped by an integer offset, so the 10 ms between cycles is exact
+    # whenever the offset holds (it only moves when a less delayed read comes)
+    driver = _driver(ros, pty.link, stamp_source="host")
+    listener = Listener(ros, driver)
+    ex, th = _spin(ros, driver, listener.node)
+    try:
+        assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        before = time.time_ns()
+        pty.write(b"".join(_cycle(k, 3 * k) for k in range(10)))
+        assert listener.wait(lambda: len(listener.los) >= 10)
+        after = time.time_ns()
+        stamps = [s.stamp for s in listener.los]
+        assert all(type(t) is int for t in stamps)
+        assert before - 200_000_000 <= stamps[0] and stamps[-1] <= after
+        sensor_ns = [(1_000_000 + 10_000 * k) * 1000 for k in range(10)]
+        offsets = [t - s for t, s in zip(stamps, sensor_ns, strict=True)]
+        # from one cycle to the next the offset grows by at most the 100 ppm drift allowance
+        assert all(b - a <= 1_000 for a, b in itertools.pairwise(offsets))
+        assert all(b > a for a, b in itertools.pairwise(stamps))
+    finally:
+        driver.close()
+        ex.shutdown()
+        th.join(5)
+        driver.destroy_node()
+        listener.node.destroy_node()
+
+
 def test_saturated_samples_never_published(ros: Context, pty: Pty) -> None:
     driver = _driver(ros, pty.link, power_control=False)
     listener = Listener(ros, driver)
