@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( ($$$$ % 100) + 1 )))
 export MPLBACKEND := Agg
 
-.PHONY: setup test lint typecheck pytest demo bench sweep clean
+.PHONY: setup kernels soak test lint typecheck pytest demo bench sweep clean
 
 setup: $(STAMP)
 
@@ -23,10 +23,20 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py)
 	$(PY) -m pip install -q --upgrade pip==26.3
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	$(KERNELS)
 	touch $(STAMP)
 
+# The numba kernels, compiled once here into the sources' __pycache__ (where the editable
+# installs run them from), so that no node or test compiles them at its start. colcon
+# builds do the same through the packages' setup.py install hooks.
+KERNELS := env -u NUMBA_CACHE_DIR $(PY) -c "from visnav_driver.kernels import warm_up as d; \
+	from visnav_estimator.estimator import warm_up as e; d(); e()"
+
+kernels: setup
+	$(KERNELS)
+
 lint: setup
-	$(VENV)/bin/ruff check src test bench conftest.py
+	$(VENV)/bin/ruff check src test bench soak conftest.py
 
 typecheck: setup
 	$(VENV)/bin/mypy --strict $(PURE_PATHS)
@@ -53,6 +63,14 @@ bench: setup $(BENCH_STAMP)
 SEEDS ?= 5
 sweep: setup
 	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)
+
+# The soak (not part of make test): sim_node, estimator_node (ekf_imu) and recorder_node
+# over SOAK_MINUTES of scenario time at SOAK_RATE x real time, stamps from 1.8e9 s;
+# soak/out/soak.png and soak/out/soak.md, exit 1 when it does not hold.
+SOAK_MINUTES ?= 30
+SOAK_RATE ?= 5
+soak: setup
+	$(PY) soak/soak.py --minutes $(SOAK_MINUTES) --rate $(SOAK_RATE)
 
 clean:
 	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache

@@ -210,7 +210,7 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
             np.testing.assert_array_equal(s.beacon_ids, [1, 2, 3])
             np.testing.assert_allclose(s.vectors, _expected_vectors(), atol=1e-7)
             np.testing.assert_allclose(s.t_offset, [0.0, 0.001, 0.002], atol=1e-12)
-            assert s.stamp == pytest.approx(1.0 + 0.01 * k, abs=1e-9)
+            assert s.stamp == 1_000_000_000 + 10_000_000 * k  # integer ns, exact
             np.testing.assert_allclose(s.intensity, 0.9, rtol=1e-6)
             assert np.all(s.sigma > 0)
         # level 0.9 > 0.75·1.01: the driver steps every beacon down, one step per cycle
@@ -248,6 +248,36 @@ def test_replayed_frames_give_one_los_per_cycle(ros: Context, pty: Pty) -> None:
         assert driver.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
         assert driver.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
         assert driver.link is None
+    finally:
+        driver.close()
+        ex.shutdown()
+        th.join(5)
+        driver.destroy_node()
+        listener.node.destroy_node()
+
+
+def test_host_stamps_are_integer_ns_at_wall_clock_time(ros: Context, pty: Pty) -> None:
+    # stamp_source host: the node's clock is system time (about 1.8e9 s), and a stamp is
+    # the sensor time mapped by an integer offset, so the 10 ms between cycles is exact
+    # whenever the offset holds (it only moves when a less delayed read comes)
+    driver = _driver(ros, pty.link, stamp_source="host")
+    listener = Listener(ros, driver)
+    ex, th = _spin(ros, driver, listener.node)
+    try:
+        assert driver.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert driver.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        before = time.time_ns()
+        pty.write(b"".join(_cycle(k, 3 * k) for k in range(10)))
+        assert listener.wait(lambda: len(listener.los) >= 10)
+        after = time.time_ns()
+        stamps = [s.stamp for s in listener.los]
+        assert all(type(t) is int for t in stamps)
+        assert before - 200_000_000 <= stamps[0] and stamps[-1] <= after
+        sensor_ns = [(1_000_000 + 10_000 * k) * 1000 for k in range(10)]
+        offsets = [t - s for t, s in zip(stamps, sensor_ns, strict=True)]
+        # from one cycle to the next the offset grows by at most the 100 ppm drift allowance
+        assert all(b - a <= 1_000 for a, b in itertools.pairwise(offsets))
+        assert all(b > a for a, b in itertools.pairwise(stamps))
     finally:
         driver.close()
         ex.shutdown()
