@@ -7,6 +7,8 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -169,3 +171,134 @@ def test_invalid_start_exits_2_with_one_line_and_help_exits_0() -> None:
     helped = subprocess.run([*SIM, "--help"], capture_output=True, text=True, timeout=60)
     assert helped.returncode == 0
     assert "rate_factor" in helped.stdout and "wait_for_subscribers" in helped.stdout
+
+
+DOCK_YAML = """
+name: dock_near
+base: approach
+duration: 60.0
+chaser:
+  velocity_time_constant: 0.3
+  force_noise: [0.0, 0.0, 0.0]
+  torque_noise: [0.0, 0.0, 0.0]
+initial:
+  position: [-0.3, 0.0, 0.0]
+"""
+
+
+class DockListener(Node):
+    """Truth, diagnostics and the contact of a closed-loop sim_node; publishes commands."""
+
+    def __init__(self) -> None:
+        super().__init__("dock_listener")
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from geometry_msgs.msg import AccelStamped, Twist
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        self.odom: list[Odometry] = []
+        self.clock_ns: list[int] = []
+        self.status: list[dict[str, str]] = []
+        self.contact: list[DiagnosticStatus] = []
+        self.create_subscription(Odometry, "/visnav/truth/odom", self.odom.append,
+                                 measurement_qos())
+        self.n_los = 0
+        self.create_subscription(PointCloud2, "/visnav/los", self._los, measurement_qos())
+        self.create_subscription(Imu, "/visnav/imu", lambda m: None, measurement_qos())
+        self.create_subscription(Clock, "/clock", lambda m: self.clock_ns.append(
+            Listener._ns(m.clock)), output_qos())
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, output_qos())
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(DiagnosticStatus, "/visnav/dock/contact", self.contact.append,
+                                 latched)
+        self.accel = self.create_publisher(AccelStamped, "/visnav/cmd_accel", 10)
+        self.vel = self.create_publisher(Twist, "/visnav/cmd_vel", 10)
+
+    def _los(self, msg: PointCloud2) -> None:
+        self.n_los += 1
+
+    def _diag(self, msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            if s.name == "sim_node: world":
+                self.status.append({kv.key: kv.value for kv in s.values} | {"_msg": s.message})
+
+    def send_accel(self, frame: str, x: float) -> None:
+        from geometry_msgs.msg import AccelStamped
+
+        msg = AccelStamped()
+        msg.header.frame_id = frame
+        msg.accel.linear.x = x
+        self.accel.publish(msg)
+
+    def send_vel(self, x: float) -> None:
+        from geometry_msgs.msg import Twist
+
+        msg = Twist()
+        msg.linear.x = x
+        self.vel.publish(msg)
+
+
+def test_closed_loop_node_obeys_commands_times_out_and_reports_contact(
+    ros: None, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "dock_near.yaml"
+    scenario.write_text(DOCK_YAML)
+    li = DockListener()
+    executor = SingleThreadedExecutor()
+    executor.add_node(li)
+    proc = subprocess.Popen(
+        [*SIM, "--ros-args", "-r", "__ns:=/visnav", "-p", "closed_loop:=true",
+         "-p", f"dock_scenario:={scenario}", "-p", "rate_factor:=4.0",
+         "-p", "command_timeout:=0.3", "-p", "wait_for_subscribers:=1",
+         "-p", f"start_time_ns:={WALL}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+
+    def spin_until(cond: Any, timeout: float, each: Any = None) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return True
+            if each is not None:
+                each()
+            executor.spin_once(timeout_sec=0.02)
+        return bool(cond())
+
+    def sim_s() -> float:
+        return (li.clock_ns[-1] - WALL) / 1e9 if li.clock_ns else 0.0
+
+    def v_x() -> float:
+        return float(li.odom[-1].twist.twist.linear.x) if li.odom else 0.0
+
+    ok = False
+    try:
+        assert spin_until(lambda: len(li.odom) > 5, 30.0), "no truth from the closed loop"
+        # A target-frame acceleration toward the port: the chaser speeds up along +x.
+        assert spin_until(lambda: v_x() > 0.004, 20.0,
+                          lambda: li.send_accel("visnav_target", 0.02))
+        # Silence: the command times out, reported on /diagnostics (counted).
+        assert spin_until(lambda: any(int(s.get("command_timeouts", "0")) >= 1
+                                      for s in li.status), 20.0)
+        # cmd_vel: the inner loop tracks 0.03 m/s to contact.
+        assert spin_until(lambda: bool(li.contact), 60.0, lambda: li.send_vel(0.03))
+        ok = True
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        out, _ = proc.communicate(timeout=30.0)
+        executor.shutdown()
+        li.destroy_node()
+        if not ok:
+            print(out)
+    contact = li.contact[0]
+    values = {kv.key: kv.value for kv in contact.values}
+    assert set(values) == {"captured", "closing_speed_m_s", "lateral_miss_m",
+                           "misalignment_deg", "time_s"}
+    assert values["captured"] == "True" and contact.level == b"\x00", values  # OK
+    assert 0.01 < float(values["closing_speed_m_s"]) <= 0.03
+    assert float(values["lateral_miss_m"]) < 1e-6
+    assert len(li.contact) == 1
+    stamps = [Listener._ns(o.header.stamp) for o in li.odom]
+    assert all((s - WALL) % 10_000_000 == 0 for s in stamps)  # exact epoch stamps
+    assert np.all(np.diff(li.clock_ns) >= 0)
+    assert "command timeout at sim time" in out and "dock contact: captured=True" in out

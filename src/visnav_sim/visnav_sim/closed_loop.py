@@ -415,11 +415,11 @@ class ClosedLoopWorld:
                 self.done = True
                 return StepResult(None, imu, truth, self.contact, timed_out, t_k_ns)
             i += m
-        rows = np.arange(n_beacons) * self._slot_steps
         poses_p = np.empty((n_beacons, 3))
         poses_A = np.empty((n_beacons, 3, 3))
-        for b, r in enumerate(rows):
-            kin = self._kin((j0 + int(r)) * self._h, XA[r], DA[r])
+        for b in range(n_beacons):
+            r = b * self._slot_steps
+            kin = self._kin((j0 + r) * self._h, XA[r], DA[r])
             poses_p[b], poses_A[b] = kin.p, kin.A
         los = self._measure(poses_p, poses_A, n_los, n_psd, t_k_ns)
         self.epoch += 1

@@ -300,5 +300,5 @@ def dcm_mrp(A: FloatArray) -> FloatArray:
     if q[3] < 0.0:
         q = -q
     n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    q = q / n
-    return q[0:3] / (1.0 + q[3])
+    out: FloatArray = q[0:3] / (n + q[3])
+    return out

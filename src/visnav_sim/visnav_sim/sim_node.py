@@ -35,6 +35,27 @@ invalid start exits with status 2 and a one-line explanation):
   published), so a recorder or a test sees the first epoch.
 
 At the end of the scenario (``loop: false``) the node logs one line and exits 0.
+
+Closed loop (``closed_loop: true``, SPEC §8): the world is a
+:class:`~visnav_sim.closed_loop.ClosedLoopWorld` of ``dock_scenario``, stepped on
+simulated time, always with ``/clock``. The node subscribes to ``cmd_accel``
+(geometry_msgs/AccelStamped, vectors in ``header.frame_id``: the sensor/chaser body or
+the target frame) and ``cmd_vel`` (geometry_msgs/Twist, body frame); a command applies
+from its sim time of receipt (the ``/clock`` time when it is taken) plus the actuator
+delay, is held, and drops to zero after the command timeout: each timeout is logged
+once, counted and reported on ``/diagnostics`` at once. A bad command (NaN, unknown
+frame) is rejected with a log line and counted. Each step publishes ``/clock`` (the new
+sim time), then the epoch's ``imu``, ``los`` and ``truth/odom`` (stamped at the epoch,
+one period earlier: the measurement cycle). On contact it publishes ``dock/contact``
+(diagnostic_msgs/DiagnosticStatus, reliable and transient-local, keys ``captured``,
+``closing_speed_m_s``, ``lateral_miss_m``, ``misalignment_deg``, ``time_s``; level OK
+when captured, ERROR otherwise) once and stops stepping; it keeps spinning (diagnostics
+"contact") until shut down. The scenario's duration without contact ends the same way,
+without ``dock/contact``, diagnostics "time limit". Closed-loop parameters:
+
+- ``closed_loop`` (bool, false); ``dock_scenario`` (string, ``dock``): name or YAML path;
+- ``actuator_delay`` / ``command_timeout`` (double, -1.0): s, -1 keeps the scenario's;
+- ``start_time_ns`` as above (0 keeps the scenario's own start time).
 """
 
 from __future__ import annotations
@@ -45,7 +66,9 @@ import sys
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import AccelStamped, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -53,10 +76,11 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, PointCloud2
 from visnav_msgs_py.builders import DiagLevel, DiagStatus
-from visnav_msgs_py.cdr import serialize
+from visnav_msgs_py.cdr import deserialize, serialize
 from visnav_msgs_py.node_cli import ParamDoc, usage_text, wants_help
 from visnav_msgs_py.ros import (
     StopSignals,
@@ -64,15 +88,28 @@ from visnav_msgs_py.ros import (
     output_qos,
     run_node,
 )
-from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY, msg_class
+from visnav_msgs_py.types import CLOCK, DIAGNOSTIC_ARRAY, TWIST, msg_class
 
 from visnav_msgs_py import builders
-from visnav_sim.bagwrite import TOPIC_IMU, TOPIC_LOS, TOPIC_TRUTH, epoch_messages
+from visnav_sim.bagwrite import (
+    TOPIC_IMU,
+    TOPIC_LOS,
+    TOPIC_TRUTH,
+    epoch_messages,
+    measurement_messages,
+)
+from visnav_sim.closed_loop import ClosedLoopWorld, Command, ContactResult
+from visnav_sim.dock_scenario import load_dock_scenario
 from visnav_sim.errors import SimError
 from visnav_sim.scenario import load_scenario
 from visnav_sim.world import World, WorldError, check_start_time_ns
 
 NODE_NAME = "sim_node"
+
+#: Closed loop: the contact result's topic (relative, SPEC §8).
+TOPIC_CONTACT = "dock/contact"
+ACCEL_STAMPED = "geometry_msgs/msg/AccelStamped"
+DIAGNOSTIC_STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
 
 #: Shortest wall-clock timer period, s (faster epochs are published in catch-up batches).
 MIN_TIMER_PERIOD = 0.005
@@ -91,6 +128,10 @@ PARAMETERS: dict[str, ParamDoc] = {
     "target_frame": ParamDoc("visnav_target", "target (parent) frame id"),
     "sensor_frame": ParamDoc("visnav_sensor", "sensor (child) frame id"),
     "wait_for_subscribers": ParamDoc(0, "hold the start until this many subscriptions per topic"),
+    "closed_loop": ParamDoc(False, "run the docking world driven by cmd_accel / cmd_vel"),
+    "dock_scenario": ParamDoc("dock", "closed loop: shipped dock scenario name or YAML path"),
+    "actuator_delay": ParamDoc(-1.0, "closed loop: command delay, s; -1 keeps the scenario's"),
+    "command_timeout": ParamDoc(-1.0, "closed loop: zero command after, s; -1: the scenario's"),
 }
 
 _TYPES = {
@@ -103,6 +144,10 @@ _TYPES = {
     "target_frame": ParameterType.PARAMETER_STRING,
     "sensor_frame": ParameterType.PARAMETER_STRING,
     "wait_for_subscribers": ParameterType.PARAMETER_INTEGER,
+    "closed_loop": ParameterType.PARAMETER_BOOL,
+    "dock_scenario": ParameterType.PARAMETER_STRING,
+    "actuator_delay": ParameterType.PARAMETER_DOUBLE,
+    "command_timeout": ParameterType.PARAMETER_DOUBLE,
 }
 
 
@@ -127,8 +172,16 @@ def check_parameter(name: str, value: Any) -> str | None:
         return f"{name} must not be empty"
     if name == "wait_for_subscribers" and value < 0:
         return f"wait_for_subscribers must be >= 0, got {value!r}"
-    if name == "scenario" and not value:
-        return "scenario must name a shipped scenario or a YAML file"
+    if name in ("scenario", "dock_scenario") and not value:
+        return f"{name} must name a shipped scenario or a YAML file"
+    if name == "actuator_delay" and not (
+        math.isfinite(value) and (value >= 0.0 or value == -1.0)
+    ):
+        return f"actuator_delay must be >= 0 s (or -1: the scenario's), got {value!r}"
+    if name == "command_timeout" and not (
+        math.isfinite(value) and (value > 0.0 or value == -1.0)
+    ):
+        return f"command_timeout must be > 0 s (or -1: the scenario's), got {value!r}"
     return None
 
 
@@ -158,6 +211,10 @@ class SimNode(Node):
             if reason:
                 raise SimNodeError(reason)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.closed: ClosedLoopWorld | None = None
+        if values["closed_loop"]:
+            self._init_closed_loop(values)
+            return
         try:
             scenario = load_scenario(values["scenario"])
             if values["duration"] > 0.0:
@@ -203,6 +260,173 @@ class SimNode(Node):
             f"scenario {scenario.name!r} seed {self.world.seed}: {self.world.n_epochs} epochs "
             f"over {scenario.duration:g} s at rate_factor {self.rate_factor:g}"
             + (" with /clock" if self.sim_clock else "")
+        )
+
+    def _init_closed_loop(self, values: dict[str, Any]) -> None:
+        try:
+            dock = load_dock_scenario(values["dock_scenario"])
+            chaser = dock.chaser
+            if values["actuator_delay"] >= 0.0:
+                chaser = dataclasses.replace(chaser, actuator_delay=values["actuator_delay"])
+            if values["command_timeout"] > 0.0:
+                chaser = dataclasses.replace(chaser, command_timeout=values["command_timeout"])
+            base = dataclasses.replace(
+                dock.base, target_frame=values["target_frame"], sensor_frame=values["sensor_frame"]
+            )
+            duration = values["duration"] if values["duration"] > 0.0 else dock.duration
+            dock = dataclasses.replace(dock, base=base, chaser=chaser, duration=duration)
+            start = int(values["start_time_ns"]) or dock.start_time_ns
+            self.closed = ClosedLoopWorld(dock, int(values["seed"]), start)
+        except SimError as err:
+            raise SimNodeError(str(err)) from err
+        self.dock = dock
+        self.scenario = base
+        self.rate_factor = float(values["rate_factor"])
+        self.loop = False
+        self.sim_clock = True
+        self.wait_for = int(values["wait_for_subscribers"])
+        self.finished = False            # the node's spin loop keeps going (see _spin)
+        self.stepping = True
+        self.epochs_published = 0
+        self.last_clock_ns = -1
+        self.commands_received = 0
+        self.commands_rejected = 0
+        self._k = 0
+        self._lap = 0
+        self._beacons_seen = 0
+        self._wall_start = None
+        self._end_reason = ""
+        qos = measurement_qos("reliable")
+        self._pubs = {
+            TOPIC_LOS: self.create_publisher(PointCloud2, TOPIC_LOS, qos),
+            TOPIC_IMU: self.create_publisher(Imu, TOPIC_IMU, qos),
+            TOPIC_TRUTH: self.create_publisher(Odometry, TOPIC_TRUTH, qos),
+        }
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", output_qos())
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", output_qos())
+        latched = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self._contact_pub = self.create_publisher(DiagnosticStatus, TOPIC_CONTACT, latched)
+        cmd_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
+        )
+        self.create_subscription(
+            AccelStamped, "cmd_accel", self._on_cmd_accel, cmd_qos, raw=True
+        )
+        self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, cmd_qos, raw=True)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        period = max(MIN_TIMER_PERIOD, self.closed.period_ns / 1e9 / self.rate_factor)
+        self._timer = self.create_timer(period, self._tick_closed, clock=steady)
+        self._diag_timer = self.create_timer(
+            DIAGNOSTICS_PERIOD, self.publish_diagnostics, clock=steady
+        )
+        self.get_logger().info(
+            f"closed loop {dock.name!r} seed {self.closed.seed}: up to {dock.duration:g} s at "
+            f"rate_factor {self.rate_factor:g} with /clock, delay "
+            f"{chaser.actuator_delay:g} s, timeout {chaser.command_timeout:g} s"
+        )
+
+    def _command(self, cmd: Command) -> None:
+        world = self.closed
+        if world is None or not self.stepping:
+            return
+        try:
+            world.command(cmd, world.t_ns)
+        except WorldError as err:
+            self.commands_rejected += 1
+            self.get_logger().warning(
+                f"command rejected ({self.commands_rejected} so far): {err}",
+                throttle_duration_sec=1.0,
+            )
+            return
+        self.commands_received += 1
+
+    def _on_cmd_accel(self, data: bytes) -> None:
+        try:
+            msg = deserialize(data, ACCEL_STAMPED)
+            a = msg.accel
+            cmd = Command(
+                "accel", str(msg.header.frame_id),
+                np.array([a.linear.x, a.linear.y, a.linear.z], dtype=np.float64),
+                np.array([a.angular.x, a.angular.y, a.angular.z], dtype=np.float64),
+            )
+        except Exception as err:
+            self.commands_rejected += 1
+            self.get_logger().warning(f"cmd_accel not decodable: {err}", throttle_duration_sec=1.0)
+            return
+        self._command(cmd)
+
+    def _on_cmd_vel(self, data: bytes) -> None:
+        try:
+            msg = deserialize(data, TWIST)
+            cmd = Command(
+                "vel", self.dock.body_frame,
+                np.array([msg.linear.x, msg.linear.y, msg.linear.z], dtype=np.float64),
+                np.array([msg.angular.x, msg.angular.y, msg.angular.z], dtype=np.float64),
+            )
+        except Exception as err:
+            self.commands_rejected += 1
+            self.get_logger().warning(f"cmd_vel not decodable: {err}", throttle_duration_sec=1.0)
+            return
+        self._command(cmd)
+
+    def _tick_closed(self) -> None:
+        world = self.closed
+        if world is None or not self.stepping:
+            return
+        if self._wall_start is None:
+            pubs = [*self._pubs.values(), self._clock_pub]
+            if any(pub.get_subscription_count() < self.wait_for for pub in pubs if pub):
+                return
+            self._wall_start = time.monotonic()
+            self._publish_clock(world.t_ns)
+            self.publish_diagnostics()
+        elapsed_ns = round((time.monotonic() - self._wall_start) * self.rate_factor * 1e9)
+        while self.stepping and (world.epoch + 1) * world.period_ns <= elapsed_ns:
+            self._step_closed(world)
+
+    def _step_closed(self, world: ClosedLoopWorld) -> None:
+        res = world.step()
+        self._publish_clock(world.t_ns)
+        for msg in measurement_messages(res.los, res.imu, res.truth, res.t_ns, self.scenario):
+            self._pubs[msg.topic].publish(msg.data)
+        self._k = world.epoch
+        self.epochs_published += 1
+        if res.los is not None:
+            self._beacons_seen = int(res.los.beacon_ids.size)
+        if res.command_timed_out:
+            self.get_logger().warning(
+                f"command timeout at sim time {world.t:.3f} s: zero command "
+                f"({world.timeouts} timeout(s) so far)"
+            )
+            self.publish_diagnostics()
+        if res.contact is not None:
+            self._publish_contact(res.contact)
+        if world.done:
+            self.stepping = False
+            self._end_reason = "contact" if res.contact is not None else "time limit"
+            self.get_logger().info(
+                f"closed loop ended ({self._end_reason}) at sim time {world.t:.3f} s after "
+                f"{self.epochs_published} epochs, {world.timeouts} command timeout(s)"
+            )
+            self.publish_diagnostics()
+
+    def _publish_contact(self, c: ContactResult) -> None:
+        status = DiagStatus(
+            level=DiagLevel.OK if c.captured else DiagLevel.ERROR,
+            name=f"{self.get_name()}: dock contact",
+            message="captured" if c.captured else "contact outside the capture envelope",
+            hardware_id=self.dock.name,
+            values=contact_values(c),
+        )
+        arr = builders.diagnostic_array(c.t_ns, [status])
+        self._contact_pub.publish(serialize(arr.status[0], DIAGNOSTIC_STATUS))
+        self.get_logger().info(
+            f"dock contact: captured={c.captured} closing {c.closing_speed_m_s:.4f} m/s, "
+            f"lateral {c.lateral_miss_m:.4f} m, misalignment {c.misalignment_deg:.3f} deg "
+            f"at {c.time_s:.3f} s"
         )
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -272,6 +496,9 @@ class SimNode(Node):
 
     def publish_diagnostics(self) -> None:
         """Publish the simulator's state on ``/diagnostics``."""
+        if self.closed is not None:
+            self._publish_closed_diagnostics(self.closed)
+            return
         stamp = (
             self.last_clock_ns if self.sim_clock and self.last_clock_ns >= 0
             else self.get_clock().now().nanoseconds
@@ -298,6 +525,50 @@ class SimNode(Node):
         self._diag_pub.publish(
             serialize(builders.diagnostic_array(stamp, [status]), DIAGNOSTIC_ARRAY)
         )
+
+
+    def _publish_closed_diagnostics(self, world: ClosedLoopWorld) -> None:
+        waiting = self._wall_start is None
+        level = DiagLevel.WARN if waiting or world.timeouts else DiagLevel.OK
+        if world.contact is not None and not world.contact.captured:
+            level = DiagLevel.ERROR
+        message = (
+            f"waiting for {self.wait_for} subscriber(s)" if waiting
+            else (self._end_reason if not self.stepping else "running")
+        )
+        values: dict[str, str | int | float | bool] = {
+            "scenario": self.dock.name,
+            "seed": world.seed,
+            "rate_factor": self.rate_factor,
+            "epoch": world.epoch,
+            "sim_time_s": world.t,
+            "epochs_published": self.epochs_published,
+            "beacons_seen": self._beacons_seen,
+            "commands_received": self.commands_received,
+            "commands_rejected": self.commands_rejected,
+            "command_timeouts": world.timeouts,
+        }
+        if world.contact is not None:
+            values.update(contact_values(world.contact))
+        status = DiagStatus(
+            level=level, name=f"{self.get_name()}: world", message=message,
+            hardware_id=self.dock.name, values=values,
+        )
+        stamp = self.last_clock_ns if self.last_clock_ns >= 0 else world.t_ns
+        self._diag_pub.publish(
+            serialize(builders.diagnostic_array(stamp, [status]), DIAGNOSTIC_ARRAY)
+        )
+
+
+def contact_values(c: ContactResult) -> dict[str, str | int | float | bool]:
+    """The SPEC §8 keys of ``dock/contact``."""
+    return {
+        "captured": c.captured,
+        "closing_speed_m_s": c.closing_speed_m_s,
+        "lateral_miss_m": c.lateral_miss_m,
+        "misalignment_deg": c.misalignment_deg,
+        "time_s": c.time_s,
+    }
 
 
 def _spin(node: SimNode, stop: StopSignals) -> None:
