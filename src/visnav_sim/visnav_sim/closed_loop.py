@@ -199,6 +199,22 @@ class _Kin(NamedTuple):
     w_si: FloatArray         # inertial rate, sensor frame
 
 
+class _KinRows(NamedTuple):
+    """Sensor kinematics at the inner-step points of a block (rows), and the MRPs."""
+
+    t: FloatArray            # (P,) s since the start
+    p: FloatArray            # (P, 3) target frame
+    v: FloatArray
+    a: FloatArray
+    A: FloatArray            # (P, 3, 3) target → sensor
+    omega: FloatArray
+    alpha: FloatArray
+    a_i: FloatArray          # sensor point, inertial frame
+    A_si: FloatArray         # inertial → sensor
+    w_si: FloatArray         # inertial rate, sensor frame
+    sigma: FloatArray        # (P, 3) MRP of A
+
+
 class ClosedLoopWorld:
     """The docking world for one seed, stepped one sensor epoch at a time.
 
@@ -289,8 +305,12 @@ class ClosedLoopWorld:
         self._windows: list[tuple[RangeWindow, bool, int | None]] = [
             (w, False, None) for w in (*scenario.dropouts, *scenario.faults)
         ]
+        self._scheduled: tuple[list[tuple[int, FloatArray]], FloatArray, int | None] = (
+            self._pending, self._cmd, None)
         # The IMU sample at t = 0 is due before the first epoch's return.
-        self._imu_sample(self._x, self._dx, 0)
+        kin0 = self._kin_rows(0, self._x[None], self._dx[None])
+        self._imu_buf = self._imu_block(np.zeros(1, dtype=np.int64), kin0,
+                                        np.zeros(1, dtype=np.int64))
 
     # ------------------------------------------------------------------ public API
 
@@ -365,81 +385,223 @@ class ClosedLoopWorld:
     def step(self) -> StepResult:
         """Advance one sensor epoch and return it (see the module docstring).
 
+        The same as ``step_block(1)[0]``.
+
         Raises:
             WorldError: the run is over (``done``).
         """
+        return self.step_block(1)[0]
+
+    def step_block(self, n: int) -> list[StepResult]:
+        """Advance up to ``n`` epochs under the commands queued now, and return them.
+
+        The same results, bit for bit, as ``n`` calls of :meth:`step` with no command
+        in between: queued commands take effect at their own inner step inside the
+        block, a timeout falls where it falls, and the block ends early at contact (its
+        last result carries the contact) or at the scenario's duration. The plant runs
+        compiled over the whole block and the sensor, PSD, energy and IMU layers are
+        evaluated once over the block's epochs.
+
+        Raises:
+            WorldError: ``n`` is not a positive int, or the run is over (``done``).
+        """
         if self.done:
             raise WorldError("the run is over (contact or time limit); step() no more")
-        k = self.epoch
-        t_k_ns = self.start_time_ns + k * self.period_ns
-        truth_kin = self._kin(self.t, self._x, self._dx)
-        truth = self._truth(truth_kin)
-        imu = self._imu_buf
-        self._imu_buf = []
-        self._update_windows(truth_kin, k)
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise WorldError(f"step_block needs a positive int of epochs, got {n!r}")
+        n_ep = min(int(n), self.max_epochs - self.epoch)
+        spe = self._steps_per_epoch
+        n_steps = n_ep * spe
         n_beacons = self.scenario.base.beacon_ids.size
-        n_los = self._rng_los.standard_normal((n_beacons, 2))
-        n_psd = self._rng_psd.standard_normal((n_beacons, 2))
-        n = self._steps_per_epoch
-        noise = self._rng_act.standard_normal((n, 6)) * self._noise_scale
-        j0 = self._j
-        XA = np.empty((n + 1, plant.STATE))
-        DA = np.empty((n + 1, plant.STATE))
-        XA[0], DA[0] = self._x, self._dx
-        timed_out = False
-        i = 0
-        while i < n:
-            j = j0 + i
-            timed_out |= self._update_command(j)
-            end = j0 + n
-            if self._pending:
-                end = min(end, self._pending[0][0])
-            if self._active_until is not None:
-                end = min(end, self._active_until)
-            m = max(end - j, 1)
-            X, D, n_done, dist = plant.run_segment(
-                self._x, j * self._h, self._h, m, self._cmd, noise[i:i + m], self._par
+        j0, k0 = self._j, self.epoch
+        # The draws of every epoch of the block, in the order step() makes them.
+        n_los = self._rng_los.standard_normal((n_ep, n_beacons, 2))
+        n_psd = self._rng_psd.standard_normal((n_ep, n_beacons, 2))
+        noise = self._rng_act.standard_normal((n_steps, 6)) * self._noise_scale
+        seg_start, seg_cmd, timeout_at = self._schedule(j0, j0 + n_steps)
+        X, D, c, dist = plant.run_block(
+            self._x, self._dx, j0, self.step_ns, n_steps, seg_start, seg_cmd, noise,
+            self._par,
+        )
+        contact = c < n_steps
+        last = c if contact else n_steps          # rows 0..last were integrated
+        kin = self._kin_rows(j0, X[:last + 1], D[:last + 1])
+        n_full = c // spe if contact else n_ep     # epochs whose cycle completed
+        n_truth = n_full + 1 if contact else n_ep
+        if contact:
+            timeout_at = timeout_at[timeout_at <= c]
+        self.timeouts += int(timeout_at.size)
+        timed_out = np.zeros(n_ep, dtype=np.bool_)
+        timed_out[timeout_at // spe] = True
+
+        rows_truth = np.arange(n_truth) * spe
+        self._update_windows(kin.p[rows_truth], kin.v[rows_truth], k0)
+        rows_imu = np.flatnonzero((np.arange(j0 + 1, j0 + last + 1) % self._imu_steps) == 0) + 1
+        imu_all = self._imu_block(j0 + rows_imu, kin, rows_imu)
+        owner = -(-rows_imu // spe)               # epoch whose result returns the sample
+        rows_b = (rows_truth[:n_full, None] + np.arange(n_beacons) * self._slot_steps)
+        los_sets = self._measure_block(
+            kin.p[rows_b], kin.A[rows_b], n_los[:n_full], n_psd[:n_full], k0
+        )
+        # Samples of epoch e >= 1: imu_all[cut[e - 1]:cut[e]]; from cut[n_ep - 1] on, the
+        # next block's first epoch.
+        cut = np.searchsorted(owner, np.arange(1, n_ep + 1), side="right").tolist()
+        out: list[StepResult] = []
+        imu = self._imu_buf
+        for e in range(n_truth):
+            if e > 0:
+                imu = imu_all[cut[e - 2] if e > 1 else 0:cut[e - 1]]
+            truth = self._truth_row(kin, int(rows_truth[e]))
+            t_k_ns = self.start_time_ns + (k0 + e) * self.period_ns
+            if e < n_full:
+                out.append(StepResult(los_sets[e], imu, truth, None, bool(timed_out[e]), t_k_ns))
+        self._commit_schedule()
+        if contact:
+            s = int(np.searchsorted(seg_start, c, side="right")) - 1
+            self._cmd = seg_cmd[s]
+            self._j = j0 + c
+            self._contact_at(
+                (self._j * self.step_ns) / 1e9, X[c], float(dist[c]), float(dist[c + 1]),
+                noise[c],
             )
-            XA[i + 1:i + n_done + 1] = X[1:n_done + 1]
-            DA[i + 1:i + n_done + 1] = D[1:n_done + 1]
-            self._x, self._dx = X[n_done], D[n_done]
-            self._j = j + n_done
-            for r in range(i + 1, i + n_done + 1):
-                if (j0 + r) % self._imu_steps == 0:
-                    self._imu_sample(XA[r], DA[r], (j0 + r) // self._imu_steps)
-            if n_done < m:
-                self._contact_at(
-                    self._j * self._h, self._x, float(dist[n_done]), float(dist[n_done + 1]),
-                    noise[i + n_done],
-                )
-                self.done = True
-                return StepResult(None, imu, truth, self.contact, timed_out, t_k_ns)
-            i += m
-        poses_p = np.empty((n_beacons, 3))
-        poses_A = np.empty((n_beacons, 3, 3))
-        for b in range(n_beacons):
-            r = b * self._slot_steps
-            kin = self._kin((j0 + r) * self._h, XA[r], DA[r])
-            poses_p[b], poses_A[b] = kin.p, kin.A
-        los = self._measure(poses_p, poses_A, n_los, n_psd, t_k_ns)
-        self.epoch += 1
+            self.done = True
+            self.epoch = k0 + n_full
+            self._imu_buf = []
+            out.append(StepResult(None, imu, truth, self.contact, bool(timed_out[n_full]),
+                                  t_k_ns))
+            return out
+        self._x, self._dx = X[n_steps].copy(), D[n_steps].copy()
+        self._j = j0 + n_steps
+        self._imu_buf = imu_all[cut[n_ep - 2] if n_ep > 1 else 0:]
+        self.epoch = k0 + n_ep
         if self.epoch >= self.max_epochs:
             self.done = True
-        return StepResult(los, imu, truth, None, timed_out, t_k_ns)
+        return out
 
     # ------------------------------------------------------------------ internals
 
-    def _update_command(self, j: int) -> bool:
-        """Make the command due at inner step ``j`` active; True when one timed out."""
-        while self._pending and self._pending[0][0] <= j:
-            _, self._cmd = self._pending.pop(0)
-            self._active_until = j + self._timeout_steps
-        if self._active_until is not None and j >= self._active_until:
-            self._cmd = self._zero
-            self._active_until = None
-            self.timeouts += 1
-            return True
-        return False
+    def _schedule(
+        self, j0: int, j_end: int
+    ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.int64]]:
+        """The commands of inner steps ``[j0, j_end)``: segment starts (local), their
+        commands, and the local steps where a command timed out.
+
+        The state after ``j_end`` (active command, its timeout, what is still pending)
+        is kept for :meth:`_commit_schedule`; events at ``j_end`` are left for the next
+        block, as :meth:`step` leaves them for the next epoch.
+        """
+        pending = list(self._pending)
+        cmd, until = self._cmd, self._active_until
+        starts: list[int] = []
+        cmds: list[FloatArray] = []
+        timeouts: list[int] = []
+        j = j0
+        while True:
+            while pending and pending[0][0] <= j:
+                _, cmd = pending.pop(0)
+                until = j + self._timeout_steps
+            if until is not None and j >= until:
+                cmd, until = self._zero, None
+                timeouts.append(j - j0)
+            starts.append(j - j0)
+            cmds.append(cmd)
+            nxt = j_end
+            if pending:
+                nxt = min(nxt, pending[0][0])
+            if until is not None:
+                nxt = min(nxt, until)
+            if nxt >= j_end:
+                break
+            j = max(nxt, j + 1)
+        self._scheduled = (pending, cmd, until)
+        return (np.array(starts, dtype=np.int64), np.array(cmds),
+                np.array(timeouts, dtype=np.int64))
+
+    def _commit_schedule(self) -> None:
+        self._pending, self._cmd, self._active_until = self._scheduled
+
+    def _kin_rows(self, j0: int, X: FloatArray, D: FloatArray) -> _KinRows:
+        """Sensor kinematics at the inner-step points ``j0 + i`` of the rows of X, D."""
+        ch = self.scenario.chaser
+        t = (np.arange(j0, j0 + X.shape[0], dtype=np.int64) * self.step_ns) / 1e9
+        return _KinRows(t, *plant.kinematics_batch(
+            t, X, D, self._par, ch.sensor_position, ch.sensor_attitude
+        ))
+
+    def _truth_row(self, kin: _KinRows, r: int) -> TruthState:
+        s = slice(r, r + 1)
+        return TruthState(
+            kin.t[s], kin.p[s], kin.v[s], kin.a[s], kin.sigma[s], kin.omega[s],
+            kin.alpha[s], kin.A[s],
+        )
+
+    def _imu_block(
+        self, j: npt.NDArray[np.int64], kin: _KinRows, rows: npt.NDArray[np.int64]
+    ) -> list[ImuSample]:
+        """IMU samples at the inner steps ``j`` (kinematics rows ``rows``), in order.
+
+        Each sample draws its white noise then its bias-walk step from each stream
+        (accelerometer, gyro), so a block draws what the samples drawn one by one do.
+        """
+        if j.size == 0:
+            return []
+        base = self.scenario.base
+        imu = base.imu
+        idx = j // self._imu_steps                 # IMU sample numbers
+        t = kin.t[rows]
+        h = np.where(idx == 0, 0.0, self.imu_period_ns / 1e9)
+        d_a = self._rng_acc.standard_normal((j.size, 2, 3))
+        d_g = self._rng_gyro.standard_normal((j.size, 2, 3))
+        root_h = np.sqrt(h)[:, None]
+        walk_a = np.cumsum(np.vstack([self._walk_a, d_a[:, 1] * imu.accel.bias_walk_sigma
+                                      * root_h]), axis=0)[1:]
+        walk_g = np.cumsum(np.vstack([self._walk_g, d_g[:, 1] * imu.gyro.bias_walk_sigma
+                                      * root_h]), axis=0)[1:]
+        self._walk_a, self._walk_g = walk_a[-1].copy(), walk_g[-1].copy()
+        b_a = imu.accel.bias_shape(t) + walk_a
+        b_g = imu.gyro.bias_shape(t) + walk_g
+        A_si = kin.A_si[rows]
+        specific = np.einsum("mij,mj->mi", A_si, kin.a_i[rows] - base.gravity)
+        f = specific + b_a + d_a[:, 0] * imu.accel.white_sigma
+        w = kin.w_si[rows] + b_g + d_g[:, 0] * imu.gyro.white_sigma
+        stamps = (self.start_time_ns + idx * self.imu_period_ns).tolist()
+        return [ImuSample(int(stamps[i]), f[i], w[i]) for i in range(j.size)]
+
+    def _update_windows(self, p: FloatArray, v: FloatArray, k0: int) -> None:
+        """Open the range windows on epochs ``k0, k0+1, ...`` of truth ``p, v`` (E, 3)."""
+        centroid = self.scenario.base.beacon_centroid
+        d = p - centroid
+        rng = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dv = np.einsum("ij,ij->i", d, v)
+        safe = np.where(rng > 0.0, rng, 1.0)
+        closing = np.where(rng > 0.0, np.maximum(0.0, -dv / safe), 0.0)
+        for i, (w, armed, opened) in enumerate(self._windows):
+            if opened is not None:
+                continue
+            lead = 0.5 * w.duration * closing if w.centred else np.zeros_like(closing)
+            above = rng > w.range + lead
+            seen = np.logical_or.accumulate(above)          # above at or before e
+            armed_before = np.concatenate([[armed], armed | seen[:-1]])
+            opens = np.flatnonzero(~above & armed_before)
+            if opens.size:
+                self._windows[i] = (w, True, k0 + int(opens[0]))
+            else:
+                self._windows[i] = (w, armed or bool(seen[-1]), None)
+
+    def _allowed(self, k: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+        """(E, N) beacons allowed by the open windows at epochs ``k`` (E,)."""
+        base = self.scenario.base
+        allowed = np.ones((k.size, base.beacon_ids.size), dtype=np.bool_)
+        rate = base.sensor.epoch_rate
+        for w, _, opened in self._windows:
+            if opened is None:
+                continue
+            inside = (k >= opened) & (k < opened + round(w.duration * rate))
+            if np.any(inside):
+                allowed[inside] &= np.isin(
+                    base.beacon_ids, np.asarray(w.visible_ids, dtype=np.uint32)
+                )
+        return allowed
 
     def _contact_at(
         self, t0: float, x0: FloatArray, d0: float, d1: float, noise: FloatArray
@@ -504,64 +666,24 @@ class ClosedLoopWorld:
             kin.omega[None].copy(), kin.alpha[None].copy(), kin.A[None].copy(),
         )
 
-    def _imu_sample(self, x: FloatArray, dx: FloatArray, j: int) -> None:
-        base = self.scenario.base
-        imu = base.imu
-        t = (j * self.imu_period_ns) / 1e9
-        kin = self._kin(t, x, dx)
-        h = 0.0 if j == 0 else self.imu_period_ns / 1e9
-        white_a = self._rng_acc.standard_normal(3) * imu.accel.white_sigma
-        self._walk_a = self._walk_a + (
-            self._rng_acc.standard_normal(3) * imu.accel.bias_walk_sigma * math.sqrt(h)
-        )
-        white_g = self._rng_gyro.standard_normal(3) * imu.gyro.white_sigma
-        self._walk_g = self._walk_g + (
-            self._rng_gyro.standard_normal(3) * imu.gyro.bias_walk_sigma * math.sqrt(h)
-        )
-        b_a = imu.accel.bias_shape(np.array([t]))[0] + self._walk_a
-        b_g = imu.gyro.bias_shape(np.array([t]))[0] + self._walk_g
-        f = kin.A_si @ (kin.a_inertial - base.gravity) + b_a + white_a
-        w = kin.w_si + b_g + white_g
-        self._imu_buf.append(
-            ImuSample(self.start_time_ns + j * self.imu_period_ns, f, w)
-        )
-
-    def _update_windows(self, kin: _Kin, k: int) -> None:
-        centroid = self.scenario.base.beacon_centroid
-        d = kin.p - centroid
-        rng = float(np.linalg.norm(d))
-        closing = max(0.0, -float(d @ kin.v) / rng) if rng > 0.0 else 0.0
-        for i, (w, armed, opened) in enumerate(self._windows):
-            if opened is not None:
-                continue
-            lead = 0.5 * w.duration * closing if w.centred else 0.0
-            if rng > w.range + lead:
-                self._windows[i] = (w, True, None)
-            elif armed:
-                self._windows[i] = (w, True, k)
-
-    def _allowed(self, k: int) -> npt.NDArray[np.bool_]:
-        base = self.scenario.base
-        allowed = np.ones(base.beacon_ids.size, dtype=np.bool_)
-        rate = base.sensor.epoch_rate
-        for w, _, opened in self._windows:
-            if opened is not None and k < opened + round(w.duration * rate):
-                allowed &= np.isin(base.beacon_ids, np.asarray(w.visible_ids, dtype=np.uint32))
-        return allowed
-
-    def _measure(
+    def _measure_block(
         self, p_s: FloatArray, A_s: FloatArray, n_los: FloatArray, n_psd: FloatArray,
-        t_ns: int,
-    ) -> LosSet:
+        k0: int,
+    ) -> list[LosSet]:
+        """The LOS sets of epochs ``k0, k0+1, ...``: beacon poses p_s (E, N, 3), A_s
+        (E, N, 3, 3), normals (E, N, 2); the open-loop world's layers over all of them."""
+        n_ep = p_s.shape[0]
+        if n_ep == 0:
+            return []
         base = self.scenario.base
         sen = base.sensor
         en = base.energy
         f = sen.focal_length
         b = ideal_los_dcm(p_s, A_s, base.beacon_positions, per_beacon=True)
         fov = in_fov(b, sen.fov_half_angle)
-        bx = np.where(fov, b[:, 0], 1.0)
-        yz = np.where(fov[:, None], -f * b[:, 1:] / bx[:, None], 0.0)
-        visible = fov & self._allowed(self.epoch)
+        bx = np.where(fov, b[..., 0], 1.0)
+        yz = np.where(fov[..., None], -f * b[..., 1:] / bx[..., None], 0.0)
+        visible = fov & self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64))
         gain = geometric_gain(
             base.beacon_positions, p_s, A_s, en, base.beacon_axes, per_beacon=True
         )
@@ -573,23 +695,34 @@ class ClosedLoopWorld:
         saturated = total >= 1.0
         level = np.minimum(total, 1.0)
         measured = visible & (signal >= en.detect_threshold) & ~saturated
-        m = np.flatnonzero(measured)
-        sigma0 = sen.noise.sigma_image_at(np.linalg.norm(yz, axis=-1)) / f
-        snr = snr_factor(signal[m], en)
-        sigma = sigma0[m] * snr
-        vectors = add_los_noise(b[m], sigma, n_los[m])
-        v = self._dist.voltages(yz[m]) + (
-            self._dist.voltage_sigma(yz[m]) * snr
-        )[:, None] * n_psd[m]
+        # The measured beacons of every epoch, epoch after epoch, in beacon order.
+        e_idx, m_idx = np.nonzero(measured)
+        yz_m = yz[e_idx, m_idx]
+        sigma0 = sen.noise.sigma_image_at(np.linalg.norm(yz_m, axis=-1)) / f
+        snr = snr_factor(signal[e_idx, m_idx], en)
+        sigma = sigma0 * snr
+        vectors = add_los_noise(b[e_idx, m_idx], sigma, n_los[e_idx, m_idx])
+        v = self._dist.voltages(yz_m) + (
+            self._dist.voltage_sigma(yz_m) * snr
+        )[:, None] * n_psd[e_idx, m_idx]
         v = np.clip(v, -1.0, 1.0)
-        return LosSet(
-            stamp=int(t_ns),
-            beacon_ids=base.beacon_ids[m],
-            vectors=vectors,
-            sigma=sigma,
-            v_y=v[:, 0].copy(),
-            v_z=v[:, 1].copy(),
-            intensity=level[m],
-            t_offset=self._t_offset[m],
-            frame_id=base.sensor_frame,
-        )
+        v_y, v_z = v[:, 0].copy(), v[:, 1].copy()
+        lev = level[e_idx, m_idx]
+        ids = base.beacon_ids[m_idx]
+        t_off = self._t_offset[m_idx]
+        bounds = np.concatenate([[0], np.cumsum(np.count_nonzero(measured, axis=1))]).tolist()
+        out = []
+        for e in range(n_ep):
+            s = slice(bounds[e], bounds[e + 1])
+            out.append(LosSet(
+                stamp=self.start_time_ns + (k0 + e) * self.period_ns,
+                beacon_ids=ids[s],
+                vectors=vectors[s],
+                sigma=sigma[s],
+                v_y=v_y[s],
+                v_z=v_z[s],
+                intensity=lev[s],
+                t_offset=t_off[s],
+                frame_id=base.sensor_frame,
+            ))
+        return out

@@ -4,13 +4,15 @@ Public API (arrays only, so the kernels compile; :mod:`visnav_sim.closed_loop` w
 them)::
 
     STATE = 13                        # x = [r (3), v (3), q (4), w (3)]
-    run_segment(x0, t0, h, n, cmd (8,), noise (n, 6), par (PAR,)) -> (X, D, n_done, dist)
+    run_block(x0, dx0, j0, step_ns, n, seg_start (S,), seg_cmd (S, 8), noise (n, 6),
+              par (PAR,)) -> (X, D, n_done, dist)     # commands switch at given steps
     partial_step(x0, t0, h, cmd, noise (6,), par) -> x
     derivative(t, x, cmd, noise (6,), par) -> dx (13,)
     target_rotation(t, spin) -> R (3, 3)            # target → inertial
     sensor_kinematics(t, x, dx, par, s_b, A_sb) -> (p, v, a, A_st, ω, α, a_i, A_si, ω_si)
     attitude(q) -> A (3, 3)                         # inertial → body
     dcm_mrp(A) -> σ (3,)                            # |σ| ≤ 1
+    kinematics_batch(t (P,), X (P, 13), D (P, 13), par, s_b, A_sb) -> the same, stacked
 
 State, inertial frame (the target frame at t = 0): ``r`` the body origin (m), ``v`` its
 velocity (m/s), ``q = (e, w)`` the scalar-last quaternion of ``A_BI`` (inertial → body,
@@ -34,7 +36,7 @@ step; a constant acceleration in a non-rotating body is integrated exactly.
 Parameters ``par`` (:data:`PAR` floats): accel limit (3), angular accel limit (3),
 inertia (3), τ, spin rate (3), spin centre (3), probe (3, body), port position (3),
 port axis (3), all as in :class:`visnav_sim.dock_scenario.DockScenario`.
-``run_segment`` stops after the first step whose end has the probe on or behind the
+``run_block`` stops after the first step whose end has the probe on or behind the
 port plane (signed distance ``n · (probe_T − port) ≤ 0``) and returns it in ``n_done``.
 """
 
@@ -49,6 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 F = TypeVar("F", bound=Callable[..., Any])
 
 __all__ = [
@@ -57,9 +60,10 @@ __all__ = [
     "attitude",
     "dcm_mrp",
     "derivative",
+    "kinematics_batch",
     "partial_step",
     "probe_distance",
-    "run_segment",
+    "run_block",
     "sensor_kinematics",
     "target_rotation",
 ]
@@ -208,30 +212,41 @@ def probe_distance(t: float, x: FloatArray, par: FloatArray) -> float:
 
 
 @_kernel
-def run_segment(
-    x0: FloatArray, t0: float, h: float, n: int, cmd: FloatArray, noise: FloatArray,
-    par: FloatArray,
+def run_block(
+    x0: FloatArray, dx0: FloatArray, j0: int, step_ns: int, n: int, seg_start: IntArray,
+    seg_cmd: FloatArray, noise: FloatArray, par: FloatArray,
 ) -> tuple[FloatArray, FloatArray, int, FloatArray]:
-    """Up to ``n`` steps of ``h`` from ``(t0, x0)`` under ``cmd``.
+    """Up to ``n`` steps from inner step ``j0`` under a schedule of commands.
+
+    Step ``j`` (local, ``0 <= j < n``) runs from ``t = ((j0 + j) · step_ns) / 10⁹`` (s
+    since the start, from the integer index, so a run cut into blocks anywhere gives the
+    same bits) under ``seg_cmd[s]``, ``s`` the last segment with ``seg_start[s] <= j``
+    (``seg_start[0] = 0``, increasing), with ``noise[j]``.
 
     Returns ``(X (n+1, 13), D (n+1, 13), n_done, dist (n+1,))``: the states at the step
-    ends (``X[0] = x0``), ``D[j]`` the derivative at ``X[j]`` under this command (the
-    left limit at the step end, the right limit at ``X[0]``), the steps completed before
-    the probe reached the port plane (``n`` when it did not) and the probe's signed
-    distances.
+    ends (``X[0] = x0``), ``D[j]`` the derivative at ``X[j]`` under the command of the
+    step ending there (``D[0] = dx0``, the caller's), the steps completed before the
+    probe reached the port plane (``n`` when it did not; step ``n_done`` is the one that
+    crossed) and the probe's signed distances.
     """
     X = np.empty((n + 1, STATE))
     D = np.empty((n + 1, STATE))
     dist = np.empty(n + 1)
+    h = step_ns / 1e9
     X[0] = x0
-    D[0] = derivative(t0, x0, cmd, noise[0], par)
-    dist[0] = probe_distance(t0, x0, par)
+    D[0] = dx0
+    dist[0] = probe_distance((j0 * step_ns) / 1e9, x0, par)
     done = n
+    s = 0
     for j in range(n):
-        t = t0 + j * h
+        while s + 1 < seg_start.size and seg_start[s + 1] <= j:
+            s += 1
+        cmd = seg_cmd[s]
+        t = ((j0 + j) * step_ns) / 1e9
+        t1 = ((j0 + j + 1) * step_ns) / 1e9
         X[j + 1] = partial_step(X[j], t, h, cmd, noise[j], par)
-        D[j + 1] = derivative(t + h, X[j + 1], cmd, noise[j], par)
-        dist[j + 1] = probe_distance(t + h, X[j + 1], par)
+        D[j + 1] = derivative(t1, X[j + 1], cmd, noise[j], par)
+        dist[j + 1] = probe_distance(t1, X[j + 1], par)
         if dist[j + 1] <= 0.0 < dist[j]:
             done = j
             break
@@ -302,3 +317,34 @@ def dcm_mrp(A: FloatArray) -> FloatArray:
     n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
     out: FloatArray = q[0:3] / (n + q[3])
     return out
+
+
+@_kernel
+def kinematics_batch(
+    t: FloatArray, X: FloatArray, D: FloatArray, par: FloatArray, s_b: FloatArray,
+    A_sb: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+           FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`sensor_kinematics` at P points ``(t[i], X[i], D[i])``, stacked.
+
+    Returns ``p, v, a (P, 3), A_st (P, 3, 3), omega, alpha, a_i (P, 3), A_si (P, 3, 3),
+    w_si (P, 3)`` as :func:`sensor_kinematics`, and ``sigma (P, 3)``, the MRP of
+    ``A_st`` (:func:`dcm_mrp`).
+    """
+    P = t.size
+    p = np.empty((P, 3))
+    v = np.empty((P, 3))
+    a = np.empty((P, 3))
+    A = np.empty((P, 3, 3))
+    omega = np.empty((P, 3))
+    alpha = np.empty((P, 3))
+    a_i = np.empty((P, 3))
+    A_si = np.empty((P, 3, 3))
+    w_si = np.empty((P, 3))
+    sigma = np.empty((P, 3))
+    for i in range(P):
+        k = sensor_kinematics(t[i], X[i], D[i], par, s_b, A_sb)
+        p[i], v[i], a[i], A[i], omega[i], alpha[i] = k[0], k[1], k[2], k[3], k[4], k[5]
+        a_i[i], A_si[i], w_si[i] = k[6], k[7], k[8]
+        sigma[i] = dcm_mrp(k[3])
+    return p, v, a, A, omega, alpha, a_i, A_si, w_si, sigma
