@@ -30,21 +30,21 @@ def _command(k: int) -> Command:
 
 def _run_step(epochs: int) -> float:
     world = ClosedLoopWorld(load_dock_scenario("dock"), 3)
-    start = time.perf_counter()
+    start = time.process_time()
     for k in range(epochs):
         world.command(_command(k), world.t_ns)
         world.step()
-    return (time.perf_counter() - start) / epochs * 1e6
+    return (time.process_time() - start) / epochs * 1e6
 
 
 def _run_block(epochs: int, n: int) -> float:
     world = ClosedLoopWorld(load_dock_scenario("dock"), 3)
-    start = time.perf_counter()
+    start = time.process_time()
     k = 0
     while k < epochs:
         world.command(_command(k), world.t_ns)
         k += len(world.step_block(min(n, epochs - k)))
-    return (time.perf_counter() - start) / epochs * 1e6
+    return (time.process_time() - start) / epochs * 1e6
 
 
 def _median(fn: object, *args: int) -> float:

@@ -281,3 +281,103 @@ def test_command_errors() -> None:
         world.command(Command("accel", "visnav_chaser", ZERO, ZERO), 0.5)  # type: ignore[arg-type]
     with pytest.raises(WorldError, match=r"seed must be a non-negative int"):
         ClosedLoopWorld(load_dock_scenario("dock"), -1)
+
+
+def _assert_same(a: list[StepResult], b: list[StepResult]) -> None:
+    """Bit for bit: every field of every epoch."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert (x.t_ns, x.command_timed_out, x.contact) == (y.t_ns, y.command_timed_out, y.contact)
+        for fx, fy in zip(x.truth, y.truth, strict=True):
+            np.testing.assert_array_equal(fx, fy, strict=True)
+        assert [(s.t_ns, s.accel.tobytes(), s.gyro.tobytes()) for s in x.imu] == [
+            (s.t_ns, s.accel.tobytes(), s.gyro.tobytes()) for s in y.imu]
+        assert (x.los is None) == (y.los is None)
+        if x.los is not None and y.los is not None:
+            assert (x.los.stamp, x.los.frame_id) == (y.los.stamp, y.los.frame_id)
+            for fx, fy in zip(x.los[1:8], y.los[1:8], strict=True):
+                np.testing.assert_array_equal(fx, fy, strict=True)
+
+
+def _docking_case() -> DockScenario:
+    """Noisy (actuator, IMU, LOS), 0.1 m from contact, a blackout opening on the way."""
+    sc, _ = _contact_case(0.2, 0.004, 0.03)
+    noisy = load_dock_scenario("dock")
+    sc = dataclasses.replace(sc, chaser=dataclasses.replace(
+        sc.chaser, force_noise=noisy.chaser.force_noise, torque_noise=noisy.chaser.torque_noise))
+    return dataclasses.replace(sc, faults=(RangeWindow(2.595, 0.15, (), False),))
+
+
+def _drive(world: ClosedLoopWorld, blocks: list[int]) -> list[StepResult]:
+    """A controller call before every block: a command received 23 ms after the call
+    (its effect 73 ms later, inside the block); every third call sends nothing (a
+    timeout falls inside the long blocks)."""
+    out: list[StepResult] = []
+    for i, n in enumerate(blocks):
+        if world.done:
+            break
+        if i % 3 != 2:
+            cmd = Command("accel", "visnav_target", np.array([0.002, -0.001, 0.0005]) * (i % 4),
+                          np.array([0.0, 0.0, 1e-4]))
+            world.command(cmd, world.t_ns + 23_000_000)
+        out.extend(world.step_block(n))
+    return out
+
+
+def test_step_block_gives_the_bits_of_single_steps_through_timeout_window_and_contact() -> None:
+    sc = _docking_case()
+    blocks = [7, 1, 13, 60, 10, 55, 3, 120, 40, 200]
+    by_block = ClosedLoopWorld(sc, 11, start_time_ns=WALL)
+    a = _drive(by_block, blocks)
+    # The same controller calls, each followed by single steps over its block.
+    single = ClosedLoopWorld(sc, 11, start_time_ns=WALL)
+    b: list[StepResult] = []
+    for i, n in enumerate(blocks):
+        if single.done:
+            break
+        if i % 3 != 2:
+            cmd = Command("accel", "visnav_target", np.array([0.002, -0.001, 0.0005]) * (i % 4),
+                          np.array([0.0, 0.0, 1e-4]))
+            single.command(cmd, single.t_ns + 23_000_000)
+        for _ in range(n):
+            if single.done:
+                break
+            b.append(single.step())
+    _assert_same(a, b)
+    # What the case has to exercise: a timeout inside a block, the blackout opening
+    # inside a block, and the contact ending one.
+    assert by_block.done and a[-1].contact is not None and a[-1].los is None
+    assert by_block.timeouts == single.timeouts >= 1
+    assert sum(r.command_timed_out for r in a) == by_block.timeouts
+    counts = [0 if r.los is None else r.los.beacon_ids.size for r in a[:-1]]
+    assert 0 in counts and counts[0] == 8
+    assert by_block.t_ns == single.t_ns == a[-1].contact.t_ns
+    np.testing.assert_array_equal(by_block.state().p, single.state().p)
+
+
+def test_step_block_honours_an_activation_inside_the_block() -> None:
+    sc = _quiet_imu(_quiet())
+    world = ClosedLoopWorld(sc, 0)
+    a = np.array([0.1, 0.0, 0.0])
+    world.command(Command("accel", "visnav_sensor", a, ZERO), world.t_ns + 120_000_000)
+    out = world.step_block(40)
+    assert len(out) == 40 and world.epoch == 40 and world.t_ns == 40 * 10_000_000
+    # Effect from 0.17 s: the sample at 0.17 s (the acceleration just before) still reads
+    # 0, the one at 0.18 s the force.
+    accel = [r.imu[-1].accel[0] for r in out[1:]]  # samples at 0.01, 0.02, ... s
+    assert accel[:17] == [0.0] * 17 and accel[17] == pytest.approx(0.1, abs=1e-12)
+    t = out[-1].truth.t[0]
+    np.testing.assert_allclose(np.linalg.norm(out[-1].truth.v[0]), 0.1 * (t - 0.17),
+                               atol=1e-12)
+
+
+def test_step_block_errors_and_the_time_limit() -> None:
+    sc = dataclasses.replace(_quiet(), duration=0.25)
+    world = ClosedLoopWorld(sc, 0)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(WorldError, match=r"step_block needs a positive int of epochs"):
+            world.step_block(bad)  # type: ignore[arg-type]
+    out = world.step_block(1000)
+    assert len(out) == 25 and world.done and out[-1].contact is None
+    with pytest.raises(WorldError, match=r"the run is over"):
+        world.step_block(1)

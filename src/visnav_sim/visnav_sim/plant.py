@@ -122,44 +122,114 @@ def target_rotation(t: float, spin: FloatArray) -> FloatArray:
 
 
 @_kernel
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
+def _attitude_into(x: FloatArray, A: FloatArray) -> None:
+    """``A`` ← :func:`attitude` of the quaternion ``x[6:10]`` (the same operations)."""
+    e0, e1, e2, w = x[6], x[7], x[8], x[9]
+    s = w * w - (e0 * e0 + e1 * e1 + e2 * e2)
+    A[0, 0] = s + 2.0 * e0 * e0
+    A[0, 1] = 2.0 * e0 * e1 + 2.0 * w * e2
+    A[0, 2] = 2.0 * e0 * e2 - 2.0 * w * e1
+    A[1, 0] = 2.0 * e1 * e0 - 2.0 * w * e2
+    A[1, 1] = s + 2.0 * e1 * e1
+    A[1, 2] = 2.0 * e1 * e2 + 2.0 * w * e0
+    A[2, 0] = 2.0 * e2 * e0 + 2.0 * w * e1
+    A[2, 1] = 2.0 * e2 * e1 - 2.0 * w * e0
+    A[2, 2] = s + 2.0 * e2 * e2
 
 
 @_kernel
-def _clip(v: FloatArray, lim: FloatArray) -> FloatArray:
-    out = np.empty(3)
+def _rotation_into(t: float, par: FloatArray, R: FloatArray) -> bool:
+    """``R`` ← :func:`target_rotation` of the spin in ``par``; False when it is I."""
+    s0, s1, s2 = par[P_SPIN], par[P_SPIN + 1], par[P_SPIN + 2]
+    rate = math.sqrt(s0 ** 2 + s1 ** 2 + s2 ** 2)
+    if rate == 0.0:
+        for i in range(3):
+            for j in range(3):
+                R[i, j] = 1.0 if i == j else 0.0
+        return False
+    k0, k1, k2 = s0 / rate, s1 / rate, s2 / rate
+    ang = rate * t
+    c, s = math.cos(ang), math.sin(ang)
+    k = (k0, k1, k2)
     for i in range(3):
-        out[i] = min(max(v[i], -lim[i]), lim[i])
-    return out
+        for j in range(3):
+            R[i, j] = c * (1.0 if i == j else 0.0) + (1.0 - c) * k[i] * k[j]
+    R[0, 1] -= s * k2
+    R[0, 2] += s * k1
+    R[1, 0] += s * k2
+    R[1, 2] -= s * k0
+    R[2, 0] -= s * k1
+    R[2, 1] += s * k0
+    return True
 
 
 @_kernel
-def commanded(t: float, x: FloatArray, cmd: FloatArray, par: FloatArray) -> FloatArray:
-    """The clipped commanded body-frame (a, α) of ``cmd`` in state ``x`` at ``t`` → (6,)."""
-    A = attitude(x[6:10])
-    spin = par[P_SPIN:P_SPIN + 3]
-    lin = cmd[2:5].copy()
-    ang = cmd[5:8].copy()
-    if cmd[1] == 1.0:
-        AR = A @ target_rotation(t, spin)
-        lin = AR @ lin
-        ang = AR @ ang
-    if cmd[0] == 1.0:
+def _mv(A: FloatArray, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """``A v`` of a (3, 3) matrix and three scalars."""
+    return (A[0, 0] * v0 + A[0, 1] * v1 + A[0, 2] * v2,
+            A[1, 0] * v0 + A[1, 1] * v1 + A[1, 2] * v2,
+            A[2, 0] * v0 + A[2, 1] * v1 + A[2, 2] * v2)
+
+
+@_kernel
+def _mtv(A: FloatArray, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """``Aᵀ v`` of a (3, 3) matrix and three scalars."""
+    return (A[0, 0] * v0 + A[1, 0] * v1 + A[2, 0] * v2,
+            A[0, 1] * v0 + A[1, 1] * v1 + A[2, 1] * v2,
+            A[0, 2] * v0 + A[1, 2] * v1 + A[2, 2] * v2)
+
+
+@_kernel
+def _cx(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
+        ) -> tuple[float, float, float]:
+    """``a × b`` of scalars."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@_kernel
+def _derivative_into(
+    t: float, x: FloatArray, cmd: FloatArray, noise: FloatArray, par: FloatArray,
+    A: FloatArray, R: FloatArray, out: FloatArray,
+) -> None:
+    """``out`` ← ``ẋ`` at ``(t, x)`` (:func:`derivative`); ``A``, ``R`` (3, 3) scratch."""
+    _attitude_into(x, A)
+    l0, l1, l2 = cmd[2], cmd[3], cmd[4]
+    g0, g1, g2 = cmd[5], cmd[6], cmd[7]
+    if cmd[1] == 1.0:  # target frame: rotated into the body
+        if _rotation_into(t, par, R):
+            l0, l1, l2 = _mv(R, l0, l1, l2)
+            g0, g1, g2 = _mv(R, g0, g1, g2)
+        l0, l1, l2 = _mv(A, l0, l1, l2)
+        g0, g1, g2 = _mv(A, g0, g1, g2)
+    w0, w1, w2 = x[10], x[11], x[12]
+    if cmd[0] == 1.0:  # velocity: the first-order inner loop, relative to the target
         tau = par[P_TAU]
-        rel = x[0:3] - par[P_CENTER:P_CENTER + 3]
-        v_rel = A @ (x[3:6] - _cross(spin, rel))
-        w_rel = x[10:13] - A @ spin
-        lin = (lin - v_rel) / tau
-        ang = (ang - w_rel) / tau
-    out = np.empty(6)
-    out[0:3] = _clip(lin, par[P_ACC:P_ACC + 3])
-    out[3:6] = _clip(ang, par[P_ANG:P_ANG + 3])
-    return out
+        sp0, sp1, sp2 = par[P_SPIN], par[P_SPIN + 1], par[P_SPIN + 2]
+        c0, c1, c2 = _cx(sp0, sp1, sp2, x[0] - par[P_CENTER], x[1] - par[P_CENTER + 1],
+                         x[2] - par[P_CENTER + 2])
+        vr0, vr1, vr2 = _mv(A, x[3] - c0, x[4] - c1, x[5] - c2)
+        as0, as1, as2 = _mv(A, sp0, sp1, sp2)
+        l0, l1, l2 = (l0 - vr0) / tau, (l1 - vr1) / tau, (l2 - vr2) / tau
+        g0, g1, g2 = (g0 - (w0 - as0)) / tau, (g1 - (w1 - as1)) / tau, (g2 - (w2 - as2)) / tau
+    l0 = min(max(l0, -par[P_ACC]), par[P_ACC])
+    l1 = min(max(l1, -par[P_ACC + 1]), par[P_ACC + 1])
+    l2 = min(max(l2, -par[P_ACC + 2]), par[P_ACC + 2])
+    g0 = min(max(g0, -par[P_ANG]), par[P_ANG])
+    g1 = min(max(g1, -par[P_ANG + 1]), par[P_ANG + 1])
+    g2 = min(max(g2, -par[P_ANG + 2]), par[P_ANG + 2])
+    out[0], out[1], out[2] = x[3], x[4], x[5]
+    out[3], out[4], out[5] = _mtv(A, l0 + noise[0], l1 + noise[1], l2 + noise[2])
+    e0, e1, e2, qw = x[6], x[7], x[8], x[9]
+    ex0, ex1, ex2 = _cx(e0, e1, e2, w0, w1, w2)
+    out[6] = 0.5 * (qw * w0 + ex0)
+    out[7] = 0.5 * (qw * w1 + ex1)
+    out[8] = 0.5 * (qw * w2 + ex2)
+    out[9] = -0.5 * (e0 * w0 + e1 * w1 + e2 * w2)
+    i0, i1, i2 = par[P_INERTIA], par[P_INERTIA + 1], par[P_INERTIA + 2]
+    y0, y1, y2 = _cx(w0, w1, w2, i0 * w0, i1 * w1, i2 * w2)
+    out[10] = g0 + noise[3] - y0 / i0
+    out[11] = g1 + noise[4] - y1 / i1
+    out[12] = g2 + noise[5] - y2 / i2
 
 
 @_kernel
@@ -167,21 +237,34 @@ def derivative(
     t: float, x: FloatArray, cmd: FloatArray, noise: FloatArray, par: FloatArray
 ) -> FloatArray:
     """``ẋ`` at ``(t, x)`` under ``cmd`` with the step's actuator noise."""
-    acc = commanded(t, x, cmd, par)
-    A = attitude(x[6:10])
-    e = x[6:9]
-    qw = x[9]
-    w = x[10:13]
-    inertia = par[P_INERTIA:P_INERTIA + 3]
     dx = np.empty(STATE)
-    dx[0:3] = x[3:6]
-    dx[3:6] = A.T @ (acc[0:3] + noise[0:3])
-    ex = _cross(e, w)
-    dx[6:9] = 0.5 * (qw * w + ex)
-    dx[9] = -0.5 * (e[0] * w[0] + e[1] * w[1] + e[2] * w[2])
-    gyro = _cross(w, inertia * w) / inertia
-    dx[10:13] = acc[3:6] + noise[3:6] - gyro
+    _derivative_into(t, x, cmd, noise, par, np.empty((3, 3)), np.empty((3, 3)), dx)
     return dx
+
+
+@_kernel
+def _step_into(
+    x0: FloatArray, t0: float, h: float, cmd: FloatArray, noise: FloatArray, par: FloatArray,
+    work: FloatArray, A: FloatArray, R: FloatArray, out: FloatArray,
+) -> None:
+    """``out`` ← one RK4 step (:func:`partial_step`); ``work`` (5, 13) scratch."""
+    k1, k2, k3, k4, xt = work[0], work[1], work[2], work[3], work[4]
+    _derivative_into(t0, x0, cmd, noise, par, A, R, k1)
+    for i in range(STATE):
+        xt[i] = x0[i] + 0.5 * h * k1[i]
+    _derivative_into(t0 + 0.5 * h, xt, cmd, noise, par, A, R, k2)
+    for i in range(STATE):
+        xt[i] = x0[i] + 0.5 * h * k2[i]
+    _derivative_into(t0 + 0.5 * h, xt, cmd, noise, par, A, R, k3)
+    for i in range(STATE):
+        xt[i] = x0[i] + h * k3[i]
+    _derivative_into(t0 + h, xt, cmd, noise, par, A, R, k4)
+    h6 = h / 6.0
+    for i in range(STATE):
+        out[i] = x0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    nq = math.sqrt(out[6] ** 2 + out[7] ** 2 + out[8] ** 2 + out[9] ** 2)
+    for i in range(6, 10):
+        out[i] /= nq
 
 
 @_kernel
@@ -189,26 +272,32 @@ def partial_step(
     x0: FloatArray, t0: float, h: float, cmd: FloatArray, noise: FloatArray, par: FloatArray
 ) -> FloatArray:
     """One RK4 step of length ``h`` from ``(t0, x0)``, quaternion renormalized."""
-    k1 = derivative(t0, x0, cmd, noise, par)
-    k2 = derivative(t0 + 0.5 * h, x0 + 0.5 * h * k1, cmd, noise, par)
-    k3 = derivative(t0 + 0.5 * h, x0 + 0.5 * h * k2, cmd, noise, par)
-    k4 = derivative(t0 + h, x0 + h * k3, cmd, noise, par)
-    x = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    nq = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
-    x[6:10] /= nq
+    x = np.empty(STATE)
+    _step_into(x0, t0, h, cmd, noise, par, np.empty((5, STATE)), np.empty((3, 3)),
+               np.empty((3, 3)), x)
     return x
+
+
+@_kernel
+def _probe_distance(t: float, x: FloatArray, par: FloatArray, A: FloatArray,
+                    R: FloatArray) -> float:
+    """:func:`probe_distance` with ``A``, ``R`` (3, 3) scratch."""
+    _attitude_into(x, A)
+    q0, q1, q2 = _mtv(A, par[P_PROBE], par[P_PROBE + 1], par[P_PROBE + 2])
+    c0, c1, c2 = par[P_CENTER], par[P_CENTER + 1], par[P_CENTER + 2]
+    d0, d1, d2 = x[0] + q0 - c0, x[1] + q1 - c1, x[2] + q2 - c2
+    if _rotation_into(t, par, R):
+        d0, d1, d2 = _mtv(R, d0, d1, d2)
+    d0 = c0 + d0 - par[P_PORT]
+    d1 = c1 + d1 - par[P_PORT + 1]
+    d2 = c2 + d2 - par[P_PORT + 2]
+    return float(par[P_AXIS] * d0 + par[P_AXIS + 1] * d1 + par[P_AXIS + 2] * d2)
 
 
 @_kernel
 def probe_distance(t: float, x: FloatArray, par: FloatArray) -> float:
     """Signed distance of the probe tip from the port plane (> 0 on the approach side), m."""
-    A = attitude(x[6:10])
-    c = par[P_CENTER:P_CENTER + 3]
-    probe_i = x[0:3] + A.T @ par[P_PROBE:P_PROBE + 3]
-    probe_t = c + target_rotation(t, par[P_SPIN:P_SPIN + 3]).T @ (probe_i - c)
-    d = probe_t - par[P_PORT:P_PORT + 3]
-    n = par[P_AXIS:P_AXIS + 3]
-    return float(n[0] * d[0] + n[1] * d[1] + n[2] * d[2])
+    return float(_probe_distance(t, x, par, np.empty((3, 3)), np.empty((3, 3))))
 
 
 @_kernel
@@ -232,10 +321,13 @@ def run_block(
     X = np.empty((n + 1, STATE))
     D = np.empty((n + 1, STATE))
     dist = np.empty(n + 1)
+    work = np.empty((5, STATE))
+    A = np.empty((3, 3))
+    R = np.empty((3, 3))
     h = step_ns / 1e9
     X[0] = x0
     D[0] = dx0
-    dist[0] = probe_distance((j0 * step_ns) / 1e9, x0, par)
+    dist[0] = _probe_distance((j0 * step_ns) / 1e9, x0, par, A, R)
     done = n
     s = 0
     for j in range(n):
@@ -244,9 +336,9 @@ def run_block(
         cmd = seg_cmd[s]
         t = ((j0 + j) * step_ns) / 1e9
         t1 = ((j0 + j + 1) * step_ns) / 1e9
-        X[j + 1] = partial_step(X[j], t, h, cmd, noise[j], par)
-        D[j + 1] = derivative(t1, X[j + 1], cmd, noise[j], par)
-        dist[j + 1] = probe_distance(t1, X[j + 1], par)
+        _step_into(X[j], t, h, cmd, noise[j], par, work, A, R, X[j + 1])
+        _derivative_into(t1, X[j + 1], cmd, noise[j], par, A, R, D[j + 1])
+        dist[j + 1] = _probe_distance(t1, X[j + 1], par, A, R)
         if dist[j + 1] <= 0.0 < dist[j]:
             done = j
             break
@@ -267,25 +359,9 @@ def sensor_kinematics(
     ``a_i`` (sensor point, inertial frame), ``A_si`` (inertial → sensor), ``w_si``
     (inertial rate, sensor frame).
     """
-    A_bi = attitude(x[6:10])
-    w_b = x[10:13]
-    dw_b = dx[10:13]
-    r_s = x[0:3] + A_bi.T @ s_b
-    v_s = x[3:6] + A_bi.T @ _cross(w_b, s_b)
-    a_s = dx[3:6] + A_bi.T @ (_cross(dw_b, s_b) + _cross(w_b, _cross(w_b, s_b)))
-    spin = par[P_SPIN:P_SPIN + 3]
-    c = par[P_CENTER:P_CENTER + 3]
-    R = target_rotation(t, spin)
-    rel = r_s - c
-    v_rel = v_s - _cross(spin, rel)
-    a_rel = a_s - 2.0 * _cross(spin, v_rel) - _cross(spin, _cross(spin, rel))
-    A_si = A_sb @ A_bi
-    A_st = A_si @ R
-    w_si = A_sb @ w_b
-    spin_s = A_si @ spin
-    omega = w_si - spin_s
-    alpha = A_sb @ dw_b + _cross(w_si, spin_s)
-    return c + R.T @ rel, R.T @ v_rel, R.T @ a_rel, A_st, omega, alpha, a_s, A_si, w_si
+    k = kinematics_batch(np.array([t]), x.reshape(1, STATE), dx.reshape(1, STATE), par, s_b,
+                         A_sb)
+    return k[0][0], k[1][0], k[2][0], k[3][0], k[4][0], k[5][0], k[6][0], k[7][0], k[8][0]
 
 
 @_kernel
@@ -335,16 +411,67 @@ def kinematics_batch(
     p = np.empty((P, 3))
     v = np.empty((P, 3))
     a = np.empty((P, 3))
-    A = np.empty((P, 3, 3))
+    A_st = np.empty((P, 3, 3))
     omega = np.empty((P, 3))
     alpha = np.empty((P, 3))
     a_i = np.empty((P, 3))
     A_si = np.empty((P, 3, 3))
     w_si = np.empty((P, 3))
     sigma = np.empty((P, 3))
+    A = np.empty((3, 3))
+    R = np.empty((3, 3))
+    sb0, sb1, sb2 = s_b[0], s_b[1], s_b[2]
+    sp0, sp1, sp2 = par[P_SPIN], par[P_SPIN + 1], par[P_SPIN + 2]
+    c0, c1, c2 = par[P_CENTER], par[P_CENTER + 1], par[P_CENTER + 2]
     for i in range(P):
-        k = sensor_kinematics(t[i], X[i], D[i], par, s_b, A_sb)
-        p[i], v[i], a[i], A[i], omega[i], alpha[i] = k[0], k[1], k[2], k[3], k[4], k[5]
-        a_i[i], A_si[i], w_si[i] = k[6], k[7], k[8]
-        sigma[i] = dcm_mrp(k[3])
-    return p, v, a, A, omega, alpha, a_i, A_si, w_si, sigma
+        x = X[i]
+        _attitude_into(x, A)
+        spun = _rotation_into(t[i], par, R)
+        w0, w1, w2 = x[10], x[11], x[12]
+        dw0, dw1, dw2 = D[i, 10], D[i, 11], D[i, 12]
+        # sensor point, inertial: r_s, v_s, a_s
+        q0, q1, q2 = _mtv(A, sb0, sb1, sb2)
+        r0, r1, r2 = x[0] + q0, x[1] + q1, x[2] + q2
+        u0, u1, u2 = _cx(w0, w1, w2, sb0, sb1, sb2)
+        q0, q1, q2 = _mtv(A, u0, u1, u2)
+        vs0, vs1, vs2 = x[3] + q0, x[4] + q1, x[5] + q2
+        m0, m1, m2 = _cx(dw0, dw1, dw2, sb0, sb1, sb2)
+        n0, n1, n2 = _cx(w0, w1, w2, u0, u1, u2)
+        q0, q1, q2 = _mtv(A, m0 + n0, m1 + n1, m2 + n2)
+        as0, as1, as2 = D[i, 3] + q0, D[i, 4] + q1, D[i, 5] + q2
+        a_i[i, 0], a_i[i, 1], a_i[i, 2] = as0, as1, as2
+        # relative to the (spinning) target, inertial axes
+        e0, e1, e2 = r0 - c0, r1 - c1, r2 - c2
+        y0, y1, y2 = _cx(sp0, sp1, sp2, e0, e1, e2)
+        vr0, vr1, vr2 = vs0 - y0, vs1 - y1, vs2 - y2
+        z0, z1, z2 = _cx(sp0, sp1, sp2, vr0, vr1, vr2)
+        k0, k1, k2 = _cx(sp0, sp1, sp2, y0, y1, y2)
+        ar0, ar1, ar2 = as0 - 2.0 * z0 - k0, as1 - 2.0 * z1 - k1, as2 - 2.0 * z2 - k2
+        if spun:
+            e0, e1, e2 = _mtv(R, e0, e1, e2)
+            vr0, vr1, vr2 = _mtv(R, vr0, vr1, vr2)
+            ar0, ar1, ar2 = _mtv(R, ar0, ar1, ar2)
+        p[i, 0], p[i, 1], p[i, 2] = c0 + e0, c1 + e1, c2 + e2
+        v[i, 0], v[i, 1], v[i, 2] = vr0, vr1, vr2
+        a[i, 0], a[i, 1], a[i, 2] = ar0, ar1, ar2
+        # attitudes: A_si = A_sb A_bi, A_st = A_si R
+        for r in range(3):
+            for col in range(3):
+                A_si[i, r, col] = (A_sb[r, 0] * A[0, col] + A_sb[r, 1] * A[1, col]
+                                   + A_sb[r, 2] * A[2, col])
+        for r in range(3):
+            for col in range(3):
+                if spun:
+                    A_st[i, r, col] = (A_si[i, r, 0] * R[0, col] + A_si[i, r, 1] * R[1, col]
+                                       + A_si[i, r, 2] * R[2, col])
+                else:
+                    A_st[i, r, col] = A_si[i, r, col]
+        ws0, ws1, ws2 = _mv(A_sb, w0, w1, w2)
+        w_si[i, 0], w_si[i, 1], w_si[i, 2] = ws0, ws1, ws2
+        ss0, ss1, ss2 = _mv(A_si[i], sp0, sp1, sp2)
+        omega[i, 0], omega[i, 1], omega[i, 2] = ws0 - ss0, ws1 - ss1, ws2 - ss2
+        d0, d1, d2 = _mv(A_sb, dw0, dw1, dw2)
+        h0, h1, h2 = _cx(ws0, ws1, ws2, ss0, ss1, ss2)
+        alpha[i, 0], alpha[i, 1], alpha[i, 2] = d0 + h0, d1 + h1, d2 + h2
+        sigma[i] = dcm_mrp(A_st[i])
+    return p, v, a, A_st, omega, alpha, a_i, A_si, w_si, sigma
