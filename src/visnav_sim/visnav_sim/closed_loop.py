@@ -302,6 +302,7 @@ class ClosedLoopWorld:
         self._walk_g = np.zeros(3)
         self._imu_buf: list[ImuSample] = []
         # (window, armed: seen above its trigger range, epoch it opened or None)
+        self._centroid = scenario.base.beacon_centroid
         self._windows: list[tuple[RangeWindow, bool, int | None]] = [
             (w, False, None) for w in (*scenario.dropouts, *scenario.faults)
         ]
@@ -436,15 +437,16 @@ class ClosedLoopWorld:
 
         rows_truth = np.arange(n_truth) * spe
         self._update_windows(kin.p[rows_truth], kin.v[rows_truth], k0)
-        rows_imu = np.flatnonzero((np.arange(j0 + 1, j0 + last + 1) % self._imu_steps) == 0) + 1
+        first = (j0 // self._imu_steps + 1) * self._imu_steps - j0   # next sample's row
+        rows_imu = np.arange(first, last + 1, self._imu_steps, dtype=np.int64)
         imu_all = self._imu_block(j0 + rows_imu, kin, rows_imu)
         owner = -(-rows_imu // spe)               # epoch whose result returns the sample
         rows_b = (rows_truth[:n_full, None] + np.arange(n_beacons) * self._slot_steps)
         los_sets = self._measure_block(
             kin.p[rows_b], kin.A[rows_b], n_los[:n_full], n_psd[:n_full], k0
         )
-        # Samples of epoch e >= 1: imu_all[cut[e - 1]:cut[e]]; from cut[n_ep - 1] on, the
-        # next block's first epoch.
+        # Samples returned by epoch e >= 1: imu_all[cut[e - 2]:cut[e - 1]] (from 0 for
+        # e = 1); from cut[n_ep - 2] on, by the next block's first epoch.
         cut = np.searchsorted(owner, np.arange(1, n_ep + 1), side="right").tolist()
         out: list[StepResult] = []
         imu = self._imu_buf
@@ -569,8 +571,9 @@ class ClosedLoopWorld:
 
     def _update_windows(self, p: FloatArray, v: FloatArray, k0: int) -> None:
         """Open the range windows on epochs ``k0, k0+1, ...`` of truth ``p, v`` (E, 3)."""
-        centroid = self.scenario.base.beacon_centroid
-        d = p - centroid
+        if all(opened is not None for _, _, opened in self._windows):
+            return
+        d = p - self._centroid
         rng = np.sqrt(np.einsum("ij,ij->i", d, d))
         dv = np.einsum("ij,ij->i", d, v)
         safe = np.where(rng > 0.0, rng, 1.0)
@@ -696,21 +699,22 @@ class ClosedLoopWorld:
         level = np.minimum(total, 1.0)
         measured = visible & (signal >= en.detect_threshold) & ~saturated
         # The measured beacons of every epoch, epoch after epoch, in beacon order.
-        e_idx, m_idx = np.nonzero(measured)
-        yz_m = yz[e_idx, m_idx]
+        sel = measured.ravel()
+        yz_m = yz.reshape(-1, 2)[sel]
         sigma0 = sen.noise.sigma_image_at(np.linalg.norm(yz_m, axis=-1)) / f
-        snr = snr_factor(signal[e_idx, m_idx], en)
+        snr = snr_factor(signal.ravel()[sel], en)
         sigma = sigma0 * snr
-        vectors = add_los_noise(b[e_idx, m_idx], sigma, n_los[e_idx, m_idx])
+        vectors = add_los_noise(b.reshape(-1, 3)[sel], sigma, n_los.reshape(-1, 2)[sel])
         v = self._dist.voltages(yz_m) + (
             self._dist.voltage_sigma(yz_m) * snr
-        )[:, None] * n_psd[e_idx, m_idx]
+        )[:, None] * n_psd.reshape(-1, 2)[sel]
         v = np.clip(v, -1.0, 1.0)
         v_y, v_z = v[:, 0].copy(), v[:, 1].copy()
-        lev = level[e_idx, m_idx]
+        lev = level.ravel()[sel]
+        m_idx = np.tile(np.arange(base.beacon_ids.size), n_ep)[sel]
         ids = base.beacon_ids[m_idx]
         t_off = self._t_offset[m_idx]
-        bounds = np.concatenate([[0], np.cumsum(np.count_nonzero(measured, axis=1))]).tolist()
+        bounds = [0, *np.cumsum(measured.sum(axis=1)).tolist()]
         out = []
         for e in range(n_ep):
             s = slice(bounds[e], bounds[e + 1])

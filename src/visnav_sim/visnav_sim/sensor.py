@@ -179,10 +179,21 @@ def tangent_basis(b: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         np.array([0.0, 0.0, 1.0]),
         np.array([0.0, 1.0, 0.0]),
     )
-    e1 = np.cross(ref, bb)
+    e1 = _cross(ref, bb)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    e2 = np.cross(bb, e1)
+    e2 = _cross(bb, e1)
     return e1, e2
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` of (..., 3) arrays of one shape: the same operations, less overhead."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def add_los_noise(b: npt.ArrayLike, sigma: npt.ArrayLike, normals: npt.ArrayLike) -> FloatArray:
