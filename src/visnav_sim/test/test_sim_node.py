@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import threading
@@ -246,10 +247,12 @@ def test_closed_loop_node_obeys_commands_times_out_and_reports_contact(
     li = DockListener()
     executor = SingleThreadedExecutor()
     executor.add_node(li)
+    # rate_factor 2 and a 1 s (sim) timeout: the test's own publishing may pause up to
+    # 0.5 s of wall time without a timeout the test did not ask for.
     proc = subprocess.Popen(
         [*SIM, "--ros-args", "-r", "__ns:=/visnav", "-p", "closed_loop:=true",
-         "-p", f"dock_scenario:={scenario}", "-p", "rate_factor:=4.0",
-         "-p", "command_timeout:=0.3", "-p", "wait_for_subscribers:=1",
+         "-p", f"dock_scenario:={scenario}", "-p", "rate_factor:=2.0",
+         "-p", "command_timeout:=1.0", "-p", "wait_for_subscribers:=1",
          "-p", f"start_time_ns:={WALL}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
@@ -264,11 +267,11 @@ def test_closed_loop_node_obeys_commands_times_out_and_reports_contact(
             executor.spin_once(timeout_sec=0.02)
         return bool(cond())
 
-    def sim_s() -> float:
-        return (li.clock_ns[-1] - WALL) / 1e9 if li.clock_ns else 0.0
-
     def v_x() -> float:
         return float(li.odom[-1].twist.twist.linear.x) if li.odom else 0.0
+
+    def last(key: str) -> int:
+        return max((int(s.get(key, "0")) for s in li.status), default=0)
 
     ok = False
     try:
@@ -276,11 +279,24 @@ def test_closed_loop_node_obeys_commands_times_out_and_reports_contact(
         # A target-frame acceleration toward the port: the chaser speeds up along +x.
         assert spin_until(lambda: v_x() > 0.004, 20.0,
                           lambda: li.send_accel("visnav_target", 0.02))
-        # Silence: the command times out, reported on /diagnostics (counted).
-        assert spin_until(lambda: any(int(s.get("command_timeouts", "0")) >= 1
-                                      for s in li.status), 20.0)
+        # A NaN command is rejected (counted on /diagnostics) and does not renew the
+        # held one: the acceleration times out, once, reported on /diagnostics.
+        assert spin_until(lambda: last("commands_rejected") >= 1, 20.0,
+                          lambda: li.send_accel("visnav_target", math.nan))
+        assert spin_until(lambda: last("command_timeouts") >= 1, 20.0)
+        timeout_diag = next(s for s in li.status if int(s["command_timeouts"]) >= 1)
+        after_ns = WALL + round((float(timeout_diag["sim_time_s"]) + 0.011) * 1e9)
+        # Zero command: the velocity holds (no noise in this scenario) for 0.3 s of sim.
+        assert spin_until(lambda: Listener._ns(li.odom[-1].header.stamp) > after_ns + 3 * 10**8,
+                          20.0)
+        held = [float(o.twist.twist.linear.x) for o in li.odom
+                if Listener._ns(o.header.stamp) >= after_ns]
+        assert len(held) >= 30 and held[0] > 0.004
+        np.testing.assert_allclose(held, held[0], rtol=0, atol=1e-12)
+        assert last("command_timeouts") == 1
         # cmd_vel: the inner loop tracks 0.03 m/s to contact.
         assert spin_until(lambda: bool(li.contact), 60.0, lambda: li.send_vel(0.03))
+        assert spin_until(lambda: any(s["_msg"] == "contact" for s in li.status), 10.0)
         ok = True
     finally:
         if proc.poll() is None:
@@ -298,7 +314,11 @@ def test_closed_loop_node_obeys_commands_times_out_and_reports_contact(
     assert 0.01 < float(values["closing_speed_m_s"]) <= 0.03
     assert float(values["lateral_miss_m"]) < 1e-6
     assert len(li.contact) == 1
+    final = next(s for s in li.status if s["_msg"] == "contact")
+    assert int(final["command_timeouts"]) == 1  # the one asked for, none while commanding
+    assert int(final["commands_rejected"]) >= 1
     stamps = [Listener._ns(o.header.stamp) for o in li.odom]
     assert all((s - WALL) % 10_000_000 == 0 for s in stamps)  # exact epoch stamps
     assert np.all(np.diff(li.clock_ns) >= 0)
-    assert "command timeout at sim time" in out and "dock contact: captured=True" in out
+    assert out.count("command timeout at sim time") == 1
+    assert "dock contact: captured=True" in out

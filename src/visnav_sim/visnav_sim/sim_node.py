@@ -43,7 +43,11 @@ simulated time, always with ``/clock``. The node subscribes to ``cmd_accel``
 the target frame) and ``cmd_vel`` (geometry_msgs/Twist, body frame); a command applies
 from its sim time of receipt (the ``/clock`` time when it is taken) plus the actuator
 delay, is held, and drops to zero after the command timeout: each timeout is logged
-once, counted and reported on ``/diagnostics`` at once. A bad command (NaN, unknown
+once, counted and reported on ``/diagnostics`` at once. The world advances on a steady
+timer, each tick stepping the epochs due (``step_block``) but at most twice the nominal
+number per tick: the commands that arrived meanwhile are taken between ticks, so a node
+that falls behind its schedule slows the simulated time down rather than running it
+past the commands waiting in its queue (which would time them out). A bad command (NaN, unknown
 frame) is rejected with a log line and counted. Each step publishes ``/clock`` (the new
 sim time), then the epoch's ``imu``, ``los`` and ``truth/odom`` (stamped at the epoch,
 one period earlier: the measurement cycle). On contact it publishes ``dock/contact``
@@ -98,7 +102,7 @@ from visnav_sim.bagwrite import (
     epoch_messages,
     measurement_messages,
 )
-from visnav_sim.closed_loop import ClosedLoopWorld, Command, ContactResult
+from visnav_sim.closed_loop import ClosedLoopWorld, Command, ContactResult, StepResult
 from visnav_sim.dock_scenario import load_dock_scenario
 from visnav_sim.errors import SimError
 from visnav_sim.scenario import load_scenario
@@ -296,6 +300,7 @@ class SimNode(Node):
         self._beacons_seen = 0
         self._wall_start = None
         self._end_reason = ""
+        self._timeouts_logged = 0
         qos = measurement_qos("reliable")
         self._pubs = {
             TOPIC_LOS: self.create_publisher(PointCloud2, TOPIC_LOS, qos),
@@ -318,6 +323,10 @@ class SimNode(Node):
         self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, cmd_qos, raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         period = max(MIN_TIMER_PERIOD, self.closed.period_ns / 1e9 / self.rate_factor)
+        # Epochs due per tick at the nominal pace, and twice that to catch up.
+        self.max_burst = 2 * max(
+            1, math.ceil(period * self.rate_factor * 1e9 / self.closed.period_ns - 1e-9)
+        )
         self._timer = self.create_timer(period, self._tick_closed, clock=steady)
         self._diag_timer = self.create_timer(
             DIAGNOSTICS_PERIOD, self.publish_diagnostics, clock=steady
@@ -384,27 +393,36 @@ class SimNode(Node):
             self._publish_clock(world.t_ns)
             self.publish_diagnostics()
         elapsed_ns = round((time.monotonic() - self._wall_start) * self.rate_factor * 1e9)
-        while self.stepping and (world.epoch + 1) * world.period_ns <= elapsed_ns:
-            self._step_closed(world)
+        due = elapsed_ns // world.period_ns - world.epoch
+        if due <= 0:
+            return
+        # At most max_burst epochs per tick: the commands that arrived meanwhile are
+        # taken between ticks, so a node that fell behind slows the simulation down
+        # instead of running it blind past a command (and into its timeout).
+        results = world.step_block(int(min(due, self.max_burst)))
+        for i, res in enumerate(results):
+            self._publish_step(world, res, i == len(results) - 1)
 
-    def _step_closed(self, world: ClosedLoopWorld) -> None:
-        res = world.step()
-        self._publish_clock(world.t_ns)
+    def _publish_step(self, world: ClosedLoopWorld, res: StepResult, last: bool) -> None:
+        # /clock first: the time this step ends (the contact's time at contact).
+        self._publish_clock(res.contact.t_ns if res.contact is not None
+                            else res.t_ns + world.period_ns)
         for msg in measurement_messages(res.los, res.imu, res.truth, res.t_ns, self.scenario):
             self._pubs[msg.topic].publish(msg.data)
-        self._k = world.epoch
         self.epochs_published += 1
+        self._k = world.epoch
         if res.los is not None:
             self._beacons_seen = int(res.los.beacon_ids.size)
         if res.command_timed_out:
+            self._timeouts_logged += 1
             self.get_logger().warning(
-                f"command timeout at sim time {world.t:.3f} s: zero command "
-                f"({world.timeouts} timeout(s) so far)"
+                f"command timeout at sim time {(res.t_ns - world.start_time_ns) / 1e9:.3f} s "
+                f"(the epoch's start): zero command ({self._timeouts_logged} timeout(s) so far)"
             )
             self.publish_diagnostics()
         if res.contact is not None:
             self._publish_contact(res.contact)
-        if world.done:
+        if last and world.done:
             self.stepping = False
             self._end_reason = "contact" if res.contact is not None else "time limit"
             self.get_logger().info(
