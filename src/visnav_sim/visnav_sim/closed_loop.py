@@ -12,7 +12,10 @@ Public API::
         .period_ns, .t_ns (current sim time), .done, .timeouts, .epoch (next index)
         .command(cmd, received_t_ns)     # effect from received + actuator delay; held;
                                          # zero after command_timeout
-        .step() -> StepResult            # one sensor epoch
+        .step() -> StepResult            # one sensor epoch (= step_block(1)[0])
+        .step_block(n) -> list[StepResult]   # up to n epochs under the queued commands,
+                                             # the bits of n step() calls; shorter at
+                                             # contact (last result) or the time limit
         .port_pose() -> (position (3,), axis (3,))   # target frame
         .probe_position_target() -> (3,)              # probe tip now, target frame
         .state() -> TruthState                        # true sensor state now (T = 1)
@@ -20,7 +23,9 @@ Public API::
 Time. Stamps are int ns of ROS time: epoch k is ``start_time_ns + k · period_ns``, the
 IMU sample j ``start_time_ns + j · imu_period_ns``. The physics runs on float seconds
 since the start, at a fixed inner step (``inner_step``, 1 ms by default, which divides
-the epoch, the IMU period and the multiplexing slot). ``step()`` integrates the epoch's
+the epoch, the IMU period and the multiplexing slot); inner step j starts at
+``(j · inner_step_ns) / 10⁹`` (from its integer index, so any cut into blocks gives the
+same bits). ``step()`` integrates the epoch's
 measurement cycle ``[t_k, t_k+1)`` (beacon i sampled at ``t_k + i · slot``, as the
 open-loop world) and returns epoch k: its ``los`` set stamped ``t_k``, the IMU samples
 stamped in ``(t_k−1, t_k]`` (the sample at ``t_k`` carries exactly the epoch's stamp),
@@ -59,7 +64,16 @@ scenario's envelope.
 
 Determinism: every random layer has its own stream (:data:`CLOSED_LOOP_STREAMS`), drawn
 on a fixed schedule independent of the commands, so a seed and a command sequence give
-identical outputs.
+identical outputs: per epoch the LOS and PSD normals (N, 2) and the actuator noise of
+its inner steps, per IMU sample its white noise then its bias-walk step, in that order,
+whatever the blocks.
+
+Blocks. :meth:`ClosedLoopWorld.step_block` integrates the plant compiled over the
+block's inner steps under the schedule of the queued commands (each taking effect at its
+own step, a timeout where it falls; commands queued during the block are not possible,
+so a controller answering every n epochs queues its command, then steps n), evaluates
+the kinematics compiled at every inner-step point, and the sensor, PSD, energy and IMU
+layers (the open-loop world's functions) once over the block's epochs.
 """
 
 from __future__ import annotations
