@@ -597,6 +597,8 @@ class ClosedLoopWorld:
                 continue
             lead = 0.5 * w.duration * closing if w.centred else np.zeros_like(closing)
             above = rng > w.range + lead
+            if armed and above.all():
+                continue                                    # still above, armed
             seen = np.logical_or.accumulate(above)          # above at or before e
             armed_before = np.concatenate([[armed], armed | seen[:-1]])
             opens = np.flatnonzero(~above & armed_before)
