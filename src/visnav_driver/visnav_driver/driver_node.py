@@ -105,7 +105,7 @@ class DriverNode(LifecycleNode):
     """
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
+        super().__init__(node_name, **{"namespace": "/visnav", **kwargs})  # SPEC §2, __ns wins
         for name, doc in PARAMETERS.items():
             default = doc.default
             if name == "voltage_offset":

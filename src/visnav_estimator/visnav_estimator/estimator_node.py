@@ -182,7 +182,7 @@ class EstimatorNode(Node):
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(NODE_NAME, **{"namespace": "/visnav", **kwargs})  # SPEC §2, __ns wins
         defaults = EstimatorConfig().to_parameter_dict()
         params = {
             name: self._declare(name, value, _descriptor(name)) for name, value in defaults.items()

@@ -117,7 +117,7 @@ class RecorderNode(Node):
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(NODE_NAME, **{"namespace": "/visnav", **kwargs})  # SPEC §2, __ns wins
         self._started = False
         try:
             topics = self.declare_parameter(

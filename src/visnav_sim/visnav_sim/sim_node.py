@@ -1,7 +1,7 @@
 """``sim_node``: the simulated world, live, in real time or ``rate_factor`` × real time.
 
-Publishes (relative names, so the namespace comes from ROS remapping; the demo starts
-it with ``--ros-args -r __ns:=/visnav`` to get SPEC §2's ``/visnav/...``):
+Publishes (relative names in the node's namespace: SPEC §2's ``/visnav`` unless
+``--ros-args -r __ns:=/other`` gives another):
 
 - ``los`` (sensor_msgs/PointCloud2, SPEC §3), ``imu`` (sensor_msgs/Imu) and
   ``truth/odom`` (nav_msgs/Odometry): reliable, keep last 100;
@@ -135,7 +135,7 @@ class SimNode(Node):
     """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(NODE_NAME, **{"namespace": "/visnav", **kwargs})  # SPEC §2, __ns wins
         values: dict[str, Any] = {}
         try:
             for name, doc in PARAMETERS.items():
