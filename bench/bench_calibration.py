@@ -21,6 +21,7 @@ import math
 import time
 
 import numpy as np
+from _results import fmt, record
 from visnav_driver.calibrate_cli import evaluate, fov_span, noise_floor
 from visnav_driver.calibration import (
     Calibration,
@@ -89,6 +90,12 @@ def progression(label: str, dist: TrueDistortion) -> tuple[Calibration, LabDatas
             ok = m.rms <= 1.2 * floor
         print(f"{name:<18}{c.n_coefficients:>7d}{dt:>7.2f}{m.rms:>11.3e}{m.parts:>7.0f}"
               f"{seed_parts:>7.0f}{m.rms / floor:>9.2f}  {'meets' if ok else 'MISSES'}")
+        goal = ("within 0.7-1.4 x the seed's" if name == "traditional"
+                else "within ±15 % of the seed's" if name.startswith("chebyshev")
+                else "<= 1.2 x the noise floor")
+        record("Calibration accuracy (validation points, parts of the field of view)",
+               f"{name}: RMS error (noise floor 1 in {span / floor:.0f})",
+               f"1 in {m.parts:.0f}", f"1 in {seed_parts:.0f} (seed)", goal, ok)
     print(f"{'noise floor':<18}{'':>7}{'':>7}{floor:>11.3e}{span / floor:>7.0f}{1000:>7.0f}"
           f"{1.0:>9.2f}")
     return two, cal, val
@@ -168,6 +175,8 @@ def speed(models: dict[str, Calibration]) -> None:
             c.apply(v)
             times.append(time.perf_counter() - t0)
         rate = 1e6 / float(np.median(times))
+        record("Calibration evaluation speed", f"{name}, 10^6 points, median of 5",
+               fmt(rate, "points/s"), "", ">= 1e6 points/s", rate >= 1e6)
         print(f"  {name:<22}{rate:>12.3e} points/s  {'meets' if rate >= 1e6 else 'MISSES'}")
 
 

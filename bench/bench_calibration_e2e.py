@@ -59,6 +59,7 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from _results import record
 from visnav_driver.assembler import LineOfSightModel
 from visnav_driver.calibrate_cli import operational_sigma, with_sigma
 from visnav_driver.calibration import (
@@ -362,6 +363,12 @@ def main() -> int:
               + "".join(f"{stats[n][band][2]:>15.3e}" for n in RUNS)
               + f"{r_two[1]:>12.3f}{r_lin[1]:>10.2f}")
     two_ok = worst_two <= TWO_STEP_LIMIT
+    sec = "Calibration end to end through the driver (GLSDC RMS over ideal-LOS RMS)"
+    record(sec, "two-step 25 + 12x12, worst band ratio (position, attitude)", f"{worst_two:.3f}",
+           "1 (ideal line of sight)", f"<= {TWO_STEP_LIMIT:g}", two_ok)
+    record(sec, f"linear map only, least ratio in the bands {', '.join(NEAR_BANDS)}",
+           f"{least_lin:.2f}", "1 (ideal line of sight)", f">= {LINEAR_MIN:g}",
+           least_lin >= LINEAR_MIN)
     lin_ok = least_lin >= LINEAR_MIN
     print(f"two-step within {100 * (TWO_STEP_LIMIT - 1):.0f} % of ideal in every band "
           f"(worst ratio {worst_two:.3f}): {'PASS' if two_ok else 'FAIL'}")
@@ -378,6 +385,8 @@ def main() -> int:
         worst_fine = max(worst_fine, *cells[2])
         print(f"{band:<6}" + "".join(f"{a:>18.3f} / {b:<7.3f}" for a, b in cells))
     print("exact = the true PSD map inverted per sample (a perfect calibration of this sensor)")
+    record(sec, "two-step 25 + 30x30, worst band ratio (position, attitude)", f"{worst_fine:.3f}",
+           "1 (ideal line of sight)", f"<= {TWO_STEP_LIMIT:g}", worst_fine <= TWO_STEP_LIMIT)
     print(f"two-step 30x30 within {100 * (TWO_STEP_LIMIT - 1):.0f} % of ideal in every band "
           f"(worst ratio {worst_fine:.3f}): {'PASS' if worst_fine <= TWO_STEP_LIMIT else 'FAIL'}")
     return 0

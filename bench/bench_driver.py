@@ -20,6 +20,7 @@ import sys
 import time
 
 import numpy as np
+from _results import fmt, record
 from visnav_driver.calibration import LinearCalibration
 from visnav_driver.core import DriverCore
 from visnav_driver.orchestrator import OrchestratorSettings
@@ -236,6 +237,17 @@ def main() -> int:
     ]
     for name, passed in checks.items():
         rows.append((f"check: {name}", "ok" if passed else "FAILED"))
+
+    sec = "Serial protocol and driver"
+    target = f">= {TARGET_FPS:,} frames/s"
+    record(sec, "frame parser throughput, clean stream", fmt(fps_clean, "frames/s"),
+           "", target, fps_clean >= TARGET_FPS)
+    record(sec, "frame parser throughput, 1 %-corrupted stream (reference: clean)",
+           fmt(fps_bad, "frames/s"), fmt(fps_clean, "frames/s"), target, fps_bad >= TARGET_FPS)
+    record(sec, f"parser fuzz, {N_FRAMES:,} frames + 8 MB random bytes: every invariant",
+           f"{sum(checks.values())} of {len(checks)} hold", "", "all hold", ok)
+    record(sec, "driver core CPU per 8-beacon epoch, median (reference: + los PointCloud2)",
+           fmt(med_core, "µs"), fmt(med_node, "µs"))
 
     width = max(len(r[0]) for r in rows)
     print(f"{'quantity'.ljust(width)}  value")

@@ -45,9 +45,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
+from _results import fmt, record
 from visnav_estimator.glsdc import GlsdcSettings, solve
 from visnav_estimator.monte_carlo import MonteCarloResult, format_monte_carlo, run_monte_carlo
-from visnav_estimator.report import evaluate
+from visnav_estimator.report import SEED_TABLE7, SOURCES, evaluate
 from visnav_sim.scenario import load_scenario
 from visnav_sim.world import World
 
@@ -117,8 +118,23 @@ def speed_and_table(tmp: Path) -> tuple[dict[str, tuple[float, float]], list[str
         each = " ".join(f"{lp:.2f}" for _, lp in runs[mode])
         print(f"   {mode:8s} {wall:17.2f} {loop:9.2f} {60.0 / wall:12.1f} {60.0 / loop:17.1f}"
               f"   {each}")
+    sec = "Offline estimator: `visnav-estimate` over the 60 s approach bag"
+    for mode, (wall, loop) in speed.items():
+        record(sec, f"{mode}: real-time factor, bag in -> bag out, median of {SPEED_RUNS} "
+               "(reference: the whole process, start-up included)",
+               f"{60.0 / loop:.1f} x ({fmt(loop, 's')})", f"{60.0 / wall:.1f} x ({fmt(wall, 's')})",
+               ">= 100 x" if mode == "ekf_imu" else "",
+               60.0 / loop >= 100.0 if mode == "ekf_imu" else None)
     cfg = EstimatorConfig.from_ros_yaml(PARAMS)
     rep = evaluate(outs[1:], bag, cfg.beacons.mean(axis=0))
+    for row in rep.rows:
+        seed = SEED_TABLE7[row.band]
+        for i, src in enumerate(SOURCES):
+            record("Accuracy by range band, approach seed 1 (per-axis RMS, seed Table 7 beside)",
+                   f"band {row.band}{' m' if row.band != 'dock' else ''}, {src}: position / "
+                   "attitude", f"{fmt(row.position.get(src, math.nan), 'm')} / "
+                   f"{fmt(row.attitude_deg.get(src, math.nan), 'deg')}",
+                   f"{seed[0][i]:g} m / {seed[1][i]:g} deg (seed)")
     print("\n2. visnav-report, approach seed 1 (GLSDC column from the ekf bag's glsdc/pose)")
     print("   " + rep.text.replace("\n", "\n   "))
     return speed, rep.text.splitlines(), {"consistent": rep.consistent}
@@ -246,6 +262,8 @@ def main() -> int:
     print("\n5. acceptance")
     for text, ok, detail in verdicts:
         print(f"   {'PASS' if ok else 'FAIL'}  {text}: {detail}")
+        record(f"Estimator acceptance (Monte Carlo over {args.seeds} seeds per scenario)", text,
+               detail, "", "", ok)
     return 0
 
 

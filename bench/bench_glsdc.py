@@ -31,6 +31,7 @@ from typing import NamedTuple
 import cv2
 import numba
 import numpy as np
+from _results import fmt, record
 from numpy.typing import NDArray
 from visnav_estimator.glsdc import TABLE5_POSITION, GlsdcSettings, solve
 from visnav_estimator.glsdc_kernels import warm_up
@@ -242,10 +243,20 @@ def main() -> int:
     print()
     print(f"{'method':<28} {'median us':>10} {'x SQPNP':>8} {'ok %':>6} "
           f"{'RMS pos m':>10} {'RMS att deg':>12}")
+    sec = "GLSDC against OpenCV solvePnP (approach epochs, interleaved)"
+    sq = methods[2]
     for m in methods:
         med = float(np.median(m.times_us))
         print(f"{m.name:<28} {med:10.1f} {med / sq_median:8.2f} {100 * m.ok.mean():6.1f} "
               f"{rms(m.pos_err):10.4f} {rms(m.att_err):12.4f}")
+        if m.name.startswith("GLSDC"):
+            record(sec, f"{m.name}: median time per epoch (reference: SQPNP)", fmt(med, "µs"),
+                   fmt(sq_median, "µs"), "within 2 x SQPNP", med <= 2.0 * sq_median)
+            better = rms(m.pos_err) <= rms(sq.pos_err) and rms(m.att_err) <= rms(sq.att_err)
+            record(sec, f"{m.name}: RMS position / attitude error, all epochs (ref.: SQPNP)",
+                   f"{fmt(rms(m.pos_err), 'm')} / {fmt(rms(m.att_err), 'deg')}",
+                   f"{fmt(rms(sq.pos_err), 'm')} / {fmt(rms(sq.att_err), 'deg')}",
+                   "as accurate as SQPNP", better)
     print()
     print("RMS position (m) / attitude (deg) error by range band")
     header = f"{'band':<6} {'epochs':>6}" + "".join(f" {m.name[:22]:>24}" for m in methods)
@@ -261,6 +272,9 @@ def main() -> int:
                        (GlsdcSettings(fallback=False, tolerance=loose.tolerance),
                         f"eps={loose.tolerance:g}")):
         conv, within, worst = table5_stats(epochs, cfg)
+        record("GLSDC convergence", f"from the Table 5 guess, no fallback, {label}: "
+               "converged within 10 iterations", fmt(100 * within, "%", 4), "",
+               ">= 99 % of epochs", within >= 0.99)
         print(f"  {label:<10} converged {100 * conv:6.2f} %, within 10 iterations "
               f"{100 * within:6.2f} %, most iterations {worst}")
     warm_iters = [solve(e.b, e.sigma, e.beacons, (e.p, dcm_to_mrp(e.A))).iterations

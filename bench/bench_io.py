@@ -57,6 +57,7 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
+from _results import fmt, record
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from visnav_estimator.block_kernels import DONE_IMU, DONE_LOS, GLSDC_CONVERGED, RI_GLSDC
@@ -83,6 +84,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "src" / "visnav_estimator" / "config" / "approach.yaml"
 BIN = Path(sys.executable).parent
 LOS, IMU_TOPIC = "/visnav/los", "/visnav/imu"
+#: The section of docs/performance.md the figures go to.
+SECTION = "Offline tool per line-of-sight epoch (ekf_imu, approach seed 1, medians)"
 #: Epochs the slow generic renderer and deserializers are timed on (a prefix of the bag).
 GENERIC_EPOCHS = 1000
 
@@ -273,6 +276,8 @@ def estimator_share(
     print(f"{'process_block_records':>32} | {records_us:>9.1f}   the offline tool's path: the "
           f"same processing, outputs left as records; alone, with free I/O: "
           f"{1e6 / records_us / 100.0:.0f}x real time")
+    record(SECTION, "estimator through process_block_records (reference: on_imu + on_los one "
+           "by one)", fmt(records_us, "µs"), fmt(total, "µs"))
     return records_us
 
 
@@ -437,8 +442,12 @@ def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
             total_fast += f
             total_generic += g
         print(f"{name:>32} | {f:>9.1f} {g:>9.1f} {g / f:>7.1f}x")
+        record(SECTION, f"{name.strip()} (reference: the generic path)", fmt(f, "µs"),
+               fmt(g, "µs"))
     print(f"{'I/O total (offline tool)':>32} | {total_fast:>9.1f} {total_generic:>9.1f} "
           f"{total_generic / total_fast:>7.1f}x   target <= ~30 us")
+    record(SECTION, "I/O total of the offline tool (reference: the generic path)",
+           fmt(total_fast, "µs"), fmt(total_generic, "µs"), "<= ~30 µs", total_fast <= 30.0)
     return total_fast, estimator_share(messages, config, repeats)
 
 
@@ -456,6 +465,11 @@ def end_to_end(bag: Path, tmp: Path, parts_us: tuple[float, float], repeats: int
     wall = float(np.median([w for w, _ in runs]))
     cpu_us = float(np.median([c for _, c in runs])) / max(summary["los"], 1) * 1e6
     per_epoch = wall / max(summary["los"], 1) * 1e6
+    record(SECTION, "end to end, in-process run() of visnav-estimate ekf_imu, wall time per "
+           "epoch (reference: the I/O and estimator parts summed)", fmt(per_epoch, "µs"),
+           fmt(sum(parts_us), "µs"))
+    record(SECTION, "end to end, real-time factor", f"{summary['bag_s'] / wall:.0f} x", "",
+           ">= 100 x", summary["bag_s"] / wall >= 100.0)
     print(f"\nend to end, visnav-estimate --mode ekf_imu (in-process run(), estimator "
           f"included), median of {repeats} runs: {wall:.2f} s for {summary['bag_s']:.1f} s of "
           f"data, {per_epoch:.1f} us per epoch ({cpu_us:.1f} us of CPU), "

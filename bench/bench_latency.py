@@ -56,6 +56,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+from _results import fmt, record
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "src" / "visnav_estimator" / "config" / "approach.yaml"
@@ -402,6 +403,10 @@ def print_table(blocks: list[Block]) -> None:
         n = sum(b.published for b in est)
         delta = _pct(e_lat, 50) - _pct(f_lat, 50)
         ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
+        record("Live latency: `los` published -> `pose` received over localhost DDS",
+               f"{rate} Hz, {mode}, spin:={spin}: p50 above the pass-through floor, dropped "
+               "(reference: the floor's p50)", f"{fmt(delta, 'ms')}, {e_drop} dropped",
+               fmt(_pct(f_lat, 50), "ms"), "<= 0.5 ms, 0 dropped", ok == "met")
         print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
               f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
               f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")

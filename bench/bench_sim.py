@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _results import fmt, record
 from visnav_msgs_py.bag import BagReader
 from visnav_msgs_py.los import los_from_cdr
 from visnav_sim.bagwrite import write_bag
@@ -67,6 +68,13 @@ def _run(tmp: Path) -> int:
     rows.append(("truth_at, 48k times one by one", t_loop,
                  f"batched is {t_loop / t_batch:.0f}x faster"))
 
+    sec = "Simulator speed"
+    record(sec, "`visnav-sim` approach bag, build + write (6001 epochs, 8 beacons), median of 3",
+           fmt(t_bag, "s"), "", f"< {BAG_LIMIT_S:.0f} s", t_bag < BAG_LIMIT_S)
+    record(sec, "World(approach) construction (all draws), median of 3", fmt(t_build, "s"))
+    record(sec, "World.epochs() over 6001 epochs, median of 3", fmt(t_epochs, "s"))
+    record(sec, "truth_at, 48k times batched (reference: one time at a time)", fmt(t_batch, "s"),
+           fmt(t_loop, "s"))
     print("visnav_sim speed (median of 3 runs)")
     print(f"{'case':<34} {'seconds':>9}  note")
     for name, secs, note in rows:
@@ -85,19 +93,30 @@ def _run(tmp: Path) -> int:
     print(f"approach bag accuracy ({len(los)} los messages; target per-axis RMS 2.0e-3 rad)")
     print(f"{'beacon':>6} {'points':>7} {'RMS (rad)':>10} {'ratio':>7}")
     ok = len(los) == 6001 and t_bag < BAG_LIMIT_S
+    ratios = []
     for bid in sc.beacon_ids:
         a = angle[ids == bid]
         rms = float(np.sqrt(np.mean(a**2) / 2.0))
         ok &= abs(rms / 2.0e-3 - 1.0) <= 0.05
+        ratios.append(rms / 2.0e-3)
         print(f"{int(bid):>6} {a.size:>7} {rms:10.3e} {rms / 2.0e-3:7.3f}")
+    worst = max(ratios, key=lambda r: abs(r - 1.0))
+    record("Simulator accuracy", "line-of-sight per-axis RMS / configured, worst of 8 beacons",
+           f"{worst:.3f}", "2.0e-3 rad (SPEC §7)", "1 ± 5 %", abs(worst - 1.0) <= 0.05)
     imu = world.imu_batch
     tr_i = truth_at(sc, imu.t)
     acc = imu.accel - np.einsum("mij,mj->mi", tr_i.A, tr_i.a) - imu.accel_bias
     gyr = imu.gyro - tr_i.omega - imu.gyro_bias
     print()
     print("IMU white noise, measured / configured (6001 samples per axis)")
-    print("accel", np.round(np.std(acc, axis=0) / sc.imu.accel.white_sigma, 3))
-    print("gyro ", np.round(np.std(gyr, axis=0) / sc.imu.gyro.white_sigma, 3))
+    r_acc = np.std(acc, axis=0) / sc.imu.accel.white_sigma
+    r_gyr = np.std(gyr, axis=0) / sc.imu.gyro.white_sigma
+    print("accel", np.round(r_acc, 3))
+    print("gyro ", np.round(r_gyr, 3))
+    for name, r in (("accelerometer", r_acc), ("gyro", r_gyr)):
+        record("Simulator accuracy", f"IMU {name} white noise, measured / configured (x, y, z)",
+               " / ".join(f"{v:.3f}" for v in r), "Table 6", "1 ± 5 %",
+               bool(np.all(np.abs(r - 1.0) <= 0.05)))
     print()
     print("all checks passed" if ok else "CHECK FAILED: see the tables above")
     return 0

@@ -41,8 +41,11 @@ from visnav_estimator.errors import EstimatorError
 
 __all__ = [
     "BANDS",
+    "RANGE_TICKS",
+    "RMS_WINDOW",
     "SEED_TABLE7",
     "SOURCES",
+    "SOURCE_COLOURS",
     "AccuracyReport",
     "BandRow",
     "DemoResult",
@@ -55,7 +58,11 @@ __all__ = [
     "demo_report",
     "evaluate",
     "format_table",
+    "moving_rms",
+    "plot_errors_vs_range",
     "plot_report",
+    "plot_summary",
+    "plot_table7",
     "read_estimate_bag",
     "read_truth_bag",
     "track_errors",
@@ -582,13 +589,234 @@ def _plot_errors(
     return path
 
 
+#: Ticks of the logarithmic range axis, m.
+RANGE_TICKS: tuple[float, ...] = (2.5, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 45.0, 60.0)
+
+#: Window of the moving RMS drawn over the error samples, s.
+RMS_WINDOW = 1.0
+
+#: Colours of the sources (Table 7 columns) in the figures.
+SOURCE_COLOURS: Mapping[str, str] = {"glsdc": "0.45", "ekf": "tab:blue", "ekf_imu": "tab:red"}
+
+
+def moving_rms(t: FloatArray, x: FloatArray, window: float = RMS_WINDOW) -> FloatArray:
+    """RMS of each column of ``x`` over the samples within ``window``/2 of each stamp.
+
+    Args:
+        t: (K,) increasing stamps, s.
+        x: (K,) or (K, n) values.
+        window: width of the centred window, s.
+
+    Returns:
+        An array shaped like ``x``; non-finite samples are left out of the windows.
+    """
+    values = np.asarray(x, dtype=np.float64)
+    flat = values.reshape(values.shape[0], -1)
+    ok = np.isfinite(flat)
+    sq = np.concatenate([np.zeros((1, flat.shape[1])), np.cumsum(np.where(ok, flat, 0.0) ** 2,
+                                                                 axis=0)])
+    cnt = np.concatenate([np.zeros((1, flat.shape[1])), np.cumsum(ok, axis=0)])
+    lo = np.searchsorted(t, t - window / 2.0, side="left")
+    hi = np.searchsorted(t, t + window / 2.0, side="right")
+    n = cnt[hi] - cnt[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.sqrt((sq[hi] - sq[lo]) / n)
+    return np.asarray(out.reshape(values.shape), dtype=np.float64)
+
+
+def _range_axis(ax: Any, rng: FloatArray) -> None:
+    """Logarithmic range axis, decreasing left to right, with the report's bands shaded."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    finite = rng[np.isfinite(rng)]
+    r_min = float(np.min(finite)) if finite.size else 1.0
+    r_max = float(np.max(finite)) if finite.size else 100.0
+    ax.set_xscale("log")
+    ax.set_xlim(r_max * 1.05, r_min * 0.95)
+    ax.xaxis.set_major_locator(FixedLocator([v for v in RANGE_TICKS if r_min * 0.9 <= v]))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    for c in BANDS:
+        if r_min * 0.9 <= c <= r_max * 1.1:
+            ax.axvspan(0.9 * c, 1.1 * c, color="0.92", zorder=0, lw=0)
+    ax.grid(True, which="major", lw=0.3)
+    ax.grid(True, which="minor", axis="y", lw=0.15)
+
+
+def _log_limits(ax: Any, *series: FloatArray) -> None:
+    """y limits from the envelopes and RMS lines (not the error samples' dips to zero)."""
+    vals = np.concatenate([np.ravel(a) for a in series]) if series else np.zeros(0)
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    if vals.size:
+        ax.set_ylim(0.3 * float(np.percentile(vals, 0.5)), 3.0 * float(np.max(vals)))
+
+
+def _after_start(e: TrackErrors, t_min: float) -> NDArray[np.bool_]:
+    return e.t >= (e.t[0] if e.t.size else 0.0) + t_min
+
+
+def plot_errors_vs_range(
+    path: Path,
+    title: str,
+    e: TrackErrors,
+    quantities: Sequence[tuple[str, FloatArray, FloatArray, Sequence[str], str, float]],
+    t_min: float = 5.0,
+) -> Path:
+    """Per-axis |error| against range on logarithmic axes, with 1σ and 3σ envelopes.
+
+    One column per quantity ``(name, err, sd, axis labels, unit, scale)``, one row per
+    axis. Range decreases left to right, so the last metres take a fair share of the
+    width; each panel shows the error samples, their moving RMS (:data:`RMS_WINDOW`), the
+    predicted 1σ and the 3σ bound. The first ``t_min`` seconds (the filter's start) are
+    left out of the y limits, not of the plot.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = len(quantities)
+    fig, axes = plt.subplots(3, cols, figsize=(5.2 * cols, 7.6), sharex=True, squeeze=False)
+    late = _after_start(e, t_min)
+    for j, (name, err, sd, labels, unit, scale) in enumerate(quantities):
+        rms = moving_rms(e.t, err)
+        for i in range(3):
+            ax = axes[i, j]
+            _range_axis(ax, e.range)
+            ax.set_yscale("log")
+            ax.plot(e.range, scale * np.abs(err[:, i]), ".", ms=1.2, color="tab:blue",
+                    alpha=0.25, label="|error|", rasterized=True)
+            ax.plot(e.range, scale * rms[:, i], color="tab:blue", lw=1.1,
+                    label=f"RMS ({RMS_WINDOW:g} s)")
+            ax.plot(e.range, scale * sd[:, i], color="k", lw=0.8, ls=":", label="1σ predicted")
+            ax.plot(e.range, 3 * scale * sd[:, i], color="tab:red", lw=1.1, ls="--", label="3σ")
+            _log_limits(ax, scale * rms[late, i], 3 * scale * sd[late, i], scale * sd[late, i])
+            ax.set_ylabel(f"|{labels[i]}| [{unit}]")
+        axes[0, j].set_title(name)
+        axes[-1, j].set_xlabel("range to the beacon centroid [m] (log)")
+    axes[0, -1].legend(loc="upper right", fontsize=7, ncol=2)
+    fig.suptitle(title + "  (shaded: the report's 60/30/10/5 m bands)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_summary(
+    path: Path,
+    title: str,
+    errors: Mapping[str, TrackErrors],
+    t_min: float = 5.0,
+) -> Path:
+    """One figure for a run: position, attitude, velocity and rate errors against range.
+
+    Each panel has, per source, the moving per-axis RMS of the error (``sqrt(|δ|²/3)``,
+    the Table 7 measure) as a solid line and the predicted per-axis 1σ
+    (``sqrt(trace/3)``) dashed, on logarithmic axes with range decreasing left to right;
+    the seed's Table 7 values are marked at the band centres (the dock band at the end).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("position error", "m", 1.0, "dp", "sp", 0),
+              ("attitude error", "deg", math.degrees(1.0), "dth", "sth", 1),
+              ("velocity error", "m/s", 1.0, "dv", "sv", -1),
+              ("angular-rate error", "deg/s", math.degrees(1.0), "dw", "sw", -1))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    any_range = np.concatenate([e.range for e in errors.values()]) if errors else np.ones(1)
+    for ax, (name, unit, scale, ek, sk, seed_col) in zip(axes.ravel(), panels, strict=True):
+        _range_axis(ax, any_range)
+        ax.set_yscale("log")
+        lines: list[FloatArray] = []
+        for s, e in errors.items():
+            err, sd = getattr(e, ek), getattr(e, sk)
+            if err is None or sd is None or not e.t.size:
+                continue
+            late = _after_start(e, t_min)
+            colour = SOURCE_COLOURS.get(s, "tab:green")
+            rms = scale * moving_rms(e.t, np.sqrt(np.sum(err * err, axis=1) / 3.0))
+            sig = scale * np.sqrt(np.sum(sd * sd, axis=1) / 3.0)
+            ax.plot(e.range, rms, color=colour, lw=1.2, label=f"{s} RMS ({RMS_WINDOW:g} s)")
+            ax.plot(e.range, sig, color=colour, lw=0.9, ls="--", label=f"{s} 1σ predicted")
+            lines += [rms[late], sig[late]]
+            if seed_col >= 0 and s in SOURCES:
+                k = SOURCES.index(s)
+                r_end = float(np.min(e.range)) if e.range.size else 1.0
+                xs = [*BANDS, r_end]
+                ys = [SEED_TABLE7[b][seed_col][k] for b in (*(f"{c:g}" for c in BANDS), "dock")]
+                ax.plot(xs, ys, marker="*", ls="none", ms=8, color=colour, mec="k", mew=0.4,
+                        label=f"{s} seed Table 7")
+        _log_limits(ax, *lines)
+        ax.set_title(name)
+        ax.set_ylabel(f"per-axis [{unit}]")
+    for ax in axes[-1]:
+        ax.set_xlabel("range to the beacon centroid [m] (log)")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_table7(path: Path, rows: Sequence[BandRow], title: str = "") -> Path:
+    """The Table 7 comparison as bars: per band and source, measured beside the seed's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    bands = [r.band for r in rows]
+    x = np.arange(len(bands), dtype=np.float64)
+    width = 0.8 / (2 * len(SOURCES))
+    for ax, (name, unit, col) in zip(axes, (("position", "m", 0), ("attitude", "deg", 1)),
+                                     strict=True):
+        for k, s in enumerate(SOURCES):
+            colour = SOURCE_COLOURS[s]
+            measured = [(r.position if col == 0 else r.attitude_deg).get(s, math.nan)
+                        for r in rows]
+            seed = [SEED_TABLE7[b][col][k] for b in bands]
+            off = (2 * k - len(SOURCES) + 0.5) * width
+            ax.bar(x + off, measured, width, color=colour, label=f"{s} measured")
+            ax.bar(x + off + width, seed, width, color=colour, alpha=0.35, hatch="//",
+                   edgecolor=colour, label=f"{s} seed")
+            for xi, v in zip(x + off, measured, strict=True):
+                if math.isfinite(v):
+                    ax.text(xi, v * 1.1, f"{v:.2g}", ha="center", va="bottom", fontsize=7,
+                            rotation=90)
+        ax.set_yscale("log")
+        ax.set_axisbelow(True)
+        ax.set_xticks(x, [f"{b} m" if b != "dock" else "dock (last 2 s)" for b in bands])
+        ax.set_ylabel(f"per-axis RMS {name} error [{unit}]")
+        ax.set_title(f"{name}: measured (solid) beside the seed's Table 7 (hatched)")
+        ax.grid(True, axis="y", which="both", lw=0.2)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi * 3)
+    axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def plot_report(
     report: AccuracyReport, bags: Sequence[EstimateBag], out_dir: str | Path
 ) -> list[Path]:
-    """PNGs of errors with 3-sigma bounds (seed Figures 32–44) into ``out_dir``.
+    """PNGs of errors with 3-sigma bounds into ``out_dir``.
 
-    Per source: position and attitude errors; per filter: velocity and rate errors; for
-    ``ekf_imu``: bias estimates with 3-sigma; for GLSDC: iterations and condition number.
+    ``table7.png``: the accuracy table as bars beside the seed's values. Per source,
+    against range on logarithmic axes (:func:`plot_errors_vs_range`): ``<s>_pose_vs_range``
+    and, per filter, ``<s>_twist_vs_range``; per filter ``<s>_summary`` (position,
+    attitude, velocity and rate beside GLSDC, :func:`plot_summary`). Against time (the
+    seed's Figures 32–44): per source position and attitude errors, per filter velocity
+    and rate errors; for ``ekf_imu`` bias estimates with 3-sigma; for GLSDC iterations and
+    condition number.
 
     Returns:
         The files written.
@@ -601,6 +829,25 @@ def plot_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
+    files.append(plot_table7(out / "table7.png", report.rows,
+                             "Navigation accuracy by range band (1σ = per-axis RMS)"))
+    for s, e in report.errors.items():
+        if not e.t.size:
+            continue
+        deg = math.degrees(1.0)
+        files.append(plot_errors_vs_range(
+            out / f"{s}_pose_vs_range.png", f"{s}: pose errors against range", e,
+            [("position, target frame", e.dp, e.sp, ("δx", "δy", "δz"), "m", 1.0),
+             ("attitude, target axes", e.dth, e.sth, ("δθx", "δθy", "δθz"), "deg", deg)]))
+        if e.dv is not None and e.sv is not None and e.dw is not None and e.sw is not None:
+            files.append(plot_errors_vs_range(
+                out / f"{s}_twist_vs_range.png", f"{s}: velocity and rate errors against range",
+                e, [("velocity, sensor frame", e.dv, e.sv, ("δvx", "δvy", "δvz"), "m/s", 1.0),
+                    ("angular rate, sensor frame", e.dw, e.sw, ("δωx", "δωy", "δωz"), "deg/s",
+                     deg)]))
+            shown = {k: v for k, v in report.errors.items() if k in ("glsdc", s)}
+            files.append(plot_summary(out / f"{s}_summary.png",
+                                      f"{s}: errors against range (GLSDC beside)", shown))
     for s, e in report.errors.items():
         t = e.t - (e.t[0] if e.t.size else 0.0)
         files.append(
