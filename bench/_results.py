@@ -56,11 +56,13 @@ class ScriptRun(TypedDict):
 
 
 def fmt(value: float, unit: str = "", digits: int = 3) -> str:
-    """``value`` with ``digits`` significant digits (thousands separated) and its unit."""
+    """``value`` to ``digits`` significant digits with its unit: ``4.41 s``, ``20.5 µs``,
+    ``12,345 µs``; below 1e-3 and from 1e5 on in powers of ten, ``2.06e6 points/s``."""
     if not math.isfinite(value):
         text = "n/a"
-    elif value != 0 and (abs(value) >= 1e7 or abs(value) < 1e-3):
-        text = f"{value:.{max(digits - 1, 0)}e}"
+    elif value != 0 and (abs(value) >= 1e5 or abs(value) < 1e-3):
+        mantissa, exponent = f"{value:.{max(digits - 1, 0)}e}".split("e")
+        text = f"{mantissa}e{int(exponent)}"
     else:
         decimals = max(digits - 1 - math.floor(math.log10(abs(value))), 0) if value else 0
         text = f"{value:,.{decimals}f}"
@@ -193,9 +195,10 @@ Every figure below was measured by the benchmark script named in its section's h
 in the run that the table of runs dates; the *reference* column is what the same run
 measured side by side (the generic path, the floor, another solver) or the seed's value,
 and the *target* is the requirement. `make bench` runs every script and rewrites this
-file; `bench/run_all.py NAME ...` runs the scripts whose names contain a NAME and
-rewrites their sections only. The benchmarks share the machine's cores with whatever
-else runs, so timings of one run are noisy: compare figures within a run.
+file; `bench/run_all.py NAME ...` runs the scripts it names (`calibration` is
+`bench_calibration.py`) and rewrites their sections only. The benchmarks share the
+machine's cores with whatever else runs, so timings of one run are noisy: compare figures
+within a run.
 """
 
 

@@ -239,6 +239,11 @@ def end_to_end(label: str, dist: TrueDistortion, two: Calibration) -> None:
             sel = arr[(arr[:, 0] >= lo) & (arr[:, 0] < hi)]
             stats[name] = (sel.shape[0], np.sqrt(np.mean(sel[:, 1:] ** 2, axis=0)))
         ref = stats["ideal"][1]
+        for name in ("two-step", "linear"):
+            ratio = stats[name][1] / ref
+            record("Calibration end to end (GLSDC on the approach, RMS over ideal-LOS RMS)",
+                   f"{name}, band {band}: position / attitude", f"{ratio[0]:.3f} / {ratio[1]:.3f}",
+                   "1 (ideal line of sight)")
         for name in names:
             n, rms = stats[name]
             print(f"  {band:<11}{name:<10}{n:>7d}{rms[0]:>13.4e}"

@@ -1,8 +1,9 @@
 """Run the benchmark scripts (bench/bench_*.py) in turn and write docs/performance.md.
 
 Usage: ``python bench/run_all.py [NAME ...] [--results DIR] [--no-docs]``. With NAMEs only
-the scripts whose names contain one of them run. Each script prints its own tables and
-records its figures (:mod:`_results`) into ``DIR/<script>.json`` (default
+the scripts they name run: ``calibration`` is ``bench_calibration.py``, a NAME that names
+no script exactly picks every script whose name contains it (``latency``). Each script
+prints its own tables and records its figures (:mod:`_results`) into ``DIR/<script>.json`` (default
 ``build/bench/<UTC time>``); then the run's scripts replace their entries in
 ``docs/performance.json`` (machine, date, commit, exit status, figures) and
 ``docs/performance.md`` is rendered from it (scripts not run keep their last figures).
@@ -37,6 +38,18 @@ def write_docs(runs: list[_results.ScriptRun], docs: Path = DOCS) -> Path:
     return page
 
 
+def select(scripts: list[Path], names: list[str]) -> list[Path]:
+    """The scripts a NAME picks: the one it names exactly (``calibration`` or
+    ``bench_calibration``), else every one whose name contains it; all without NAMEs."""
+    if not names:
+        return scripts
+    chosen: set[Path] = set()
+    for name in names:
+        exact = [s for s in scripts if s.stem in (name, f"bench_{name}")]
+        chosen.update(exact or [s for s in scripts if name in s.stem])
+    return [s for s in scripts if s in chosen]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run each selected bench script as a subprocess with DDS kept on loopback."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,9 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     machine, commit = _results.machine(), _results.commit(ROOT)
     failed: list[str] = []
     runs: list[_results.ScriptRun] = []
-    for script in sorted(HERE.glob("bench_*.py")):
-        if args.names and not any(word in script.stem for word in args.names):
-            continue
+    for script in select(sorted(HERE.glob("bench_*.py")), args.names):
         print(f"\n===== {script.name} =====", flush=True)
         start = time.perf_counter()
         date = _results.now()

@@ -49,11 +49,12 @@ def _runs(results: ModuleType, measured: tuple[str, str, str], date: str) -> dic
 
 def test_fmt_and_verdict(results: ModuleType) -> None:
     assert results.fmt(4.4123, "s") == "4.41 s"
-    assert results.fmt(323456.0, "frames/s") == "323,456 frames/s"
+    assert results.fmt(323456.0, "frames/s") == "3.23e5 frames/s"
+    assert results.fmt(12345.0, "µs") == "12,345 µs"
     assert results.fmt(20.46, "µs") == "20.5 µs"
     assert results.fmt(0.0123, "m") == "0.0123 m"
-    assert results.fmt(2.5e-4, "m") == "2.50e-04 m"
-    assert results.fmt(1.43e7, "points/s") == "1.43e+07 points/s"
+    assert results.fmt(2.5e-4, "m") == "2.50e-4 m"
+    assert results.fmt(1.43e7, "points/s") == "1.43e7 points/s"
     assert results.fmt(float("nan"), "m") == "n/a m"
     assert results.fmt(0.0) == "0"
     assert (results.verdict(True), results.verdict(False), results.verdict(None)) == (
