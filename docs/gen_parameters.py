@@ -54,6 +54,15 @@ def help_text(exe: Executable) -> str:
     return res.stdout
 
 
+def help_texts(exes: list[Executable] | None = None) -> dict[Executable, str]:
+    """``--help`` of each executable (default: all), four at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo = executables() if exes is None else exes
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return dict(zip(todo, pool.map(help_text, todo), strict=True))
+
+
 def node_parameters(text: str) -> list[tuple[str, str, str]]:
     """(name, description, default) of each parameter a node's ``--help`` lists."""
     rows = []
@@ -107,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if the page is stale")
     args = parser.parse_args(argv)
-    page = render({exe: help_text(exe) for exe in executables()})
+    page = render(help_texts())
     if args.check:
         same = PAGE.is_file() and PAGE.read_text(encoding="utf-8") == page
         print("docs/parameters.md is " + ("up to date" if same else "stale"))
