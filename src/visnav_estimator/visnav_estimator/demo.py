@@ -413,7 +413,7 @@ def _report(out: Path, bag: Path, truth_bag: Path | None, poses: int) -> int:
     result = demo_report(bag, out, truth_bag)
     print(result.text)
     print(f"\nrecorded bag:   {bag}")
-    print(f"plots (PNG):    {out}")
+    print(f"plots (PNG):    {out}: {', '.join(f.name for f in result.files)}")
     print(f"node logs:      {out / 'logs'}")
     if not result.ok or problem:
         print(f"visnav demo: FAILED: {problem or result.reason}", file=sys.stderr)

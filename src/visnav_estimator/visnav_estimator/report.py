@@ -676,16 +676,20 @@ def plot_errors_vs_range(
     import matplotlib.pyplot as plt
 
     cols = len(quantities)
-    fig, axes = plt.subplots(3, cols, figsize=(5.2 * cols, 7.6), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(3, cols, figsize=(5.2 * cols, 8.0), sharex=True, squeeze=False)
     late = _after_start(e, t_min)
+    dock = e.t >= (e.t[-1] if e.t.size else 0.0) - DOCK_SECONDS
     for j, (name, err, sd, labels, unit, scale) in enumerate(quantities):
         rms = moving_rms(e.t, err)
         for i in range(3):
             ax = axes[i, j]
             _range_axis(ax, e.range)
             ax.set_yscale("log")
-            ax.plot(e.range, scale * np.abs(err[:, i]), ".", ms=1.2, color="tab:blue",
-                    alpha=0.25, label="|error|", rasterized=True)
+            ax.plot(e.range[~dock], scale * np.abs(err[~dock, i]), ".", ms=1.2,
+                    color="tab:blue", alpha=0.25, label="|error|", rasterized=True)
+            ax.plot(e.range[dock], scale * np.abs(err[dock, i]), ".", ms=1.5, color="k",
+                    alpha=0.5, label=f"|error|, dock (last {DOCK_SECONDS:g} s)",
+                    rasterized=True)
             ax.plot(e.range, scale * rms[:, i], color="tab:blue", lw=1.1,
                     label=f"RMS ({RMS_WINDOW:g} s)")
             ax.plot(e.range, scale * sd[:, i], color="k", lw=0.8, ls=":", label="1σ predicted")
@@ -694,9 +698,11 @@ def plot_errors_vs_range(
             ax.set_ylabel(f"|{labels[i]}| [{unit}]")
         axes[0, j].set_title(name)
         axes[-1, j].set_xlabel("range to the beacon centroid [m] (log)")
-    axes[0, -1].legend(loc="upper right", fontsize=7, ncol=2)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=8,
+               markerscale=4)
     fig.suptitle(title + "  (shaded: the report's 60/30/10/5 m bands)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -772,15 +778,19 @@ def plot_table7(path: Path, rows: Sequence[BandRow], title: str = "") -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     bands = [r.band for r in rows]
     x = np.arange(len(bands), dtype=np.float64)
-    width = 0.8 / (2 * len(SOURCES))
+    # the sources this run measured (a live demo has GLSDC and one filter)
+    shown = [s for s in SOURCES
+             if any(math.isfinite(r.position.get(s, math.nan)) for r in rows)] or list(SOURCES)
+    width = 0.8 / (2 * len(shown))
     for ax, (name, unit, col) in zip(axes, (("position", "m", 0), ("attitude", "deg", 1)),
                                      strict=True):
-        for k, s in enumerate(SOURCES):
+        for j, s in enumerate(shown):
+            k = SOURCES.index(s)
             colour = SOURCE_COLOURS[s]
             measured = [(r.position if col == 0 else r.attitude_deg).get(s, math.nan)
                         for r in rows]
             seed = [SEED_TABLE7[b][col][k] for b in bands]
-            off = (2 * k - len(SOURCES) + 0.5) * width
+            off = (2 * j - len(shown) + 0.5) * width
             ax.bar(x + off, measured, width, color=colour, label=f"{s} measured")
             ax.bar(x + off + width, seed, width, color=colour, alpha=0.35, hatch="//",
                    edgecolor=colour, label=f"{s} seed")
@@ -796,7 +806,7 @@ def plot_table7(path: Path, rows: Sequence[BandRow], title: str = "") -> Path:
         ax.grid(True, axis="y", which="both", lw=0.2)
         lo, hi = ax.get_ylim()
         ax.set_ylim(lo, hi * 3)
-    axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[0].legend(fontsize=7, ncol=len(shown), loc="upper right")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
