@@ -94,8 +94,8 @@ def progression(label: str, dist: TrueDistortion) -> tuple[Calibration, LabDatas
                 else "within ±15 % of the seed's" if name.startswith("chebyshev")
                 else "<= 1.2 x the noise floor")
         record("Calibration accuracy (validation points, parts of the field of view)",
-               f"{name}: RMS error (noise floor 1 in {span / floor:.0f})",
-               f"1 in {m.parts:.0f}", f"1 in {seed_parts:.0f} (seed)", goal, ok)
+               f"{name}: RMS error", f"1 in {m.parts:.0f}",
+               f"1 in {seed_parts:.0f} (seed); noise floor 1 in {span / floor:.0f}", goal, ok)
     print(f"{'noise floor':<18}{'':>7}{'':>7}{floor:>11.3e}{span / floor:>7.0f}{1000:>7.0f}"
           f"{1.0:>9.2f}")
     return two, cal, val
