@@ -403,10 +403,6 @@ def print_table(blocks: list[Block]) -> None:
         n = sum(b.published for b in est)
         delta = _pct(e_lat, 50) - _pct(f_lat, 50)
         ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
-        record("Live latency: `los` published -> `pose` received over localhost DDS",
-               f"{rate} Hz, {mode}, spin:={spin}: p50 above the pass-through floor, dropped "
-               "(reference: the floor's p50)", f"{fmt(delta, 'ms')}, {e_drop} dropped",
-               fmt(_pct(f_lat, 50), "ms"), "<= 0.5 ms, 0 dropped", ok == "met")
         print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
               f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
               f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
@@ -566,6 +562,25 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
     return bad == 0 and los_bad == 0
 
 
+def record_latency(blocks: list[Block]) -> None:
+    """Record each cell's p50 above the floor and its drops for docs/performance.md."""
+    for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
+                             for r in (100, 1000)]:
+        est = [b for b in blocks if b.node == "estimator" and b.mode == mode
+               and b.rate == rate and b.spin == spin]
+        flo = [b for b in blocks if b.node == "floor" and b.mode == mode
+               and b.rate == rate and b.spin == spin]
+        if not est or not flo:
+            continue
+        floor = _pct([x for b in flo for x in b.latencies], 50)
+        delta = _pct([x for b in est for x in b.latencies], 50) - floor
+        drop = sum(b.dropped for b in est)
+        record("Live latency: `los` published -> `pose` received over localhost DDS",
+               f"{rate} Hz, {mode}, spin:={spin}: p50 above the pass-through floor, dropped "
+               "(reference: the floor's p50)", f"{fmt(delta, 'ms')}, {drop} dropped",
+               fmt(floor, "ms"), "<= 0.5 ms, 0 dropped", drop == 0 and delta <= 0.5)
+
+
 def main() -> int:
     """Parse options, run the blocks, print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -587,6 +602,7 @@ def main() -> int:
     try:
         blocks = measure(harness, args.rounds, args.seconds_100, args.seconds_1k, args.warmup)
         print_table(blocks)
+        record_latency(blocks)
         medians, messages = stage_costs()
         publish = harness.publish_cost(messages)
         budget(blocks, medians, publish, len(messages))
