@@ -35,7 +35,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def _errors(seed: int, twist: bool) -> TrackErrors:
     """A 60 s approach-like run: range 66 m -> 2.5 m, sigma shrinking with range."""
     rng = np.random.default_rng(seed)
-    t = np.arange(0.0, 60.0, 0.01)
+    t = np.arange(0.0, 60.0, 0.04)
     tau = t / 60.0
     r = 66.0 - 63.5 * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
     sp = np.column_stack([1e-3 * r**2] * 3)
