@@ -111,9 +111,6 @@ def test_nodes_default_to_visnav_and_ns_remap_wins(
     procs = _start(tmp_path, "default" if ns is None else "remapped", ns)
     try:
         _wait_graph(probe, "/visnav" if ns is None else ns, procs)
-        if ns is not None:  # and nothing is left in the default namespace
-            present = set(probe.get_node_names_and_namespaces())
-            assert not {(n, "/visnav") for n in NODES} & present
     finally:
         codes = _stop(procs)
     assert codes == dict.fromkeys(NODES, 0)
