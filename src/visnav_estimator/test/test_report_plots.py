@@ -10,14 +10,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt  # the Agg backend: conftest sets MPLBACKEND
 import numpy as np
 import pytest
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-from visnav_estimator import report
 from visnav_estimator.report import (
     AccuracyReport,
     TrackErrors,
@@ -28,6 +23,8 @@ from visnav_estimator.report import (
     plot_summary,
     plot_table7,
 )
+
+from visnav_estimator import report
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
