@@ -259,7 +259,7 @@ def _as_float_column(name: str, values: Any, n: int) -> FloatArray:
 
 
 def _stamp_to_time(stamp: int) -> tuple[int, int]:
-    """Split a ROS time in integer nanoseconds into ``(sec, nanosec)`` of ``builtin_interfaces/Time``."""
+    """Split integer nanoseconds into ``(sec, nanosec)`` of ``builtin_interfaces/Time``."""
     if isinstance(stamp, bool) or not isinstance(stamp, int | np.integer):
         raise LosFormatError(f"stamp must be an integer of nanoseconds, got {stamp!r}")
     stamp = int(stamp)
