@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
 PKGS := visnav_msgs_py visnav_sim visnav_driver visnav_estimator visnav_testbed
-PURE_PATHS := $(shell cat config/pure_modules.txt 2>/dev/null)
+PURE_PATHS := $(shell sort -u config/pure_modules.txt 2>/dev/null)
 RATE ?=
 HARDWARE ?= 0
 
