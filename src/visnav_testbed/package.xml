@@ -12,6 +12,12 @@
   <exec_depend>visnav_estimator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- campaigns: Dask scheduler and workers, Parquet results, report plots -->
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

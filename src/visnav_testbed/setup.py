@@ -15,7 +15,20 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
     ],
-    install_requires=["setuptools"],
+    install_requires=[
+        "setuptools",
+        "visnav_msgs_py",
+        "visnav_sim",
+        "visnav_estimator",
+        "numpy",
+        "pyyaml",
+        # campaigns (pinned in requirements.txt)
+        "scipy",
+        "matplotlib",
+        "dask",
+        "distributed",
+        "pyarrow",
+    ],
     zip_safe=False,
     maintainer="VisNav maintainers",
     maintainer_email="visnav@example.com",
@@ -25,6 +38,8 @@ setup(
     ),
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "visnav-campaign = visnav_testbed.campaign_cli:main",
+        ],
     },
 )
