@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from visnav_testbed.errors import VisnavTestbedError
-
 import visnav_testbed
+from visnav_testbed.errors import VisnavTestbedError
 
 
 def test_version_and_errors() -> None:
