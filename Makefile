@@ -48,11 +48,15 @@ $(BENCH_STAMP): requirements-bench.txt $(STAMP)
 bench: setup $(BENCH_STAMP)
 	$(PY) bench/run_all.py
 
-# The process-noise sweeps behind the accuracy limits in the README (SEEDS=20 for the
-# Monte Carlo size of make bench: 20 minutes on 2 cores; 5 take about 5).
+# The process-noise sweeps behind the accuracy limits in the README: two campaigns
+# (visnav-campaign, one worker per core) and their reports in bags/sweep_*/report.
+# Resumable: an interrupted sweep continues where it stopped.
 SEEDS ?= 5
 sweep: setup
-	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)
+	$(VENV)/bin/visnav-campaign run src/visnav_testbed/campaigns/sweep_zero_accel.yaml \
+		--out bags/sweep_zero_accel --seeds $(SEEDS) --report
+	$(VENV)/bin/visnav-campaign run src/visnav_testbed/campaigns/sweep_hold.yaml \
+		--out bags/sweep_hold --seeds $(SEEDS) --report
 
 clean:
-	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache
+	rm -rf build install log bags/demo bags/sweep_zero_accel bags/sweep_hold .pytest_cache .mypy_cache .ruff_cache

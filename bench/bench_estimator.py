@@ -12,8 +12,9 @@ Printed, from one run:
    type store: about 1.5 s whatever the bag's length), printed beside it.
 2. ``visnav-report`` on those bags: the seed's Table 7 layout beside the seed's values.
 3. Monte Carlo over ``--seeds`` seeds (default 20) on ``approach``, ``flyaround`` and
-   ``hold`` (in-process, both EKFs; parameters ``config/<scenario>.yaml`` when shipped,
-   else ``approach.yaml``): run-averaged NEES of position+attitude after 5 s with
+   ``hold``: one campaign (``visnav_testbed``, a local Dask cluster of one worker per
+   core; GLSDC and both EKFs; parameters ``config/<scenario>.yaml`` when shipped, else
+   ``approach.yaml``): run-averaged NEES of position+attitude after 5 s with
    its two-sided 95 % chi-square interval, pooled per-axis RMS by band beside the
    predicted 1-sigma, 3-sigma containment (overall and through the dropouts), bias errors
    at t = 40 s against the Table 6 amplitudes.
@@ -46,10 +47,17 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
 from visnav_estimator.glsdc import GlsdcSettings, solve
-from visnav_estimator.monte_carlo import MonteCarloResult, format_monte_carlo, run_monte_carlo
 from visnav_estimator.report import evaluate
 from visnav_sim.scenario import load_scenario
 from visnav_sim.world import World
+from visnav_testbed.campaign_report import (
+    AccuracyView,
+    accuracy_view,
+    format_view,
+    summarize_campaign,
+)
+from visnav_testbed.runner import run_campaign
+from visnav_testbed.spec import campaign_from_dict
 
 from visnav_estimator.config import EstimatorConfig
 
@@ -149,7 +157,7 @@ def glsdc_table5(seed: int = 1) -> tuple[float, float, int]:
     return conv / n, within / n, n
 
 
-def criteria(name: str, mc: MonteCarloResult) -> list[tuple[str, bool, str]]:
+def criteria(name: str, mc: AccuracyView) -> list[tuple[str, bool, str]]:
     """PASS/FAIL of the acceptance bullets on one scenario's Monte Carlo."""
     out: list[tuple[str, bool, str]] = []
     g, e, i = mc.band_rms["glsdc"], mc.band_rms["ekf"], mc.band_rms["ekf_imu"]
@@ -222,14 +230,27 @@ def main() -> int:
             f"{60.0 / wall:.1f}x ({wall:.2f} s, {wall - loop:.2f} s of it start-up)",
         )
     )
-    for name in args.scenarios.split(","):
+    names = args.scenarios.split(",")
+    campaign = campaign_from_dict(
+        {
+            "name": "bench-estimator",
+            "scenarios": names,
+            "modes": list(_MODES),
+            "seeds": {"first": 0, "count": args.seeds},
+        }
+    )
+    with tempfile.TemporaryDirectory(prefix="bench_estimator_mc_") as tmp:
         start = time.perf_counter()
-        params = _params(name)
-        cfg = EstimatorConfig.from_ros_yaml(params)
-        print(f"\n3. Monte Carlo, {name}, parameters {params.name}")
-        mc = run_monte_carlo(name, list(range(args.seeds)), cfg)
-        print(f"   ({time.perf_counter() - start:.0f} s)")
-        print("   " + format_monte_carlo(mc).replace("\n", "\n   "))
+        run = run_campaign(campaign, Path(tmp), progress=None)
+        summary = summarize_campaign(Path(tmp))
+    print(
+        f"\n3. Monte Carlo campaign: {run.ran} cases on {run.workers} workers, "
+        f"{time.perf_counter() - start:.0f} s"
+    )
+    for name in names:
+        mc = accuracy_view(summary, name)
+        print(f"\n   {name}, parameters {_params(name).name}")
+        print("   " + format_view(mc).replace("\n", "\n   "))
         verdicts += criteria(name, mc)
     conv, within, n = glsdc_table5()
     print(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from glob import glob
+
 from setuptools import find_packages, setup
 
 PACKAGE = "visnav_testbed"
@@ -14,6 +16,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/campaigns", glob("campaigns/*.yaml")),
     ],
     install_requires=[
         "setuptools",

@@ -1,4 +1,4 @@
-"""Tests of the accuracy report, its CLI and the Monte Carlo study."""
+"""Tests of the accuracy report and its CLI (Monte Carlo studies: visnav_testbed's campaigns)."""
 
 from __future__ import annotations
 
@@ -9,16 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.monte_carlo import (
-    format_monte_carlo,
-    nees_interval,
-    pool_runs,
-    prepare_seed,
-    run_monte_carlo,
-    run_seed,
-)
 from visnav_estimator.report import (
     SEED_TABLE7,
     Track,
@@ -37,7 +28,6 @@ from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.los import LosSet, los_to_cdr
 
 from visnav_estimator import estimate_cli, report_cli
-from visnav_estimator.config import EstimatorConfig
 from visnav_msgs_py import builders
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -220,8 +210,10 @@ def test_report_cli(bags: dict[str, Path], tmp_path: Path, capsys) -> None:
     assert "is not a directory" in capsys.readouterr().err
     assert report_cli.main(["--truth", str(bags["sim"])]) == 2
     assert "required" in capsys.readouterr().err
-    assert report_cli.main(["--monte-carlo", "0"]) == 2
-    assert "must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as gone:  # Monte Carlo runs are visnav-campaign's
+        report_cli.main(["--monte-carlo", "3"])
+    assert gone.value.code == 2
+    assert "unrecognized arguments: --monte-carlo" in capsys.readouterr().err
 
 
 def test_demo_report(bags: dict[str, Path], tmp_path: Path) -> None:
@@ -236,49 +228,3 @@ def test_demo_report(bags: dict[str, Path], tmp_path: Path) -> None:
     assert not strict.ok and "outside 3 sigma too often" in strict.reason
     missing = demo_report(bags["ekf_imu"], tmp_path / "d3")  # no truth in that bag
     assert not missing.ok and "fewer than 2" in missing.reason and missing.report is None
-
-
-def test_nees_interval_matches_chi_square() -> None:
-    lo, hi = nees_interval(6, 20)
-    assert lo == pytest.approx(chi2.ppf(0.025, 120) / 20)
-    assert hi == pytest.approx(chi2.ppf(0.975, 120) / 20)
-    assert lo < 6 < hi
-
-
-def test_monte_carlo_on_the_flyaround() -> None:
-    cfg = EstimatorConfig.from_ros_yaml(PARAMS)
-    res = run_monte_carlo("flyaround", [0, 1], cfg)
-    assert set(res.nees) == {"ekf", "ekf_imu"}
-    for r in res.nees.values():
-        assert r.runs == 2 and r.dof == 6 and r.inside, r
-        assert r.interval == pytest.approx(nees_interval(6, 2))
-    ten = {s: res.band_rms[s]["10"] for s in ("glsdc", "ekf", "ekf_imu")}
-    assert ten["ekf"][0] < 0.5 * ten["glsdc"][0] and ten["ekf_imu"][1] < 0.5 * ten["glsdc"][1]
-    # GLSDC errors sit on its predicted sigma.
-    assert res.band_rms["glsdc"]["10"][0] == pytest.approx(
-        res.band_sigma["glsdc"]["10"][0], rel=0.15
-    )
-    assert res.bias_error_at == {}  # the 9 s run ends before t = 40 s
-    assert res.glsdc_iterations_le10 > 0.99
-    text = format_monte_carlo(res)
-    assert "95 % interval" in text and "flyaround" in text
-
-
-def test_a_prepared_seed_runs_again_with_the_same_results() -> None:
-    """A sweep simulates a seed once and runs it through many settings: a run must leave
-    the simulated world as it was, and pooling gives the Monte Carlo's own result."""
-    cfg = EstimatorConfig.from_ros_yaml(PARAMS)
-    prepared = prepare_seed("flyaround", 0)
-    first, _ = run_seed(prepared, cfg, ("ekf",))
-    looser, _ = run_seed(prepared, cfg.with_updates(q_velocity=1.0), ("ekf",))
-    again, _ = run_seed(prepared, cfg, ("ekf",))
-    assert set(first) == {"ekf", "glsdc"}
-    for source in first:
-        for a, b in zip(first[source], again[source], strict=True):
-            assert (a is None and b is None) or np.array_equal(a, b)
-    assert not np.array_equal(first["ekf"].dp, looser["ekf"].dp)
-    pooled = pool_runs("flyaround", [0], [first], prepared.world, ("ekf",), {"ekf": 0.0})
-    direct = run_monte_carlo("flyaround", [0], cfg, modes=("ekf",))
-    assert pooled.nees == direct.nees
-    np.testing.assert_equal(pooled.band_rms, direct.band_rms)  # NaN for the empty bands
-    assert pooled.within_3sigma == direct.within_3sigma

@@ -1,19 +1,17 @@
-"""``visnav-report``: accuracy table (seed Table 7 layout), error plots, Monte Carlo NEES.
+"""``visnav-report``: accuracy table (seed Table 7 layout) and error plots of estimate bags.
 
 Usage::
 
     visnav-report --estimate BAG [--estimate BAG2 ...] --truth BAG --out DIR [--params FILE]
-    visnav-report --monte-carlo N [--scenario approach] [--params FILE] [--out DIR]
 
-The first form compares ``visnav-estimate`` output bags (one per mode; the GLSDC column
+It compares ``visnav-estimate`` output bags (one per mode; the GLSDC column
 comes from the first bag's ``glsdc/pose``) with the simulator's ``truth/odom``, prints the
 table beside the seed's Table 7 and the fraction of errors within 3 sigma, and writes
 ``report.txt`` and the PNGs of :func:`visnav_estimator.report.plot_report` to ``DIR``.
 The beacon centroid for the range bands comes from ``--params`` (default: SPEC §7).
 
-The second form runs ``N`` simulator seeds in-process through both filters and prints the
-NEES of position+attitude after 5 s with its two-sided 95 % chi-square interval
-(:mod:`visnav_estimator.monte_carlo`); with ``--out`` the summary is also written there.
+Monte Carlo studies (many seeds, NEES with its chi-square interval, confidence intervals
+over seeds) are campaigns: ``visnav-campaign`` of the ``visnav_testbed`` package.
 
 Exit status 0 on success (whatever the accuracy), 2 with a one-line reason on bad input.
 """
@@ -33,7 +31,6 @@ from visnav_msgs_py.errors import VisnavMsgsError
 
 from visnav_estimator.config import EstimatorConfig
 from visnav_estimator.errors import EstimatorError
-from visnav_estimator.monte_carlo import format_monte_carlo, run_monte_carlo
 from visnav_estimator.report import evaluate, plot_report, read_estimate_bag
 
 __all__ = ["main"]
@@ -44,7 +41,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="visnav-report",
         description=(
             "Accuracy of VisNav estimates against truth by range band (the seed's Table 7 "
-            "layout) with PNG plots of errors and 3-sigma bounds; or a Monte Carlo NEES study."
+            "layout) with PNG plots of errors and 3-sigma bounds (Monte Carlo studies: "
+            "visnav-campaign)."
         ),
     )
     p.add_argument(
@@ -58,14 +56,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output directory for report.txt and PNGs")
     p.add_argument("--params", type=Path, help="ROS 2 parameter YAML (beacons, filter tuning)")
     p.add_argument("--namespace", default="/visnav", help="topic namespace (default /visnav)")
-    p.add_argument(
-        "--monte-carlo",
-        type=int,
-        metavar="N",
-        help="run N simulator seeds in-process and report NEES",
-    )
-    p.add_argument("--scenario", default="approach", help="scenario for --monte-carlo")
-    p.add_argument("--first-seed", type=int, default=0, help="first seed for --monte-carlo")
     return p
 
 
@@ -74,34 +64,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         config = EstimatorConfig.from_ros_yaml(args.params) if args.params else EstimatorConfig()
-        if args.monte_carlo is not None:
-            if args.monte_carlo < 1:
-                raise EstimatorError(f"--monte-carlo {args.monte_carlo!r} must be >= 1")
-            seeds = range(args.first_seed, args.first_seed + args.monte_carlo)
-            result = run_monte_carlo(args.scenario, list(seeds), config)
-            text = format_monte_carlo(result)
-        else:
-            if not args.estimate or args.truth is None or args.out is None:
-                raise EstimatorError("--estimate, --truth and --out are required")
-            for path in [*args.estimate, args.truth]:
-                if not path.is_dir():
-                    raise EstimatorError(f"bag {str(path)!r} is not a directory")
-            report = evaluate(
-                args.estimate, args.truth, config.beacons.mean(axis=0), namespace=args.namespace
-            )
-            bags = [read_estimate_bag(p, args.namespace) for p in args.estimate]
-            files = plot_report(report, bags, args.out)
-            verdict = "PASS" if report.consistent else "FAIL"
-            text = f"{report.text}\n3-sigma check (>= 99 % within): {verdict}\n"
-            text += f"plots: {', '.join(f.name for f in files)}"
-        if args.out is not None:
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "report.txt").write_text(text + "\n", encoding="utf-8")
+        if not args.estimate or args.truth is None or args.out is None:
+            raise EstimatorError("--estimate, --truth and --out are required")
+        for path in [*args.estimate, args.truth]:
+            if not path.is_dir():
+                raise EstimatorError(f"bag {str(path)!r} is not a directory")
+        report = evaluate(
+            args.estimate, args.truth, config.beacons.mean(axis=0), namespace=args.namespace
+        )
+        bags = [read_estimate_bag(p, args.namespace) for p in args.estimate]
+        files = plot_report(report, bags, args.out)
+        verdict = "PASS" if report.consistent else "FAIL"
+        text = f"{report.text}\n3-sigma check (>= 99 % within): {verdict}\n"
+        text += f"plots: {', '.join(f.name for f in files)}"
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "report.txt").write_text(text + "\n", encoding="utf-8")
     except (EstimatorError, VisnavMsgsError, OSError) as err:
         print(f"visnav-report: error: {err}", file=sys.stderr)
-        return 2
-    except ImportError as err:
-        print(f"visnav-report: error: --monte-carlo needs visnav_sim: {err}", file=sys.stderr)
         return 2
     print(text)
     return 0

@@ -3,7 +3,7 @@
 Usage::
 
     visnav-campaign run FILE --out DIR [--scheduler tcp://host:8786] [--workers N]
-                    [--no-progress] [--batch-rows R]
+                    [--seeds N [--first-seed S]] [--no-progress] [--batch-rows R] [--report]
     visnav-campaign report DIR [--out REPORT_DIR]
     visnav-campaign kinds
 
@@ -48,6 +48,10 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         help="local cluster size (default: the cores); with --scheduler, wait for N workers",
     )
+    r.add_argument(
+        "--seeds", type=int, metavar="N", help="run seeds FIRST..FIRST+N-1 instead of the file's"
+    )
+    r.add_argument("--first-seed", type=int, default=0, help="first seed with --seeds (0)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     r.add_argument("--batch-rows", type=int, default=64, help="rows per Parquet part file")
     r.add_argument(
@@ -90,6 +94,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.workers is not None and args.workers < 1:
             raise VisnavTestbedError(f"--workers {args.workers!r} must be >= 1")
         campaign = load_campaign(args.file)
+        if args.seeds is not None:
+            if args.seeds < 1 or args.first_seed < 0:
+                raise VisnavTestbedError(
+                    f"--seeds {args.seeds!r} must be >= 1 and --first-seed "
+                    f"{args.first_seed!r} >= 0"
+                )
+            campaign = campaign.with_seeds(range(args.first_seed, args.first_seed + args.seeds))
         summary = run_campaign(
             campaign,
             args.out,

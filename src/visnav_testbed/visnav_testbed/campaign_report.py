@@ -437,9 +437,17 @@ def summarize_campaign(directory: str | Path) -> CampaignSummary:
         raise CampaignError(f"{str(d)!r} is not a campaign directory (no results/)")
     name, kind, keys = d.name, "open_loop", None
     expected = 0
+    order: dict[tuple[str, str, str], int] = {}
     if (d / "cases.parquet").is_file():
         cases = pq.read_table(d / "cases.parquet")
         keys = set(cases.column("case_key").to_pylist())
+        for sc, st, m in zip(
+            cases.column("scenario").to_pylist(),
+            cases.column("setting").to_pylist(),
+            cases.column("mode").to_pylist(),
+            strict=True,
+        ):
+            order.setdefault((sc, st, m), len(order))
         expected = len(keys)
         meta = cases.schema.metadata or {}
         name = meta.get(b"name", name.encode()).decode()
@@ -455,6 +463,8 @@ def summarize_campaign(directory: str | Path) -> CampaignSummary:
             yield r
 
     groups = summarize_rows(counting(_iter_case_rows(d, keys)), kind)
+    if order:
+        groups.sort(key=lambda g: order.get((g.scenario, g.setting, g.mode), len(order)))
     stored = counted[0]
     return CampaignSummary(name, kind, expected or stored, stored, total_rows - stored, groups)
 

@@ -33,8 +33,8 @@ import hashlib
 import itertools
 import json
 import math
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -191,6 +191,14 @@ class Campaign:
     def n_cases(self) -> int:
         """Number of cases: scenarios × settings × modes × seeds."""
         return len(self.scenarios) * len(self.settings) * len(self.modes) * len(self.seeds)
+
+    def with_seeds(self, seeds: Sequence[int]) -> Campaign:
+        """The same campaign over ``seeds`` (non-negative, no repeats).
+
+        Raises:
+            CampaignError: bad seeds.
+        """
+        return replace(self, seeds=_seeds(list(seeds)))
 
     def cases(self) -> Iterator[CaseSpec]:
         """Every case, seed-major inside each (scenario, setting) (the seeds of one mode
