@@ -192,7 +192,7 @@ def stamp_ns(stamp: float | int) -> int:
     rounded to the nearest ns)."""
     if isinstance(stamp, int | np.integer):
         return int(stamp)
-    return round(float(stamp) * NS_PER_S)
+    return round(float(stamp) * 1e9)
 
 
 def _estimate(est: Estimator, epochs: Sequence[Epoch]) -> list[EstimatorOutput]:
