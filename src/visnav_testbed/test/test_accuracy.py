@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from visnav_estimator.config import EstimatorConfig
 from visnav_msgs_py.builders import state_cov_to_ros
 from visnav_testbed.accuracy import (
     BAND_NAMES,
@@ -19,6 +18,8 @@ from visnav_testbed.accuracy import (
 )
 from visnav_testbed.errors import CaseError
 from visnav_testbed.spec import shipped_params_file
+
+from visnav_estimator.config import EstimatorConfig
 
 
 @pytest.fixture(scope="module")
@@ -48,14 +49,15 @@ def test_errors_agree_with_the_builders_covariance_map() -> None:
     A = rng.standard_normal((K, 6, 6))
     P6 = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(6)
     p = rng.standard_normal((K, 3))
-    nees, dp, sp, dth, sth = errors_against_truth(p, s, P6, p - 0.1, s * 0.99)
+    nees, dp, sp, _, sth = errors_against_truth(p, s, P6, p - 0.1, s * 0.99)
     ros = np.stack([state_cov_to_ros(si, Pi) for si, Pi in zip(s, P6, strict=True)])
     sd = np.sqrt(np.diagonal(ros, axis1=1, axis2=2))
     np.testing.assert_allclose(sp, sd[:, :3], rtol=1e-12)
     np.testing.assert_allclose(sth, sd[:, 3:], rtol=1e-12)
     np.testing.assert_allclose(dp, 0.1, rtol=1e-12)
     e = np.concatenate([dp, 0.01 * s], axis=1)
-    np.testing.assert_allclose(nees, [x @ np.linalg.solve(P, x) for x, P in zip(e, P6, strict=True)])
+    expected = [x @ np.linalg.solve(P, x) for x, P in zip(e, P6, strict=True)]
+    np.testing.assert_allclose(nees, expected)
 
 
 def test_a_prepared_seed_runs_again_with_the_same_results(flyaround, config) -> None:

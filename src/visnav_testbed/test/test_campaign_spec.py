@@ -96,7 +96,7 @@ def test_bad_campaigns_are_refused_with_the_reason(changes: dict, match: str) ->
 
 
 def test_closed_loop_is_refused_until_the_package_provides_it() -> None:
-    with pytest.raises(CaseKindUnavailable, match="closed_loop .*not provide yet"):
+    with pytest.raises(CaseKindUnavailable, match=r"closed_loop .*not provide yet"):
         _c(kind="closed_loop")
 
 

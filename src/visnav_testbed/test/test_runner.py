@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 from visnav_testbed.campaign_report import accuracy_view, summarize_campaign, write_report
 from visnav_testbed.errors import CampaignError
-from visnav_testbed.runner import local_cluster, run_campaign
+from visnav_testbed.runner import groups, local_cluster, run_campaign, task_key
 from visnav_testbed.spec import campaign_from_dict
 from visnav_testbed.store import iter_rows, stored_keys
 
@@ -55,12 +55,15 @@ def test_a_small_campaign_completes_resumes_and_reports(client, tmp_path: Path) 
     out = tmp_path / "c"
     s = run_campaign(c, out, client=client, progress=None, batch_rows=2)
     assert (s.total, s.stored_before, s.ran, s.failed, s.interrupted) == (6, 0, 6, 0, False)
-    assert s.workers == 2 and 0 < s.busy_s
+    assert s.workers == 2 and s.busy_s > 0
     keys = {spec.key for spec in c.cases()}
     assert sorted(_rows_on_disk(out)) == sorted(keys)
-    rows = list(iter_rows(out, ["ok", "wall_s", "worker", "seed", "mode"]))
+    rows = list(iter_rows(out, ["ok", "wall_s", "worker", "seed", "mode", "group_size"]))
     assert all(r["ok"] and r["wall_s"] > 0 for r in rows)
     assert len({r["worker"] for r in rows}) == 2  # both worker processes ran cases
+    # the three modes of a seed shared its world, on one worker
+    assert {r["group_size"] for r in rows} == {3}
+    assert all(len({r["worker"] for r in rows if r["seed"] == k}) == 1 for k in (0, 1))
     again = run_campaign(c, out, client=client, progress=None)
     assert (again.stored_before, again.ran) == (6, 0)
     # more seeds into the same directory: only the new cases run
@@ -91,20 +94,26 @@ def test_a_failing_case_is_recorded_and_the_campaign_goes_on(client, tmp_path: P
     summary = summarize_campaign(tmp_path / "f")
     failed = {g.mode: g.failed for g in summary.groups}
     assert failed == {"ekf": 0, "kalman": 2}
+    # a seed's world that cannot be built fails each case that shares it
+    c = campaign_from_dict({**SMALL, "seeds": [0], "duration": 100.0}, check=False)
+    s = run_campaign(c, tmp_path / "g", client=client, progress=None)
+    assert (s.ran, s.failed) == (3, 3)
+    for r in iter_rows(tmp_path / "g"):
+        assert r["error_type"] == "visnav_testbed.errors.CaseError"
+        assert "<= the scenario's" in r["error_message"] and r["group_size"] == 3
 
 
 def test_a_worker_killed_mid_campaign_its_cases_rerun_each_stored_once(
     client, tmp_path: Path
 ) -> None:
     by_address = client.run(os.getpid)
-    pids = set(by_address.values())
     killed: list[int] = []
     lost: list[str] = []
 
     def kill_one(row: dict) -> None:
         if not killed:
             address, victim = min(by_address.items(), key=lambda kv: kv[1])
-            lost.extend(str(k) for k in client.processing()[address])  # its cases in flight
+            lost.extend(str(k) for k in client.processing()[address])  # its tasks in flight
             os.kill(victim, signal.SIGKILL)
             killed.append(victim)
 
@@ -118,9 +127,11 @@ def test_a_worker_killed_mid_campaign_its_cases_rerun_each_stored_once(
     assert set(on_disk) == {spec.key for spec in c.cases()}
     # the cases the killed worker held ran again elsewhere, each stored once
     assert lost
-    rerun = {f"case-{r['case_key']}": r for r in iter_rows(out, ["worker"])}
+    tasks = {task_key(g): g for g in groups(list(c.cases()), 12)}
+    rows = {r["case_key"]: r for r in iter_rows(out, ["worker"])}
     for key in lost:
-        assert rerun[key]["worker"].rsplit(":", 1)[1] != str(killed[0])
+        for spec in tasks[key]:
+            assert rows[spec.key]["worker"].rsplit(":", 1)[1] != str(killed[0])
     client.wait_for_workers(2)
 
 

@@ -1,11 +1,16 @@
 """Case kinds: each a pure function of a :class:`~visnav_testbed.spec.CaseSpec` → one row.
 
 A case kind is registered under its name with :func:`register_case_kind`; its function
-takes the spec and returns the row's kind-specific columns (a ``dict``; the columns of
-:func:`visnav_testbed.store.schema_for` that kind). :func:`run_case` is what a worker runs:
-it times the call, adds the spec's identifying columns, and turns any exception into an
-error row (type, message, the last lines of the traceback) so one failing case never
-stops a campaign.
+takes the spec (and what the cases of one seed share, below) and returns the row's
+kind-specific columns (a ``dict``; the columns of :func:`visnav_testbed.store.schema_for`
+that kind). :func:`run_cases` is what a worker runs: it times each case, adds the spec's
+identifying columns, and turns any exception into an error row (type, message, the last
+lines of the traceback) so one failing case never stops a campaign.
+
+A kind may name what its cases have in common (``prepare`` and ``share_key``): the open
+loop's simulated world of a seed is the same for every mode and every estimator setting,
+so the runner sends the cases of one seed to a worker together and the world is
+simulated once for them (it is 3/4 of a 60 s approach case's time).
 
 Kinds:
 
@@ -25,25 +30,46 @@ import os
 import socket
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 from visnav_testbed.errors import CampaignError, CaseKindUnavailable
 from visnav_testbed.spec import CaseSpec
 
 __all__ = [
     "CaseFunction",
+    "CaseKind",
     "case_kind",
     "case_kinds",
     "register_case_kind",
     "run_case",
+    "run_cases",
+    "share_key",
     "warm_up",
 ]
 
-CaseFunction = Callable[[CaseSpec], dict[str, Any]]
+CaseFunction = Callable[[CaseSpec, Any], dict[str, Any]]
 
-_KINDS: dict[str, CaseFunction] = {}
+
+class CaseKind(NamedTuple):
+    """A registered case kind.
+
+    Attributes:
+        run: ``run(spec, shared) -> row columns``; ``shared`` is ``prepare(spec)`` (None
+            without ``prepare``). A pure function of the spec: ``prepare`` must be one of
+            the spec's ``share_key`` fields only.
+        prepare: builds what the cases of one ``share_key`` have in common (the simulated
+            world of a seed), once per group of cases a worker runs.
+        share_key: the fields of a spec that decide ``prepare``'s result.
+    """
+
+    run: CaseFunction
+    prepare: Callable[[CaseSpec], Any] | None = None
+    share_key: Callable[[CaseSpec], Hashable] | None = None
+
+
+_KINDS: dict[str, CaseKind] = {}
 
 #: Kinds the package documents but that this installation does not provide yet.
 _PLANNED: Mapping[str, str] = {
@@ -57,17 +83,25 @@ _PLANNED: Mapping[str, str] = {
 TRACEBACK_LINES = 12
 
 
-def register_case_kind(name: str) -> Callable[[CaseFunction], CaseFunction]:
-    """Decorator: register ``fn`` as the case function of kind ``name``.
+def register_case_kind(
+    name: str,
+    prepare: Callable[[CaseSpec], Any] | None = None,
+    share_key: Callable[[CaseSpec], Hashable] | None = None,
+) -> Callable[[CaseFunction], CaseFunction]:
+    """Decorator: register ``fn(spec, shared) -> row`` as the case function of ``name``
+    (:class:`CaseKind`).
 
     Raises:
-        CampaignError: ``name`` is registered already.
+        CampaignError: ``name`` is registered already, or only one of ``prepare`` and
+            ``share_key`` is given.
     """
+    if (prepare is None) != (share_key is None):
+        raise CampaignError(f"case kind {name!r}: give both prepare and share_key, or neither")
 
     def deco(fn: CaseFunction) -> CaseFunction:
-        if name in _KINDS and _KINDS[name] is not fn:
+        if name in _KINDS and _KINDS[name].run is not fn:
             raise CampaignError(f"case kind {name!r} is registered already")
-        _KINDS[name] = fn
+        _KINDS[name] = CaseKind(fn, prepare, share_key)
         return fn
 
     return deco
@@ -78,8 +112,8 @@ def case_kinds() -> tuple[str, ...]:
     return tuple(sorted(_KINDS))
 
 
-def case_kind(name: str) -> CaseFunction:
-    """The case function of kind ``name``.
+def case_kind(name: str) -> CaseKind:
+    """The case kind ``name``.
 
     Raises:
         CaseKindUnavailable: a documented kind this installation does not provide.
@@ -90,6 +124,18 @@ def case_kind(name: str) -> CaseFunction:
     if name in _PLANNED:
         raise CaseKindUnavailable(f"case kind {name!r}: {_PLANNED[name]}")
     raise CampaignError(f"unknown case kind {name!r}; known: {case_kinds()!r}")
+
+
+def share_key(spec: CaseSpec) -> Hashable:
+    """The spec's kind and the key of what its cases share (the spec's own key when its
+    kind shares nothing, or is unknown: that case then fails on its own)."""
+    try:
+        kind = case_kind(spec.kind)
+    except CampaignError:
+        return (spec.kind, spec.key)
+    if kind.share_key is None:
+        return (spec.kind, spec.key)
+    return (spec.kind, kind.share_key(spec))
 
 
 _WARM = False
@@ -123,19 +169,25 @@ def case_config(spec: CaseSpec) -> Any:
     return base.with_updates(**dict(spec.setting))
 
 
-@register_case_kind("open_loop")
-def open_loop_case(spec: CaseSpec) -> dict[str, Any]:
-    """Accuracy of one mode over one seed (:func:`visnav_testbed.accuracy.summarize`)."""
-    from visnav_testbed.accuracy import prepare_seed, run_mode, summarize
+def _seed_world(spec: CaseSpec) -> Any:
+    from visnav_testbed.accuracy import prepare_seed
 
-    config = case_config(spec)
-    start = time.perf_counter()
-    prepared = prepare_seed(spec.scenario, spec.seed, spec.duration)
-    sim_s = time.perf_counter() - start
-    run = run_mode(prepared, config, spec.mode)
-    row = summarize(run, prepared, spec.t_min, spec.bias_time)
-    row["sim_s"] = sim_s
-    return row
+    return prepare_seed(spec.scenario, spec.seed, spec.duration)
+
+
+def _world_key(spec: CaseSpec) -> Hashable:
+    return (spec.scenario, spec.seed, spec.duration)
+
+
+@register_case_kind("open_loop", prepare=_seed_world, share_key=_world_key)
+def open_loop_case(spec: CaseSpec, prepared: Any) -> dict[str, Any]:
+    """Accuracy of one mode over one seed (:func:`visnav_testbed.accuracy.summarize`);
+    ``prepared``: the seed's simulated world (:func:`~visnav_testbed.accuracy.prepare_seed`),
+    which the run leaves unchanged."""
+    from visnav_testbed.accuracy import run_mode, summarize
+
+    run = run_mode(prepared, case_config(spec), spec.mode)
+    return summarize(run, prepared, spec.t_min, spec.bias_time)
 
 
 def identity(spec: CaseSpec) -> dict[str, Any]:
@@ -151,26 +203,75 @@ def identity(spec: CaseSpec) -> dict[str, Any]:
     }
 
 
-def run_case(spec: CaseSpec) -> dict[str, Any]:
-    """Run one case on this process: its row, or its error row. Never raises (an
-    exception of the case becomes ``ok=False`` with ``error_type``, ``error_message`` and
-    ``error_traceback``, the last :data:`TRACEBACK_LINES` lines)."""
+def _error_columns(err: BaseException) -> dict[str, Any]:
+    tb = traceback.format_exception(type(err), err, err.__traceback__)
+    lines = "".join(tb).rstrip().splitlines()
+    return {
+        "ok": False,
+        "error_type": f"{type(err).__module__}.{type(err).__qualname__}",
+        "error_message": str(err),
+        "error_traceback": "\n".join(lines[-TRACEBACK_LINES:]),
+    }
+
+
+def run_cases(specs: Sequence[CaseSpec]) -> list[dict[str, Any]]:
+    """Run cases of one :func:`share_key` on this process: one row each, in order, or
+    its error row. Never raises: an exception of a case becomes ``ok=False`` with
+    ``error_type``, ``error_message`` and ``error_traceback`` (the last
+    :data:`TRACEBACK_LINES` lines); an exception of the shared preparation, the same in
+    every case's row.
+
+    Each row's ``wall_s`` is its own run plus its share of the preparation, so the rows
+    of a group add up to the group's time; ``sim_s`` is the whole preparation and
+    ``group_size`` the number of cases that shared it.
+    """
     warm_up()
-    row = identity(spec)
-    start = time.perf_counter()
+    if not specs:
+        return []
+    host = f"{socket.gethostname()}:{os.getpid()}"
+    shared: Any = None
+    failure: BaseException | None = None
+    prep_s = 0.0
     try:
-        row.update(case_kind(spec.kind)(spec))
-        row["ok"] = True
-    except Exception as err:
-        tb = traceback.format_exception(type(err), err, err.__traceback__)
-        lines = "".join(tb).rstrip().splitlines()
-        row.update(
-            ok=False,
-            error_type=f"{type(err).__module__}.{type(err).__qualname__}",
-            error_message=str(err),
-            error_traceback="\n".join(lines[-TRACEBACK_LINES:]),
-        )
-    row["wall_s"] = time.perf_counter() - start
-    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
-    row["finished_ns"] = time.time_ns()
-    return row
+        kind: CaseKind | None = case_kind(specs[0].kind)
+    except CampaignError as err:
+        kind, failure = None, err
+    if kind is not None and kind.prepare is not None:
+        keys = {share_key(s) for s in specs}
+        if len(keys) != 1:
+            raise CampaignError(
+                f"run_cases needs cases of one share key, got {sorted(map(repr, keys))!r}"
+            )
+        start = time.perf_counter()
+        try:
+            shared = kind.prepare(specs[0])
+        except Exception as err:
+            failure = err
+        prep_s = time.perf_counter() - start
+    rows = []
+    for spec in specs:
+        row = identity(spec)
+        started = time.time_ns()
+        start = time.perf_counter()
+        if failure is not None or kind is None:
+            assert failure is not None
+            row.update(_error_columns(failure))
+        else:
+            try:
+                row.update(kind.run(spec, shared))
+                row["ok"] = True
+            except Exception as err:
+                row.update(_error_columns(err))
+        row["wall_s"] = time.perf_counter() - start + prep_s / len(specs)
+        row["sim_s"] = prep_s
+        row["group_size"] = len(specs)
+        row["worker"] = host
+        row["started_ns"] = started
+        row["finished_ns"] = time.time_ns()
+        rows.append(row)
+    return rows
+
+
+def run_case(spec: CaseSpec) -> dict[str, Any]:
+    """:func:`run_cases` of one case."""
+    return run_cases([spec])[0]

@@ -9,7 +9,9 @@ the VisNav packages installed (the cases are pickled by reference to
 
 * Each worker loads the estimator's compiled kernels once when it starts (a worker
   plugin, :class:`WarmUp`), and keeps them for every case it runs.
-* At most ``max_in_flight`` cases are submitted at a time (default: 2 per worker + 2);
+* The cases of one seed go to a worker together (at most ``max_group`` a task), so its
+  world is simulated once for all of them (:func:`visnav_testbed.cases.run_cases`).
+* At most ``max_in_flight`` tasks are submitted at a time (default: 2 per worker + 2);
   finished ones are gathered ``as_completed``, their rows handed to the
   :class:`~visnav_testbed.store.ResultStore` (one small Parquet file per batch) and
   released, so memory stays flat whatever the campaign's size.
@@ -37,7 +39,7 @@ from typing import IO, Any, NamedTuple
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from visnav_testbed.cases import identity, run_case
+from visnav_testbed.cases import identity, run_cases, share_key
 from visnav_testbed.errors import CampaignError
 from visnav_testbed.spec import Campaign, CaseSpec
 from visnav_testbed.store import ResultStore
@@ -192,6 +194,26 @@ def _write_cases(directory: Path, campaign: Campaign, specs: list[CaseSpec]) -> 
     os.replace(tmp, directory / "cases.parquet")
 
 
+def groups(specs: list[CaseSpec], max_group: int) -> Iterator[list[CaseSpec]]:
+    """The cases in tasks: those of one :func:`~visnav_testbed.cases.share_key` (one
+    seed's world) together, at most ``max_group`` a task, in the order of their first
+    case."""
+    by_key: dict[Any, list[CaseSpec]] = {}
+    for spec in specs:
+        by_key.setdefault(share_key(spec), []).append(spec)
+    for group in by_key.values():
+        for i in range(0, len(group), max_group):
+            yield group[i : i + max_group]
+
+
+def task_key(group: list[CaseSpec]) -> str:
+    """Dask key of a task: ``cases-`` and a digest of its case keys."""
+    import hashlib
+
+    digest = hashlib.sha256(",".join(s.key for s in group).encode()).hexdigest()[:24]
+    return f"cases-{digest}"
+
+
 def _error_row(spec: CaseSpec, err: BaseException) -> dict[str, Any]:
     row = identity(spec)
     row.update(
@@ -213,6 +235,7 @@ def run_campaign(
     workers: int | None = None,
     progress: IO[str] | None = sys.stderr,
     max_in_flight: int | None = None,
+    max_group: int = 12,
     batch_rows: int = 64,
     batch_seconds: float = 10.0,
     on_row: Callable[[dict[str, Any]], None] | None = None,
@@ -227,7 +250,8 @@ def run_campaign(
         workers: local cluster size (default: the cores); with ``scheduler``, wait for
             this many workers before starting.
         progress: stream of the progress bar (None: silent).
-        max_in_flight: cases submitted at a time (default: 2 per worker + 2).
+        max_in_flight: tasks submitted at a time (default: 2 per worker + 2).
+        max_group: most cases of one seed in one task (they share its simulated world).
         batch_rows, batch_seconds: part-file batching (:class:`ResultStore`).
         on_row: called with each stored row (after it is queued for writing).
 
@@ -238,6 +262,8 @@ def run_campaign(
 
     if client is not None and scheduler is not None:
         raise CampaignError("give a client or a scheduler address, not both")
+    if max_group < 1:
+        raise CampaignError(f"max_group {max_group!r} must be >= 1")
     out = Path(directory)
     with _directory_lock(out):
         (out / "campaign.yaml").write_text(campaign.source, encoding="utf-8")
@@ -275,35 +301,36 @@ def run_campaign(
             window = max_in_flight if max_in_flight is not None else 2 * n_workers + 2
             if window < 1:
                 raise CampaignError(f"max_in_flight {window!r} must be >= 1")
-            pending = iter(todo)
-            specs: dict[Any, CaseSpec] = {}
+            pending = iter(groups(todo, max_group))
+            specs: dict[Any, list[CaseSpec]] = {}
             ac = as_completed()  # type: ignore[no-untyped-call]
 
             def submit_next() -> None:
-                spec = next(pending, None)
-                if spec is not None:
-                    fut = client.submit(run_case, spec, key=f"case-{spec.key}", pure=False)
-                    specs[fut.key] = spec
+                group = next(pending, None)
+                if group is not None:
+                    fut = client.submit(run_cases, group, key=task_key(group), pure=False)
+                    specs[fut.key] = group
                     ac.add(fut)  # type: ignore[no-untyped-call]
 
             start = time.perf_counter()
             for _ in range(window):
                 submit_next()
             for fut in ac:
-                spec = specs.pop(fut.key)
+                group = specs.pop(fut.key)
                 try:
-                    row = fut.result()
-                except Exception as err:
-                    row = _error_row(spec, err)
+                    rows = fut.result()
+                except Exception as err:  # KilledWorker & co: recorded as the cases' rows
+                    rows = [_error_row(spec, err) for spec in group]
                 fut.release()
                 submit_next()
-                if store.add(row):
-                    ran += 1
-                    failed += 0 if row.get("ok") else 1
-                    busy += float(row.get("wall_s") or 0.0)
-                    bar.update(bool(row.get("ok")))
-                    if on_row is not None:
-                        on_row(row)
+                for row in rows:
+                    if store.add(row):
+                        ran += 1
+                        failed += 0 if row.get("ok") else 1
+                        busy += float(row.get("wall_s") or 0.0)
+                        bar.update(bool(row.get("ok")))
+                        if on_row is not None:
+                            on_row(row)
         except KeyboardInterrupt:
             interrupted = True
         finally:
