@@ -222,16 +222,19 @@ def run_cases(specs: Sequence[CaseSpec]) -> list[dict[str, Any]]:
     every case's row.
 
     Each row's ``wall_s`` is its own run plus its share of the preparation, so the rows
-    of a group add up to the group's time; ``sim_s`` is the whole preparation and
-    ``group_size`` the number of cases that shared it.
+    of a group add up to the group's time (``cpu_s`` the same in CPU time of the worker
+    process); ``sim_s`` is the whole preparation and
+    ``group_size`` the number of cases that shared it; ``task_started_ns`` (wall clock)
+    when the group began, ``finished_ns`` when the case ended.
     """
     warm_up()
     if not specs:
         return []
     host = f"{socket.gethostname()}:{os.getpid()}"
+    task_started = time.time_ns()
     shared: Any = None
     failure: BaseException | None = None
-    prep_s = 0.0
+    prep_s = prep_cpu = 0.0
     try:
         kind: CaseKind | None = case_kind(specs[0].kind)
     except CampaignError as err:
@@ -243,16 +246,18 @@ def run_cases(specs: Sequence[CaseSpec]) -> list[dict[str, Any]]:
                 f"run_cases needs cases of one share key, got {sorted(map(repr, keys))!r}"
             )
         start = time.perf_counter()
+        cpu = time.process_time()
         try:
             shared = kind.prepare(specs[0])
         except Exception as err:
             failure = err
         prep_s = time.perf_counter() - start
+        prep_cpu = time.process_time() - cpu
     rows = []
     for spec in specs:
         row = identity(spec)
-        started = time.time_ns()
         start = time.perf_counter()
+        cpu = time.process_time()
         if failure is not None or kind is None:
             assert failure is not None
             row.update(_error_columns(failure))
@@ -263,10 +268,11 @@ def run_cases(specs: Sequence[CaseSpec]) -> list[dict[str, Any]]:
             except Exception as err:
                 row.update(_error_columns(err))
         row["wall_s"] = time.perf_counter() - start + prep_s / len(specs)
+        row["cpu_s"] = time.process_time() - cpu + prep_cpu / len(specs)
         row["sim_s"] = prep_s
         row["group_size"] = len(specs)
         row["worker"] = host
-        row["started_ns"] = started
+        row["task_started_ns"] = task_started
         row["finished_ns"] = time.time_ns()
         rows.append(row)
     return rows

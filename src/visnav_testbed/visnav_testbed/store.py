@@ -43,11 +43,12 @@ COMMON_FIELDS: list[pa.Field] = [
     pa.field("error_message", pa.string()),
     pa.field("error_traceback", pa.string()),
     pa.field("wall_s", pa.float64()),
+    pa.field("cpu_s", pa.float64()),
     pa.field("sim_s", pa.float64()),
     pa.field("group_size", pa.int64()),
     pa.field("estimator_s", pa.float64()),
     pa.field("worker", pa.string()),
-    pa.field("started_ns", pa.int64()),
+    pa.field("task_started_ns", pa.int64()),
     pa.field("finished_ns", pa.int64()),
 ]
 
