@@ -187,14 +187,6 @@ def errors_against_truth(
     return nees, dp, sp, dth, sth
 
 
-def stamp_ns(stamp: float | int) -> int:
-    """A simulator stamp as integer ns (an integer is one already; float seconds are
-    rounded to the nearest ns)."""
-    if isinstance(stamp, int | np.integer):
-        return int(stamp)
-    return round(float(stamp) * 1e9)
-
-
 def _estimate(est: Estimator, epochs: Sequence[Epoch]) -> list[EstimatorOutput]:
     """Each epoch's output: its IMU samples, then its line-of-sight set (stamps in
     integer ns), a block of inputs at a time.
@@ -204,11 +196,8 @@ def _estimate(est: Estimator, epochs: Sequence[Epoch]) -> list[EstimatorOutput]:
     """
     inputs: list[Any] = []
     for ep in epochs:
-        inputs += [(_imu_ns(smp), smp.accel, smp.gyro) for smp in ep.imu]
-        los = ep.los
-        inputs.append(
-            los if isinstance(los.stamp, int) else los._replace(stamp=stamp_ns(los.stamp))
-        )
+        inputs += [(smp.t_ns, smp.accel, smp.gyro) for smp in ep.imu]
+        inputs.append(ep.los)
     outs: list[EstimatorOutput] = []
     for i in range(0, len(inputs), _BLOCK):
         for res in est.process_block(InputBlock.from_inputs(inputs[i : i + _BLOCK])):
@@ -217,11 +206,6 @@ def _estimate(est: Estimator, epochs: Sequence[Epoch]) -> list[EstimatorOutput]:
             if res is not None:
                 outs.append(res)
     return outs
-
-
-def _imu_ns(sample: Any) -> int:
-    t_ns = getattr(sample, "t_ns", None)
-    return int(t_ns) if t_ns is not None else stamp_ns(sample.stamp)
 
 
 def run_mode(prepared: SeedWorld, config: EstimatorConfig, mode: str) -> ModeRun:
@@ -246,7 +230,10 @@ def run_mode(prepared: SeedWorld, config: EstimatorConfig, mode: str) -> ModeRun
             f"mode {mode!r} gave no estimate over {len(outs)} epochs of {sc.name!r} "
             f"seed {prepared.seed!r}"
         )
-    t = np.array([e.stamp for e in ests], dtype=np.int64) * (1.0 / NS_PER_S)
+    # run time, s since the first epoch (the truth's and the IMU batch's time base)
+    t = (np.array([e.stamp for e in ests], dtype=np.int64) - world.start_time_ns) * (
+        1.0 / NS_PER_S
+    )
     tr = truth_at(sc, t)
     nees, dp, sp, dth, sth = errors_against_truth(
         np.array([e.position for e in ests]),
