@@ -169,6 +169,14 @@ def test_ctrl_c_keeps_the_stored_rows_and_a_restart_runs_only_the_missing(
     assert len(on_disk) == len(set(on_disk)) == 24
 
 
+def test_an_existing_cluster_by_its_scheduler_address(client, tmp_path: Path) -> None:
+    address = client.scheduler.address
+    assert address.startswith("tcp://127.0.0.1:")
+    s = run_campaign(_campaign(1), tmp_path / "s", scheduler=address, workers=2, progress=None)
+    assert (s.ran, s.failed, s.workers) == (3, 0, 2)
+    assert len(client.scheduler_info()["workers"]) == 2  # the cluster outlives the run
+
+
 def test_one_runner_per_directory_and_bad_options(client, tmp_path: Path) -> None:
     import fcntl
 
