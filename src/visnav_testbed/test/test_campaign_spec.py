@@ -48,6 +48,9 @@ def test_case_keys_follow_what_decides_the_result(tmp_path: Path) -> None:
     assert next(_c(duration=3.0).cases()).key != one.key
     assert next(_c(settings=[{"q_rate": 1e-5}]).cases()).key != one.key
     assert next(_c(statistics={"t_min": 2.0}).cases()).key != one.key
+    unchecked = campaign_from_dict({**BASE, "options": {"controller": "a:b"}}, check=False)
+    assert next(unchecked.cases()).options == (("controller", "a:b"),)
+    assert next(unchecked.cases()).key != one.key  # a kind's options decide its rows too
     # the parameter file's bytes are part of the key
     src = Path(one.params_file).read_text()
     own = tmp_path / "p.yaml"
@@ -88,6 +91,8 @@ def test_load_campaign_resolves_paths_and_with_seeds(tmp_path: Path) -> None:
         ({"kind": "bogus"}, "unknown case kind 'bogus'"),
         ({"statistics": {"t_max": 1}}, "statistics takes"),
         ({"params_file": "/nonexistent.yaml"}, "params_file"),
+        ({"options": {"controller": "pkg.mod:make"}}, r"unknown option\(s\) \['controller'\]"),
+        ({"options": {"a": [1, 2]}}, "mapping of name: scalar"),
     ],
 )
 def test_bad_campaigns_are_refused_with_the_reason(changes: dict, match: str) -> None:

@@ -62,11 +62,27 @@ class CaseKind(NamedTuple):
         prepare: builds what the cases of one ``share_key`` have in common (the simulated
             world of a seed), once per group of cases a worker runs.
         share_key: the fields of a spec that decide ``prepare``'s result.
+        options: the names of the kind's own options (``CaseSpec.options``) with a
+            one-line description each; any other name is refused.
     """
 
     run: CaseFunction
     prepare: Callable[[CaseSpec], Any] | None = None
     share_key: Callable[[CaseSpec], Hashable] | None = None
+    options: Mapping[str, str] = {}
+
+    def check_options(self, options: Mapping[str, Any]) -> None:
+        """Refuse option names the kind does not take.
+
+        Raises:
+            CampaignError: an unknown option.
+        """
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            raise CampaignError(
+                f"unknown option(s) {unknown!r} for this case kind; it takes "
+                f"{sorted(self.options)!r}"
+            )
 
 
 _KINDS: dict[str, CaseKind] = {}
@@ -87,6 +103,7 @@ def register_case_kind(
     name: str,
     prepare: Callable[[CaseSpec], Any] | None = None,
     share_key: Callable[[CaseSpec], Hashable] | None = None,
+    options: Mapping[str, str] | None = None,
 ) -> Callable[[CaseFunction], CaseFunction]:
     """Decorator: register ``fn(spec, shared) -> row`` as the case function of ``name``
     (:class:`CaseKind`).
@@ -101,7 +118,7 @@ def register_case_kind(
     def deco(fn: CaseFunction) -> CaseFunction:
         if name in _KINDS and _KINDS[name].run is not fn:
             raise CampaignError(f"case kind {name!r} is registered already")
-        _KINDS[name] = CaseKind(fn, prepare, share_key)
+        _KINDS[name] = CaseKind(fn, prepare, share_key, dict(options or {}))
         return fn
 
     return deco

@@ -16,6 +16,7 @@ A campaign file is YAML::
       - {}                       # ({} is the parameter file as it is)
       - {q_velocity: 1.0e-4, q_rate: 1.0e-6}
     statistics: {t_min: 5.0, bias_time: 40.0}
+    options: {}                  # the case kind's own settings (scalars), checked by the kind
 
 With neither ``grid`` nor ``settings`` the one setting is the parameter file as it is.
 Without ``params_file`` each scenario runs with the estimator's shipped parameter file of
@@ -63,6 +64,7 @@ _KEYS = {
     "grid",
     "settings",
     "statistics",
+    "options",
 }
 
 Setting = tuple[tuple[str, float], ...]
@@ -85,6 +87,8 @@ class CaseSpec:
         bias_time: time of the bias check, s.
         base_params: the file's parameters (``EstimatorConfig.to_parameter_dict``), so a
             worker needs no access to the file.
+        options: the kind's own settings (``name``, scalar), sorted by name (a closed-loop
+            kind's controller, say); the open loop takes none.
     """
 
     kind: str
@@ -98,6 +102,7 @@ class CaseSpec:
     t_min: float = 5.0
     bias_time: float = 40.0
     base_params: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    options: tuple[tuple[str, Any], ...] = ()
 
     @property
     def key(self) -> str:
@@ -117,7 +122,7 @@ def setting_label(setting: Setting) -> str:
 
 def case_key(spec: CaseSpec) -> str:
     """Hex digest (24 digits) of the spec's result-deciding fields, canonical JSON."""
-    doc = {
+    doc: dict[str, Any] = {
         "kind": spec.kind,
         "scenario": spec.scenario,
         "mode": spec.mode,
@@ -128,6 +133,8 @@ def case_key(spec: CaseSpec) -> str:
         "t_min": repr(float(spec.t_min)),
         "bias_time": repr(float(spec.bias_time)),
     }
+    if spec.options:  # (absent otherwise: the keys of kinds without options stay as they were)
+        doc["options"] = [[k, repr(v)] for k, v in spec.options]
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
 
@@ -184,6 +191,7 @@ class Campaign:
     t_min: float
     bias_time: float
     source: str = ""
+    options: tuple[tuple[str, Any], ...] = ()
     _digests: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
     _bases: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, repr=False)
 
@@ -222,6 +230,7 @@ class Campaign:
                             t_min=self.t_min,
                             bias_time=self.bias_time,
                             base_params=base,
+                            options=self.options,
                         )
 
     def _digest(self, path: str) -> str:
@@ -386,6 +395,12 @@ def campaign_from_dict(
     t_min = _number(stats.get("t_min", 5.0), "statistics.t_min")
     bias_time = _number(stats.get("bias_time", 40.0), "statistics.bias_time")
     settings = _settings(data.get("grid"), data.get("settings"))
+    opts = data.get("options") or {}
+    if not isinstance(opts, Mapping) or not all(
+        isinstance(v, str | int | float | bool) for v in opts.values()
+    ):
+        raise CampaignError(f"options must be a mapping of name: scalar, got {opts!r}")
+    options = tuple(sorted((str(k), v) for k, v in opts.items()))
     pf = data.get("params_file")
     params_files: dict[str, str] = {}
     for sc in scenarios:
@@ -407,6 +422,7 @@ def campaign_from_dict(
         t_min=t_min,
         bias_time=bias_time,
         source=source,
+        options=options,
     )
     if check:
         _validate(campaign)
@@ -422,7 +438,8 @@ def _validate(campaign: Campaign) -> None:
     from visnav_testbed.cases import case_kind
     from visnav_testbed.errors import CaseError
 
-    case_kind(campaign.kind)  # raises CaseKindUnavailable / CampaignError
+    kind = case_kind(campaign.kind)  # raises CaseKindUnavailable / CampaignError
+    kind.check_options(dict(campaign.options))
     for m in campaign.modes:
         if m not in MODES:
             raise CampaignError(f"mode {m!r} is not one of {tuple(MODES)!r}")
