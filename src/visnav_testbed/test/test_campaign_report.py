@@ -142,7 +142,7 @@ def test_docking_rows_give_the_success_rate_and_dispersion(tmp_path: Path) -> No
 def test_the_miss_ellipse_holds_its_share_of_points() -> None:
     rng = np.random.default_rng(1)
     pts = rng.multivariate_normal([0.1, -0.2], [[4e-4, 1e-4], [1e-4, 1e-4]], 4000)
-    ex, ey = _ellipse(pts, 0.95)
+    ex, _ = _ellipse(pts, 0.95)
     cov = np.cov(pts.T)
     d = pts - pts.mean(axis=0)
     inside = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d) <= -2 * math.log(0.05)

@@ -231,9 +231,8 @@ def run_mode(prepared: SeedWorld, config: EstimatorConfig, mode: str) -> ModeRun
             f"seed {prepared.seed!r}"
         )
     # run time, s since the first epoch (the truth's and the IMU batch's time base)
-    t = (np.array([e.stamp for e in ests], dtype=np.int64) - world.start_time_ns) * (
-        1.0 / NS_PER_S
-    )
+    rel_ns = np.array([e.stamp for e in ests], dtype=np.int64) - world.start_time_ns
+    t: FloatArray = rel_ns.astype(np.float64) / float(NS_PER_S)
     tr = truth_at(sc, t)
     nees, dp, sp, dth, sth = errors_against_truth(
         np.array([e.position for e in ests]),
