@@ -7,9 +7,11 @@ mode:=M``) and so does the pass-through node ``bench/latency_passthrough.py`` (n
 DDS on this machine. This process publishes line-of-sight sets (and in ``ekf_imu`` mode
 IMU samples, to the pass-through node too, which takes and drops them) that
 ``visnav_sim``'s World makes for the ``approach`` scenario (8 beacons) and receives the
-poses; a pose is matched to its epoch by header stamp (the estimate is stamped within
-the epoch, at its last beacon's sample time), and its latency is receive time minus
-publish time, both on this process's monotonic clock.
+poses; a pose is matched to its epoch by header stamp (SPEC §2: the epoch's stamp
+exactly; the table counts the poses whose stamp is exact), and its latency is receive
+time minus publish time, both on this process's monotonic clock. Stamps are integer ns
+near the wall clock (~1.8e9 s), and in ``ekf_imu`` mode each epoch's IMU sample is
+stamped at the epoch's own stamp.
 
 Blocks alternate: for each estimator mode, at 100 Hz and at 1 kHz, a pass-through
 block then an estimator block, repeated ``--rounds`` times. 1 kHz epochs reuse the
@@ -27,8 +29,9 @@ default ``spin:=wait``); then the 100 Hz blocks run again with both polling
 (``estimator_node`` ``spin:=busy``, the pass-through ``--busy``), which keeps a core
 busy each and spares them the slow start after an idle wait.
 
-Targets (benchmark, not a test): no dropped epoch and a p50 within 0.5 ms of the floor,
-at 100 Hz and 1 kHz. The script also prints the per-epoch cost of the node's stages,
+Targets (benchmark, not a test): no dropped epoch, every pose stamp equal to its los
+stamp, a p50 within 0.5 ms and a p90 within 1 ms of the floor, at 100 Hz and 1 kHz.
+The script also prints the per-epoch cost of the node's stages,
 measured in this process on the same epochs, back to back and after 10 ms of idle (what
 a 100 Hz stream leaves between epochs: this machine runs the same code several times
 slower just after idling), and checks the CDR fast paths of
@@ -64,7 +67,7 @@ PASSTHROUGH = Path(__file__).resolve().parent / "latency_passthrough.py"
 #: An epoch is dropped when no pose has arrived for this long after its block, s.
 DRAIN = 0.5
 #: Seconds to wait for a child's topics to be matched.
-DISCOVERY_TIMEOUT = 30.0
+DISCOVERY_TIMEOUT = 120.0  # s: a node process loads its kernels first (slow on a loaded machine)
 #: Epoch period of the scenario's geometry, s.
 BASE_PERIOD = 0.01
 
@@ -80,6 +83,7 @@ class Block:
     latencies: list[float]  # s, matched epochs
     published: int
     dropped: int
+    exact: int = 0     # poses whose stamp equals their los stamp
 
 
 class Scenario:
@@ -96,9 +100,10 @@ class Scenario:
         self.imu = [world.imu_samples(k)[-1] for k in range(1, n + 1)]
         self.next = 0
 
-    def take(self, count: int, start: float, period: float, with_imu: bool
+    def take(self, count: int, start: int, period: float, with_imu: bool
              ) -> tuple[list[bytes], list[bytes], list[int]]:
-        """Encode the next ``count`` epochs stamped ``start + i * period``.
+        """Encode the next ``count`` epochs stamped ``start + i * period`` (``start`` ns,
+        wall-clock like; the IMU sample of an epoch at the epoch's own stamp).
 
         Returns:
             (los CDR bytes, IMU CDR bytes (empty unless ``with_imu``), stamps in ns).
@@ -118,10 +123,10 @@ class Scenario:
         g_var = self.scenario.imu.gyro.white_sigma**2
         for i in range(count):
             k = self.next + i
-            stamp = round(start + i * period, 6)
+            stamp = start + i * round(period * 1e9)
             los = self.los[k]._replace(stamp=stamp, t_offset=self.los[k].t_offset * scale)
             los_bytes.append(los_to_cdr(los))
-            stamps.append(builders.stamp_to_ns(stamp))
+            stamps.append(stamp)
             if with_imu:
                 # Time compressed by `scale`: rates grow by 1/scale, accelerations by 1/scale².
                 s = self.imu[k]
@@ -194,6 +199,7 @@ class Harness:
             "estimator": self.node.create_publisher(Imu, "/visnav/imu", qos),
         }
         self.received: dict[str, list[tuple[int, bytes]]] = {"floor": [], "estimator": []}
+        self.exact: dict[str, int] = {"floor": 0, "estimator": 0}
         self.pose_sub = {
             who: self.node.create_subscription(
                 PoseStamped, topic, self._receiver(who), output_qos(), raw=True
@@ -256,12 +262,15 @@ class Harness:
                 seen, quiet_since = len(sink), time.perf_counter()
             time.sleep(0.01)
         first: dict[int, int] = {}
+        exact = 0
         for t_recv, raw in list(sink):
             sec = int.from_bytes(raw[:4], "little", signed=True)
             ns = sec * 1_000_000_000 + int.from_bytes(raw[4:], "little")
             k = bisect.bisect_right(stamps, ns) - 1
             if 0 <= k < len(stamps) and (k + 1 == len(stamps) or ns < stamps[k + 1]):
                 first.setdefault(k, t_recv)
+                exact += ns == stamps[k]
+        self.exact[who] = exact
         latencies = [(t - sent[k]) * 1e-9 for k, t in sorted(first.items())]
         return latencies, len(los) - len(first)
 
@@ -300,11 +309,19 @@ class Harness:
         self.rclpy.try_shutdown()
 
 
+#: IMU plausibility limits for the time-compressed 1 kHz blocks: their specific force is
+#: the scenario's times 100 (its 0.3 m/s² bias becomes 30 m/s²) and their rate times 10,
+#: beyond the defaults sized for a real IMU; the limits scale alike.
+_COMPRESSED_IMU = ("accel_range:=4000.0", "accel_max_step:=2000.0", "gyro_range:=35.0",
+                   "gyro_max_step:=17.5")
+
+
 def _estimator_argv(mode: str, spin: str) -> list[str]:
+    imu = [arg for p in _COMPRESSED_IMU for arg in ("-p", p)]
     return [
         sys.executable, "-m", "visnav_estimator.estimator_node", "--ros-args",
         "-r", "__ns:=/visnav", "--params-file", str(PARAMS), "-p", f"mode:={mode}",
-        "-p", f"spin:={spin}", "--log-level", "warn",
+        "-p", f"spin:={spin}", *imu, "--log-level", "warn",
     ]
 
 
@@ -325,7 +342,8 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
     per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
     scen = Scenario(per_mode)
     blocks: list[Block] = []
-    clock = {"floor": 1.0, "estimator": 1.0}  # next stamp per node process, s
+    wall = time.time_ns() // 10**6 * 10**6 + 123_457  # wall-clock stamps, ns
+    clock = {"floor": wall, "estimator": wall}  # next stamp per node process, ns
     for spin, rates in (("wait", (100, 1000)), ("busy", (100,))):
         floor = Child(f"floor_{spin}", _floor_argv(spin))
         try:
@@ -338,7 +356,7 @@ def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float
     return blocks
 
 
-def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode: str,
+def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, int], mode: str,
                  spin: str, rates: tuple[int, ...], rounds: int, seconds_100: float,
                  seconds_1k: float, warmup: float) -> list[Block]:
     """One estimator process's blocks, each beside a floor block of the same epochs."""
@@ -348,12 +366,12 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode
     try:
         harness.wait_matched("estimator", est, with_imu)
         scen.next = 0
-        clock["estimator"] = 1.0
+        clock["estimator"] = time.time_ns() // 10**6 * 10**6 + 123_457
         for who in ("floor", "estimator"):  # warm-up: filter initialization
             n = int(warmup * 100)
             los, imu, stamps = scen.take(n, clock[who], 0.01, with_imu)
             harness.run_block(who, los, imu, stamps, 0.01)
-            clock[who] += n * 0.01
+            clock[who] += n * 10_000_000
             if who == "floor":
                 scen.next = 0
         for _ in range(rounds):
@@ -365,8 +383,9 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, float], mode
                     scen.next = start_geo
                     los, imu, stamps = scen.take(n, clock[who], period, with_imu)
                     lat, dropped = harness.run_block(who, los, imu, stamps, period)
-                    clock[who] = round(clock[who] + n * period + 0.01, 6)
-                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped))
+                    exact = harness.exact[who]
+                    clock[who] += n * round(period * 1e9) + 10_000_000
+                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped, exact))
     finally:
         rc = est.stop()
         if rc not in (0, -signal.SIGINT):
@@ -382,9 +401,9 @@ def print_table(blocks: list[Block]) -> None:
     """Estimator figures beside the floor measured in the alternate blocks."""
     print("\nLOS published -> pose received (ms), floor = pass-through node, same run, "
           "alternating blocks")
-    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'p50':>7} "
-            f"{'p99':>7} | {'floor p50':>9} {'p99':>7} {'drop':>5} | {'p50-floor':>9} "
-            f"{'target':>7}")
+    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'exact':>6} "
+            f"{'p50':>7} {'p90':>7} {'p99':>7} | {'floor p50':>9} {'p90':>7} {'drop':>5} | "
+            f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7}")
     print(head)
     print("-" * len(head))
     for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
@@ -400,12 +419,17 @@ def print_table(blocks: list[Block]) -> None:
         e_drop = sum(b.dropped for b in est)
         f_drop = sum(b.dropped for b in flo)
         n = sum(b.published for b in est)
+        exact = sum(b.exact for b in est)
         delta = _pct(e_lat, 50) - _pct(f_lat, 50)
-        ok = "met" if e_drop == 0 and delta <= 0.5 else "missed"
-        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {_pct(e_lat, 50):>7.3f} "
-              f"{_pct(e_lat, 99):>7.3f} | {_pct(f_lat, 50):>9.3f} {_pct(f_lat, 99):>7.3f} "
-              f"{f_drop:>5} | {delta:>9.3f} {ok:>7}")
-    print("target: 0 dropped and p50 within 0.5 ms of the floor; p99 for information")
+        delta90 = _pct(e_lat, 90) - _pct(f_lat, 90)
+        ok = "met" if e_drop == 0 and delta <= 0.5 and delta90 <= 1.0 and exact == n - e_drop \
+            else "missed"
+        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {exact:>6} "
+              f"{_pct(e_lat, 50):>7.3f} {_pct(e_lat, 90):>7.3f} {_pct(e_lat, 99):>7.3f} | "
+              f"{_pct(f_lat, 50):>9.3f} {_pct(f_lat, 90):>7.3f} {f_drop:>5} | {delta:>9.3f} "
+              f"{delta90:>9.3f} {ok:>7}")
+    print("target: 0 dropped, every pose stamp == its los stamp (exact), p50 within 0.5 ms and "
+          "p90 within 1 ms of the floor; p99 for information")
     print("spin: wait = both processes block between messages (the estimator's default); "
           "busy = both poll (estimator spin:=busy), one core each kept at 100 %")
 
@@ -437,7 +461,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
         for idle in (0.0, 0.01):
             config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
             estimator = Estimator(config)
-            los_b, imu_b, _ = scen.take(n_epochs, 1.0, 0.01, with_imu=True)
+            los_b, imu_b, _ = scen.take(n_epochs, 1_800_000_000_123_456_789, 0.01, with_imu=True)
             scen.next = 0
             cost = np.zeros((n_epochs, 6))
             marks: list[float] = []
@@ -453,7 +477,7 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
                     imu = imu_from_cdr(imu_b[k])  # as estimator_node decodes it
                 t2 = clock()
                 if mode == "ekf_imu":
-                    estimator.on_imu(imu.stamp, imu.linear_acceleration, imu.angular_velocity)
+                    estimator.on_imu(imu.t_ns, imu.linear_acceleration, imu.angular_velocity)
                 t3 = clock()
                 out = estimator.on_los(los, lambda _e, mark=mark: mark(clock()))
                 t5 = clock()
@@ -506,7 +530,7 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
     bad = 0
     for i in range(cases):
         frame, child = "t" * int(rng.integers(1, 12)), "s" * int(rng.integers(1, 12))
-        stamp = float(rng.uniform(0.0, 2e9)) if i % 2 else float(rng.integers(0, 10**6)) * 0.01
+        stamp = int(rng.integers(0, 2 * 10**18)) if i % 2 else int(rng.integers(0, 10**6)) * 10**7
         p = rng.normal(size=3) * 10 ** rng.uniform(-3, 3)
         sig = rng.normal(size=3) * rng.uniform(0.0, 1.5)
         v, w = rng.normal(size=3), rng.normal(size=3)

@@ -3,9 +3,23 @@
 :class:`Estimator` turns line-of-sight sets (:class:`visnav_msgs_py.los.LosSet`) and IMU
 samples into state estimates, in the order they arrive:
 
-1. **Validate** each input; a bad one raises :class:`RejectedMeasurement` with a reason
-   (unknown or duplicate beacon id, a stamp not later than the last one processed,
-   non-finite values) and leaves the estimator unchanged, so a node can count and log it.
+1. **Validate** each input; a bad one raises :class:`RejectedMeasurement` with a
+   :class:`~visnav_estimator.reasons.Reason` (unknown or duplicate beacon id, a stamp
+   not later than the last one processed, non-finite values, an implausible IMU sample)
+   and leaves the estimate unchanged, so a node can count and log it.
+
+   **Time** is integer nanoseconds (``header.stamp``): an output carries its set's stamp
+   exactly. The filters compute in float seconds after the run's time reference (its
+   first input), so their arithmetic is the same at 1.8e9 s as at 0. A stamp back by
+   more than ``time_jump_back`` starts a new run (reset, an event); a stamp more than
+   ``max_stamp_jump`` ahead is a ``future_stamp``, dropped, and becomes the new time base
+   only when ``future_confirm`` consistent inputs confirm it.
+
+   **IMU samples** beyond ``accel_range``/``gyro_range``, or a spike beyond
+   ``accel_max_step``/``gyro_max_step`` from the last good sample (not confirmed by the
+   next), are dropped: the filter bridges them with the held sample. ``imu_fault_run``
+   rejected samples in a row are an IMU fault: ``ekf_imu`` publishes GLSDC poses
+   (health ``degraded``) until the IMU has been good for ``imu_recover_time``.
 2. **GLSDC** every epoch (seed §4.4): warm-started from the previous converged solution
    (or the filter's pose), cold-started from the Table 5 guess otherwise. Its result is
    reported with every output (``/visnav/glsdc/pose``, diagnostics).
@@ -70,7 +84,6 @@ from visnav_estimator.ekf import (
 )
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
-from visnav_estimator.reasons import Reason
 from visnav_estimator.glsdc import (
     GlsdcResult,
     GlsdcSettings,
@@ -78,10 +91,12 @@ from visnav_estimator.glsdc import (
     solve,
     too_few_result,
 )
+from visnav_estimator.reasons import Reason
 
 __all__ = [
     "COASTING_MESSAGE",
     "DONE_TAKEN",
+    "NS_PER_S",
     "UNKNOWN_VARIANCE",
     "BlockRecords",
     "Estimator",
@@ -91,6 +106,7 @@ __all__ = [
     "RejectedMeasurement",
     "StateEstimate",
     "degraded_message",
+    "shown",
     "warm_up",
 ]
 
@@ -385,6 +401,12 @@ def _valid_ns(stamp: object) -> bool:
     )
 
 
+def _max_step(new: list[float], old: FloatArray) -> float:
+    """``max |new − old|`` over the three axes (the block kernel's comparison)."""
+    o = old.tolist()
+    return float(max(abs(new[0] - o[0]), abs(new[1] - o[1]), abs(new[2] - o[2])))
+
+
 #: ``done`` of an input the estimator took through :meth:`Estimator.on_imu` /
 #: :meth:`Estimator.on_los` (its result is in :attr:`BlockRecords.taken`).
 DONE_TAKEN = bk.DONE_TAKEN
@@ -582,7 +604,7 @@ class Estimator:
                 Reason.MALFORMED, f"{what} stamp {t_ns!r} is not an integer of ns within "
                 f"builtin_interfaces/Time",
             )
-        t = int(t_ns)  # type: ignore[call-overload]
+        t: int = int(cast(int, t_ns))
         cfg = self._config
         if self._t0 is None:
             self._t0 = t
@@ -602,7 +624,7 @@ class Estimator:
         jump = round(cfg.max_stamp_jump * NS_PER_S)
         if t - latest > jump:
             cand = self._candidate
-            if cand is not None and cand[0] < t <= cand[0] + jump:
+            if cand is not None and cand[0] <= t <= cand[0] + jump:
                 cand = (t, cand[1] + 1)
             else:
                 cand = (t, 1)
@@ -633,8 +655,9 @@ class Estimator:
             RejectedMeasurement: ``imu_out_of_range`` or ``imu_spike``.
         """
         cfg = self._config
-        a_max = float(np.max(np.abs(a)))
-        g_max = float(np.max(np.abs(g)))
+        af, gf = a.tolist(), g.tolist()  # three floats each: cheaper than numpy calls
+        a_max = max(abs(af[0]), abs(af[1]), abs(af[2]))
+        g_max = max(abs(gf[0]), abs(gf[1]), abs(gf[2]))
         if a_max > cfg.accel_range or g_max > cfg.gyro_range:
             self._imu_rejected()
             raise RejectedMeasurement(
@@ -646,14 +669,14 @@ class Estimator:
         held = self._imu_held
         if held is None:
             return
-        da = float(np.max(np.abs(a - held[1])))
-        dg = float(np.max(np.abs(g - held[2])))
+        da = _max_step(af, held[1])
+        dg = _max_step(gf, held[2])
         if da <= cfg.accel_max_step and dg <= cfg.gyro_max_step:
             return
         suspect = self._imu_suspect
         if suspect is not None and (
-            float(np.max(np.abs(a - suspect[0]))) <= cfg.accel_max_step
-            and float(np.max(np.abs(g - suspect[1]))) <= cfg.gyro_max_step
+            _max_step(af, suspect[0]) <= cfg.accel_max_step
+            and _max_step(gf, suspect[1]) <= cfg.gyro_max_step
         ):
             return  # two samples agree on the new level: a real step
         self._imu_suspect = (a, g)
