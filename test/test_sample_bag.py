@@ -20,8 +20,9 @@ def test_sample_bag_holds_the_first_two_seconds_of_the_approach() -> None:
         }
         los = [los_from_cdr(m.data) for m in reader.messages(["/visnav/los"])]
     assert len(los) == 201
-    stamps = np.array([s.stamp for s in los])
-    np.testing.assert_allclose(np.diff(stamps), 0.01, atol=1e-9)
+    stamps = [s.stamp for s in los]
+    assert all(isinstance(t, int) for t in stamps)
+    assert np.diff(stamps).tolist() == [10_000_000] * 200  # 100 Hz, exact integer ns
     assert all(s.beacon_ids.tolist() == list(range(1, 9)) for s in los)
     norms = np.linalg.norm(np.concatenate([s.vectors for s in los]), axis=1)
     np.testing.assert_allclose(norms, 1.0, atol=1e-12)

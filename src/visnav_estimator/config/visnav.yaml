@@ -17,7 +17,7 @@
     rate_factor: 1.0              # real time; stamps = node clock at start + scenario time
     duration: 0.0                 # s; 0 keeps the scenario's own
     loop: false                   # the node exits 0 at the end of the scenario
-    start_time: 0.0               # s, ROS time of scenario time 0 (only with /clock)
+    start_time_ns: 0              # ns, ROS time of scenario time 0 (integer, exact)
     target_frame: visnav_target
     sensor_frame: visnav_sensor
     wait_for_subscribers: 1       # start once the estimator subscribes to los and imu
@@ -53,6 +53,19 @@
     divergence_epochs: 50
     max_position_std: 1000.0      # m
     max_coast_time: 5.0           # s
+    # Time jumps (defaults and reasons: docs/parameters.md).
+    time_jump_back: 1.0           # s; a stamp further back resets the estimator
+    max_stamp_jump: 5.0           # s; a stamp further ahead is held until confirmed
+    future_confirm: 3             # consistent inputs that confirm a far-ahead time base
+    max_clock_ahead: 1.0          # s, ahead of /clock under use_sim_time; 0 disables
+    # IMU plausibility: 2x the full scale of a +-2 g, +-100 deg/s tactical IMU.
+    accel_range: 39.2266          # m/s^2
+    gyro_range: 3.4907            # rad/s
+    accel_max_step: 19.6133       # m/s^2 between two samples
+    gyro_max_step: 1.7453         # rad/s between two samples
+    imu_fault_run: 5              # rejected samples in a row -> IMU fault (GLSDC poses)
+    imu_recover_time: 0.1         # s of good samples before the IMU filter restarts
+    max_los_points: 1024          # a larger los set is rejected before decoding
     imu_topic: imu                # relative: /visnav/imu
     los_topic: los                # relative: /visnav/los
     measurement_qos: reliable     # reliable | sensor_data

@@ -333,9 +333,9 @@ def test_end_to_end_estimates_agree_with_direct_los(tmp_path: Path) -> None:
     z_p: list[np.ndarray] = []
     z_s: list[np.ndarray] = []
     levels: list[np.ndarray] = []
-    k_first = int(np.floor(listener.los[0].stamp * 100.0 + 1e-6))
+    k_first = listener.los[0].stamp // 10_000_000  # integer ns, 100 Hz epochs
     for los in listener.los:
-        k = int(np.floor(los.stamp * 100.0 + 1e-6))
+        k = los.stamp // 10_000_000
         if k < k_first + 100:  # 1 s for the power loop to settle from its start
             continue
         levels.append(los.intensity)
@@ -516,7 +516,7 @@ def test_corrupting_relay_loses_only_damaged_frames(
     assert int(link["frames_missed"]) == relay.n_damaged  # counted exactly
     assert int(link["crc_errors"]) > 0 and int(link["bytes_discarded"]) > 0
     delivered = {
-        (round((los.stamp + off) * 1e6), int(b))
+        (los.stamp // 1000 + round(off * 1e6), int(b))
         for los in los_sets
         for off, b in zip(los.t_offset, los.beacon_ids, strict=True)
     }
