@@ -164,10 +164,10 @@ def step_matches_update(
     a: object, s: object, t: float, b: FloatArray, sig: FloatArray, X: FloatArray,
     off: FloatArray,
 ) -> None:
-    """Run one epoch through ``a.update_epoch`` + ``a.output()`` and through
+    """Run one epoch through ``a.update_epoch`` + ``a.output(t)`` and through
     ``s.step_epoch`` (two filters in the same state) and assert identical results."""
     ref = a.update_epoch(t, b, sig, X, off)  # type: ignore[attr-defined]
-    out, P_out = a.output()  # type: ignore[attr-defined]
+    out, P_out = a.output(t)  # type: ignore[attr-defined]
     got = s.step_epoch(  # type: ignore[attr-defined]
         t, np.ascontiguousarray(b), np.ascontiguousarray(sig), np.ascontiguousarray(X),
         np.ascontiguousarray(off),

@@ -14,6 +14,7 @@ from visnav_estimator.ekf import (
     EkfSettings,
     ZeroAccelEkf,
     chi2_gate_2dof,
+    dcm,
     mrp_B,
     mrp_exp_step,
     mrp_rate_jacobian,
@@ -444,3 +445,37 @@ def test_step_epoch_is_update_epoch_then_output() -> None:
         step_matches_update(a, s, truth.t[k], b[keep], sig[keep], BEACONS[keep], off[keep])
     with pytest.raises(MeasurementError, match="disagree"):
         s.step_epoch(1.0, np.zeros((2, 3)), np.zeros(2), BEACONS[:2], np.zeros(3))
+
+
+def test_output_at_an_earlier_time_moves_the_state_by_the_model() -> None:
+    # The published state at t − Δ (the epoch stamp before the latest sample time): known
+    # values of the zero-acceleration model, the filter itself unchanged.
+    rng = np.random.default_rng(21)
+    ekf = ZeroAccelEkf()
+    x = np.concatenate([[-8.0, 3.0, 2.0], [0.1, -0.2, 0.05], [0.8, -0.3, -0.2],
+                        [0.02, -0.03, 0.01]])
+    L = rng.normal(size=(12, 12)) * 1e-3
+    P = L @ L.T + 1e-8 * np.eye(12)
+    ekf.set_state(5.0, x, P)
+    dt = -0.007
+    out, P_out = ekf.output(5.0 + dt)
+    np.testing.assert_allclose(out[0:3], x[0:3] + dt * x[6:9], rtol=0, atol=1e-15)
+    sigma = mrp_exp_step(x[3:6], x[9:12], dt)
+    np.testing.assert_allclose(out[3:6], sigma, rtol=0, atol=1e-15)
+    want_R = Rotation.from_mrp(x[3:6]) * Rotation.from_rotvec(x[9:12] * dt)
+    assert (Rotation.from_mrp(out[3:6]).inv() * want_R).magnitude() < 1e-14
+    np.testing.assert_allclose(out[6:9], dcm(sigma) @ x[6:9], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(out[9:12], x[9:12])
+    # Φ of the position rows is [I, Δt I] on [p, v]: the position covariance is exact.
+    Ppp = P[0:3, 0:3] + dt * (P[0:3, 6:9] + P[6:9, 0:3]) + dt * dt * P[6:9, 6:9]
+    np.testing.assert_allclose(P_out[0:3, 0:3], Ppp, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(P_out[9:12, 9:12], P[9:12, 9:12], rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(P_out, P_out.T)
+    assert np.all(np.linalg.eigvalsh(P_out) > 0.0)
+    # The filter did not move; its own time gives output() exactly.
+    assert ekf.t == 5.0
+    np.testing.assert_array_equal(ekf.x, x)
+    for a, b in zip(ekf.output(5.0), ekf.output(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(MeasurementError, match="not finite"):
+        ekf.output(float("nan"))

@@ -211,3 +211,31 @@ def test_step_epoch_is_update_epoch_then_output() -> None:
         b = measure(rng, run.truth.p[k], run.truth.R[k])
         keep = slice(0, 2) if 20 <= k < 25 else slice(0, 0) if k == 30 else slice(None)
         step_matches_update(a, s, run.truth.t[k], b[keep], sig[keep], BEACONS[keep], offsets[keep])
+
+
+def test_output_at_an_earlier_time_uses_the_held_sample() -> None:
+    # Brought back Δt with the held sample: the bias-corrected gyro turns the attitude,
+    # the bias-corrected specific force (here: none) and the velocity move the position.
+    ekf = ImuEkf(_settings())
+    bg = np.array([0.01, -0.02, 0.015])
+    ba = np.array([0.05, -0.03, 0.04])
+    w = np.array([0.02, -0.03, 0.01])
+    ekf.on_imu(1.0, ba, w + bg)  # specific force zero once b_a is taken off
+    x = np.concatenate([[-8.0, 3.0, 2.0], [0.1, -0.2, 0.05], [0.8, -0.3, -0.2], ba, bg])
+    P = np.diag([1e-6] * 3 + [1e-7] * 3 + [1e-5] * 3 + [1e-6] * 3 + [1e-8] * 3)
+    ekf.set_state(1.0, x, P)
+    dt = -0.007
+    out, P_out = ekf.output(1.0 + dt)
+    np.testing.assert_allclose(out[0:3], x[0:3] + dt * x[6:9], rtol=0, atol=1e-15)
+    want_R = Rotation.from_mrp(x[3:6]) * Rotation.from_rotvec(w * dt)
+    assert (Rotation.from_mrp(out[3:6]).inv() * want_R).magnitude() < 1e-14
+    np.testing.assert_allclose(out[9:12], w, rtol=0, atol=1e-15)
+    # Position variance: Φ = [I, Δt I, ...] on [p, v] with a diagonal P (f = 0, so the
+    # attitude does not enter the position rows beyond second order in Δt).
+    np.testing.assert_allclose(
+        np.diag(P_out)[0:3], 1e-6 + dt * dt * 1e-5, rtol=1e-9, atol=0
+    )
+    assert ekf.t == 1.0
+    np.testing.assert_array_equal(ekf.x, x)
+    for a, b in zip(ekf.output(1.0), ekf.output(), strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -14,7 +14,17 @@ from visnav_estimator.estimator import UNKNOWN_VARIANCE, Estimator, RejectedMeas
 from visnav_estimator.config import EstimatorConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from estimator_synthetic import BEACON_IDS, IMU_CFG, imu_truth, los_set, measure, ns
+from estimator_synthetic import (
+    BEACON_IDS,
+    BEACONS,
+    IMU_CFG,
+    attitude_error,
+    imu_truth,
+    look_at,
+    los_set,
+    measure,
+    ns,
+)
 
 DT = 0.01
 
@@ -205,12 +215,58 @@ def test_time_multiplexed_epochs(run) -> None:
         b = np.stack([measure(rng, *pose(t + off[i]))[i] for i in range(8)])
         out = est.on_los(_los(t, b, offsets=off))
     assert out.stamp == ns(run.truth.t[199])  # the set's own stamp, exactly
-    assert abs(out.estimate.stamp - (out.stamp + 7_000_000)) <= 1
-    assert abs(out.glsdc_stamp - (out.stamp + 3_500_000)) <= 1
-    p_true, _ = pose(run.truth.t[199] + 0.007)
+    assert out.estimate.stamp == out.stamp  # the state brought back to it
+    assert abs(out.glsdc_stamp - (out.stamp + 3_500_000)) <= 1  # GLSDC: the mean offset
+    p_true, _ = pose(run.truth.t[199])
     std = np.sqrt(np.diag(out.estimate.P)[:3])
     assert np.all(np.abs(out.estimate.position - p_true) < 4 * std)
 
+
+@pytest.mark.parametrize("mode", ["ekf", "ekf_imu"])
+def test_published_state_refers_to_the_stamp(mode) -> None:
+    # Constant-velocity, constant-rate truth seen by time-multiplexed beacons (sample i
+    # at stamp + i ms) with little noise: the filter stands at stamp + 7 ms; the
+    # published pose and attitude must match the truth at the stamp far better than the
+    # 7 ms of motion (|v|·7 ms = 6.1 mm, |ω|·7 ms = 2.6e-4 rad).
+    est = Estimator(EstimatorConfig(mode=mode, **IMU_CFG))
+    rng = np.random.default_rng(88)
+    noise = 1e-5
+    off = np.arange(8) * 1e-3
+    p0 = np.array([-8.0, 3.0, 2.0])
+    v0 = np.array([0.8, -0.3, -0.2])
+    w0 = np.array([0.02, -0.03, 0.01])  # sensor frame, rad/s
+    R0 = look_at(p0, BEACONS.mean(axis=0))
+
+    def pose(tt):
+        return p0 + v0 * tt, R0 * Rotation.from_rotvec(w0 * tt)
+
+    out = None
+    for k in range(300):
+        t = 0.01 * k
+        if mode == "ekf_imu":
+            # A perfect IMU of the unaccelerated sensor (gravity zero: the default).
+            est.on_imu(ns(t), np.zeros(3), w0)
+        b = np.stack([measure(rng, *pose(t + off[i]), noise=noise)[i] for i in range(8)])
+        out = est.on_los(los_set(t, b, offsets=off, sigma=noise))
+    assert out is not None and out.health == "ok" and out.estimate.stamp == out.stamp
+    t = 0.01 * 299
+    late, turn = np.linalg.norm(v0) * 0.007, np.linalg.norm(w0) * 0.007
+    e = out.estimate
+    p_true, R_true = pose(t)
+    assert np.linalg.norm(e.position - p_true) < 0.15 * late
+    assert np.linalg.norm(attitude_error(e.sigma, R_true)) < 0.3 * turn
+    np.testing.assert_allclose(e.velocity, R_true.inv().apply(v0), atol=2e-2)  # sensor frame
+    np.testing.assert_allclose(e.omega, w0, atol=2e-3)
+    # The filter itself stays at its latest sample time: its own state, taken as the
+    # stamp's, would be the 7 ms of motion off ...
+    f = est.estimate()
+    assert f is not None and f.stamp == out.stamp + 7_000_000
+    assert np.linalg.norm(f.position - p_true) > 0.8 * late
+    assert np.linalg.norm(attitude_error(f.sigma, R_true)) > 0.8 * turn
+    # ... and the published error is the filter's own error at its time, moved by the
+    # model over 7 ms (only the velocity error · 7 ms apart).
+    p_late, _ = pose(t + 0.007)
+    assert np.linalg.norm((e.position - p_true) - (f.position - p_late)) < 0.02 * late
 
 def test_run_time_control() -> None:
     est = Estimator(EstimatorConfig(mode="ekf"))

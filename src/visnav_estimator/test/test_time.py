@@ -108,7 +108,8 @@ def test_output_stamp_is_the_sets_stamp_to_the_nanosecond() -> None:
     assert [o.stamp for o in outs] == [WALL + 1 + k * DT_NS for k in range(N)]
     assert all(isinstance(o.stamp, int) for o in outs)
     est = outs[-1].estimate
-    assert est is not None and est.stamp - outs[-1].stamp == 7_000_000  # last beacon's sample
+    # The state is brought from the last beacon's sample time back to the set's stamp.
+    assert est is not None and est.stamp == outs[-1].stamp
 
 
 # --------------------------------------------------------------------------- time jumps

@@ -113,12 +113,12 @@ CFG_SIZE = 26
 # Float record of a line-of-sight epoch (``rec_f``).
 R_STAMP = 0
 R_GLSDC_STAMP = 1
-R_EST_STAMP = 2
+R_EST_STAMP = 2  # the filter's time (latest sample); the outputs refer to R_STAMP
 R_NIS = 3
 R_SINCE = 4
 R_COND = 5
 R_J = 6
-R_OUT = 7  # (12,)
+R_OUT = 7  # (12,) published state, brought to R_STAMP
 R_P_OUT = 19  # (144,)
 R_BIAS = 163  # (6,)
 R_P_BIAS = 169  # (36,)
@@ -351,13 +351,14 @@ def run_block(
                 if dt > 0.0:
                     k.imu_propagate(xw, Pw, dt, u)
                     t = stamp
-                gyro = u[k.IMU_GYRO] if st[ST_FILTER_IMU] != 0.0 else xw[12:15]
-                out, P_out = k.output_state(xw, Pw, gyro - xw[12:15], 12, -1.0, rate_var)
+                out, P_out = k.imu_output(
+                    xw, Pw, stamp - t, u, st[ST_FILTER_IMU] != 0.0, rate_var
+                )
             else:
                 if dt > 0.0:
                     k.zero_accel_propagate(xw, Pw, dt, cfg[CFG_Q_VELOCITY], cfg[CFG_Q_RATE])
                     t = stamp
-                out, P_out = k.output_state(xw, Pw, xw[9:12].copy(), 9, 1.0, zero3)
+                out, P_out = k.zero_accel_output(xw, Pw, stamp - t)
         else:
             use_gate = updates >= cfg[CFG_GATE_WARMUP]
             updates += 1.0

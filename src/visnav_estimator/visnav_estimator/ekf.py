@@ -776,7 +776,9 @@ class LosEkf(abc.ABC):
         self, stamp: float, b: FloatArray, sigma: FloatArray, beacons: FloatArray,
         t_offset: FloatArray,
     ) -> EpochStep:
-        """:meth:`update_epoch` (batch form) then :meth:`output`, in one kernel call.
+        """:meth:`update_epoch` (batch form) then :meth:`output` at ``stamp``, in one kernel
+        call: the filter stands at the epoch's latest sample time afterwards, its published
+        state refers to ``stamp``.
 
         The same arithmetic and the same state afterwards as the two calls; only the
         per-group internals (:class:`LosUpdate`) are not returned. It is the estimator's
@@ -805,7 +807,7 @@ class LosEkf(abc.ABC):
             )
         if n_b == 0:
             self.propagate_to(stamp)
-            out, P_out = self.output()
+            out, P_out = self.output(stamp)
             return EpochStep(0.0, 0, 0, 0, out, P_out)
         x, P = self._state()
         use_gate = self._updates >= GATE_WARMUP_UPDATES
@@ -842,8 +844,24 @@ class LosEkf(abc.ABC):
         or :func:`~visnav_estimator.ekf_kernels.imu_step`) on ``x``, ``P`` in place."""
 
     @abc.abstractmethod
-    def output(self) -> tuple[FloatArray, FloatArray]:
-        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12)."""
+    def output(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12) at time
+        ``t`` (default: the filter's time :attr:`t`).
+
+        The filter's state brought from its own time to ``t`` with its own motion model
+        and ``Φ P Φᵀ`` (no process noise); the filter itself does not move. An epoch's
+        outputs are this at the epoch's stamp, a few ms before the latest sample time
+        the filter stands at (:meth:`step_epoch`).
+        """
+
+    def _output_dt(self, t: float | None) -> float:
+        """``t − t_filter`` of :meth:`output` (0 for ``None``); ``t`` must be finite."""
+        if t is None:
+            return 0.0
+        dt = float(t) - self._t
+        if not math.isfinite(dt):
+            raise MeasurementError(f"output time {t!r} is not finite")
+        return dt
 
     # -- outputs
     def sensor_velocity(self) -> tuple[FloatArray, FloatArray]:
@@ -949,11 +967,13 @@ class ZeroAccelEkf(LosEkf):
             TIME_GROUP_TOLERANCE,
         )
 
-    def output(self) -> tuple[FloatArray, FloatArray]:
-        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
+    def output(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12) at ``t``
+        (default: the filter's time), :func:`visnav_estimator.ekf_kernels.zero_accel_output`.
 
-        ``v_s = A(σ) v`` is the velocity in the sensor frame (SPEC §1); the covariance is
-        mapped with the Jacobian of that change of frame.
+        ``p + v·Δt``, σ by the exact rotation of ``ω`` over ``Δt = t − t_filter``,
+        ``Φ P Φᵀ``; ``v_s = A(σ) v`` is the velocity in the sensor frame (SPEC §1), the
+        covariance mapped with the Jacobian of that change of frame.
         """
         x, P = self._state()
-        return k.output_state(x, P, x[9:12].copy(), 9, 1.0, self._zero3)
+        return k.zero_accel_output(x, P, self._output_dt(t))

@@ -312,14 +312,17 @@ class ImuEkf(LosEkf):
         x, P = self._state()
         return x[9:15].copy(), P[9:15, 9:15].copy()
 
-    def output(self) -> tuple[FloatArray, FloatArray]:
-        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12).
+    def output(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
+        """Published state ``[p, σ, v_s, ω]`` (12,) and its covariance (12, 12) at ``t``
+        (default: the filter's time), :func:`visnav_estimator.ekf_kernels.imu_output`.
 
-        ``v_s = A(σ) v`` (sensor frame), ``ω = ω̃ − b_g`` of the held gyro sample (zero
-        when none is held); the rate variance adds the gyro's per-sample white noise
+        The state moves over ``Δt = t − t_filter`` with the held sample (its specific
+        force less ``b_a`` and gravity, ``ω̃ − b_g``), ``Φ P Φᵀ``; ``v_s = A(σ) v``
+        (sensor frame), ``ω = ω̃ − b_g`` of the held gyro sample (zero, and no move, when
+        none is held); the rate variance adds the gyro's per-sample white noise
         ``N_g²/Δt_imu``.
         """
         x, P = self._state()
-        gyro: FloatArray = self._imu.gyro if self._imu is not None else x[12:15]
-        rate = gyro - x[12:15]
-        return k.output_state(x, P, rate, 12, -1.0, self._rate_var())
+        return k.imu_output(
+            x, P, self._output_dt(t), self._u, self._imu is not None, self._rate_var()
+        )

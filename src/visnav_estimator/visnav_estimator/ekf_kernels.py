@@ -46,6 +46,7 @@ __all__ = [
     "epoch_times",
     "imu_epoch",
     "imu_jacobian",
+    "imu_output",
     "imu_propagate",
     "imu_retro_terms",
     "imu_step",
@@ -63,6 +64,7 @@ __all__ = [
     "warm_up",
     "zero_accel_epoch",
     "zero_accel_jacobian",
+    "zero_accel_output",
     "zero_accel_propagate",
     "zero_accel_step",
     "zero_accel_transition",
@@ -1025,13 +1027,14 @@ def zero_accel_step(
 ) -> StepResult:
     """A zero-acceleration epoch of ``N >= 1`` beacons at ``stamp + off`` (batch form,
     :func:`epoch_times`), :func:`zero_accel_epoch`, then the published state of the result
-    (:func:`output_state`): the filter's ``update_epoch`` and ``output`` in one call."""
+    brought to ``stamp`` (:func:`zero_accel_output`): the filter's ``update_epoch`` and
+    ``output(stamp)`` in one call; the filter itself stays at its own time ``t_new``."""
     times = epoch_times(stamp, off, group_tolerance)
     status, n_acc, nis, dof, t_new, x_new, P_new = _step_totals(zero_accel_epoch(
         x, P, t, times, b, sig, X, q_velocity, q_rate, gate, use_gate, so_threshold,
         so_max_relative, so_step,
     ))
-    out, P_out = output_state(x_new, P_new, x_new[9:12].copy(), 9, 1.0, np.zeros(3))
+    out, P_out = zero_accel_output(x_new, P_new, stamp - t_new)
     return status, n_acc, nis, dof, t_new, x_new, P_new, out, P_out
 
 
@@ -1055,14 +1058,14 @@ def imu_step(
     rate_var: FloatArray,
 ) -> StepResult:
     """:func:`zero_accel_step` for the VisNav/IMU filter with the held sample in ``u``:
-    :func:`imu_epoch`, then the published state with ``ω = ω̃ − b_g`` and the gyro's
-    per-sample variance ``rate_var`` (3,) added to the rate variances."""
+    :func:`imu_epoch`, then the published state brought to ``stamp`` (:func:`imu_output`)
+    with ``ω = ω̃ − b_g`` and the gyro's per-sample variance ``rate_var`` (3,) added to
+    the rate variances."""
     times = epoch_times(stamp, off, group_tolerance)
     status, n_acc, nis, dof, t_new, x_new, P_new = _step_totals(imu_epoch(
         x, P, t, times, b, sig, X, u, gate, use_gate, so_threshold, so_max_relative, so_step,
     ))
-    rate = u[IMU_GYRO] - x_new[12:15]
-    out, P_out = output_state(x_new, P_new, rate, 12, -1.0, rate_var)
+    out, P_out = imu_output(x_new, P_new, stamp - t_new, u, True, rate_var)
     return status, n_acc, nis, dof, t_new, x_new, P_new, out, P_out
 
 
@@ -1146,6 +1149,68 @@ def output_state(
     return out, P_out
 
 
+@kernel
+def _retro_covariance(Phi: FloatArray, P: FloatArray) -> FloatArray:
+    """``Φ P Φᵀ``, symmetrized (no process noise: see :func:`zero_accel_output`)."""
+    P_b = Phi @ P @ Phi.T
+    n = P_b.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P_b[i, j] + P_b[j, i])
+            P_b[i, j] = v
+            P_b[j, i] = v
+    return P_b
+
+
+@kernel
+def zero_accel_output(x: FloatArray, P: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Published ``[p, σ, v_s, ω]`` (12,) and covariance (12, 12) of the zero-acceleration
+    filter's ``x``, ``P`` brought ``dt`` s from the filter's time (the epoch's stamp minus
+    its latest sample time: ``dt <= 0``, a few ms) with the filter's own model.
+
+    The motion is :func:`zero_accel_transition`'s (``p + v·dt``, the exact rotation of the
+    constant body rate ``ω`` over ``dt``, ``v`` and ``ω`` unchanged, then the shadow set),
+    the covariance ``Φ P Φᵀ`` with that step's ``Φ`` and **no** process noise: the
+    published covariance is the filter's own, carried along the model, not inflated by a
+    ``Q_d`` that belongs to the forward prediction (over a few ms it would add
+    ``q·|dt|³/3`` to the position variance, far below the filter's). ``x``, ``P`` are not
+    changed; ``dt == 0`` gives :func:`output_state` of ``x``, ``P`` exactly.
+    """
+    if dt != 0.0:
+        x_b, Phi, _ = zero_accel_transition(x, dt, 0.0, 0.0)
+        P_b = _retro_covariance(Phi, P)
+        shadow_switch(x_b, P_b)
+    else:
+        x_b = x
+        P_b = P
+    return output_state(x_b, P_b, x_b[9:12].copy(), 9, 1.0, np.zeros(3))
+
+
+@kernel
+def imu_output(
+    x: FloatArray, P: FloatArray, dt: float, u: FloatArray, held: bool, rate_var: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`zero_accel_output` for the VisNav/IMU filter (IMU model vector ``u``).
+
+    With a held sample (``held``) the state moves by :func:`imu_transition` over ``dt``
+    (the held specific force less the accelerometer bias and gravity for the velocity and
+    position, the bias-corrected gyro ``ω̃ − b_g`` for the attitude, the biases unchanged),
+    the covariance by that step's ``Φ`` without process noise; the published rate is
+    ``ω̃ − b_g`` with ``rate_var`` (3,) added to its variances. Without a held sample the
+    filter has no motion model (it cannot propagate either: the estimator starts it only
+    with a sample) and the state is published at the filter's time with rate zero.
+    """
+    if held and dt != 0.0:
+        x_b, Phi, _ = imu_transition(x, dt, u)
+        P_b = _retro_covariance(Phi, P)
+        shadow_switch(x_b, P_b)
+    else:
+        x_b = x
+        P_b = P
+    gyro = u[IMU_GYRO] if held else x_b[12:15]
+    return output_state(x_b, P_b, gyro - x_b[12:15], 12, -1.0, rate_var)
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel of this module once."""
     rng = np.random.default_rng(0)
@@ -1177,6 +1242,10 @@ def warm_up() -> None:
                 20.0, True, 0.1, 0.25, 1e-3,
             )
         output_state(x, P, np.zeros(3), 9, 1.0, np.zeros(3))
+        if n == 12:
+            zero_accel_output(x, P, -3e-3)
+        else:
+            imu_output(x, P, -3e-3, u, True, np.zeros(3))
         times = np.array([0.02, 0.019, 0.018, 0.017])
         if n == 12:
             zero_accel_epoch(x, P, 0.01, times, b, sig, X, 1e-2, 1e-4, 20.0, True, 0.1, 0.25, 1e-3)

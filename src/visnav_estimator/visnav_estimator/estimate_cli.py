@@ -20,9 +20,12 @@ line-of-sight epoch it writes to ``OUT`` (a new rosbag2 MCAP bag), with the log 
 the input message:
 
 * ``<ns>/pose`` (PoseStamped), ``<ns>/twist`` (Twist), ``<ns>/odom`` (Odometry),
-  ``<ns>/pose_cov`` (PoseWithCovarianceStamped): the filter estimate, when there is one;
+  ``<ns>/pose_cov`` (PoseWithCovarianceStamped): the filter estimate, when there is one,
+  brought to the epoch's stamp (the filter's motion model from the latest beacon
+  sample time back to the stamp);
 * ``<ns>/glsdc/pose`` (PoseWithCovarianceStamped): the epoch's GLSDC pose, when it
-  converged;
+  converged; stamped with the epoch's stamp, the pose refers to stamp + mean
+  ``t_offset``;
 * ``/diagnostics`` (DiagnosticArray): one status per epoch
   (:func:`visnav_estimator.outputs.diagnostic_status`),
   whether or not there is a pose.

@@ -9,7 +9,14 @@ samples into state estimates, in the order they arrive:
    and leaves the estimate unchanged, so a node can count and log it.
 
    **Time** is integer nanoseconds (``header.stamp``): an output carries its set's stamp
-   exactly. The filters compute in float seconds after the run's time reference (its
+   exactly, and a filter's published state refers to that stamp: the filter stands at
+   the epoch's latest beacon sample time (``stamp + max t_offset``, up to ~7 ms later
+   for time-multiplexed beacons) and its state and covariance are brought back to the
+   stamp with its own motion model (:meth:`visnav_estimator.ekf.LosEkf.output`; the
+   filter itself stays where it is). GLSDC's pose (``glsdc/pose``, and the estimate of
+   the ``glsdc`` mode) refers to ``stamp + mean t_offset`` (``glsdc_stamp``): GLSDC has
+   no motion model to move it by, and its message carries the set's stamp all the same.
+   The filters compute in float seconds after the run's time reference (its
    first input), so their arithmetic is the same at 1.8e9 s as at 0. A stamp back by
    more than ``time_jump_back`` starts a new run (reset, an event); a stamp more than
    ``max_stamp_jump`` ahead is a ``future_stamp``, dropped, and becomes the new time base
@@ -159,9 +166,13 @@ class StateEstimate(NamedTuple):
     """One state estimate.
 
     Attributes:
-        stamp: time the estimate refers to, integer ns (the filter's time: the epoch's
-            latest sample time, on the epoch stamp's time base). The messages published
-            from it carry the epoch's own stamp (:attr:`EstimatorOutput.stamp`).
+        stamp: time the estimate refers to, integer ns. For an epoch's estimate it is the
+            epoch's own stamp (:attr:`EstimatorOutput.stamp`, which its messages carry):
+            the filter stands at the epoch's latest beacon sample time (up to the
+            multiplexing span, ~7 ms, later) and its state is brought back to the stamp
+            with the filter's own motion model (``LosEkf.output``). :meth:`Estimator.estimate`
+            gives the state at the filter's own time. In the ``glsdc`` mode it is the
+            GLSDC pose's time (:attr:`EstimatorOutput.glsdc_stamp`).
         position: (3,) sensor position, target frame, m.
         sigma: (3,) MRPs of ``A`` (target -> sensor), ``|σ| <= 1``.
         velocity: (3,) sensor velocity, **sensor** frame, m/s.
@@ -194,7 +205,10 @@ class EstimatorOutput(NamedTuple):
             GLSDC pose so far, or ``ekf_imu`` waiting for its first IMU sample).
         glsdc: this epoch's GLSDC result (converged or not, with its reason).
         glsdc_stamp: time the GLSDC pose refers to (epoch stamp + mean ``t_offset``),
-            integer ns.
+            integer ns. Its ``glsdc/pose`` message carries the epoch's :attr:`stamp`
+            (SPEC §2) while the pose is this much later: GLSDC has no motion model to
+            bring it back (the filter's estimate is brought back; ``glsdc/pose`` is left
+            as the geometric solution of the set).
         n_beacons: beacons in the epoch.
         n_used: beacons the filter used (passed the gate); GLSDC's count in ``glsdc`` mode.
         nis: the filter's NIS of this epoch (0 when no update).
@@ -962,7 +976,7 @@ class Estimator:
             if glsdc is None:
                 glsdc = self._solve_glsdc(b, sig, beacons, start)
             return self._reinitialize(stamp, glsdc, glsdc_stamp, n, epoch, f"diverged: {why}")
-        est = self._estimate_from(filt, update.out, update.P_out)
+        est = self._estimate_from(filt, update.out, update.P_out, stamp)
         if on_estimate is not None:
             on_estimate(est)
         if glsdc is None:
@@ -1215,7 +1229,7 @@ class Estimator:
         for r in range(rec_f.shape[0]):
             rf = rec_f[r]
             n, used, dof, health_code, outcome, iterations, halvings = ints[r]
-            stamp, glsdc_stamp, est_stamp, nis, since, cond, cost = heads[r]
+            stamp, glsdc_stamp, _, nis, since, cond, cost = heads[r]
             self._ref = (stamps[r], stamp)
             if mode == "glsdc":
                 if outcome == bk.GLSDC_CONVERGED:
@@ -1236,12 +1250,12 @@ class Estimator:
             if imu_mode:
                 bias = rf[bk.R_BIAS:bk.R_BIAS + 6]
                 est = StateEstimate(
-                    self._ns(est_stamp), out[0:3], out[3:6], out[6:9], out[9:12], P_out, bias[0:3],
+                    stamps[r], out[0:3], out[3:6], out[6:9], out[9:12], P_out, bias[0:3],
                     bias[3:6], rf[bk.R_P_BIAS:bk.R_P_BIAS + 36].reshape(6, 6),
                 )
             else:
                 est = StateEstimate(
-                    self._ns(est_stamp), out[0:3], out[3:6], out[6:9], out[9:12], P_out
+                    stamps[r], out[0:3], out[3:6], out[6:9], out[9:12], P_out
                 )
             if outcome == bk.GLSDC_CONVERGED:
                 glsdc = pose_result(
@@ -1439,8 +1453,8 @@ class Estimator:
         filt = self._filter
         assert filt is not None  # every caller has just started or updated it
         if est is None:
-            est = self.estimate()
-            assert est is not None
+            out, P = filt.output(stamp)
+            est = self._estimate_from(filt, out, P, stamp)
         return EstimatorOutput(
             stamp=self._ns(stamp),
             mode=self._config.mode,
@@ -1462,14 +1476,17 @@ class Estimator:
         if filt is None:
             return None
         out, P = filt.output()
-        return self._estimate_from(filt, out, P)
+        return self._estimate_from(filt, out, P, filt.t)
 
-    def _estimate_from(self, filt: LosEkf, out: FloatArray, P: FloatArray) -> StateEstimate:
-        """The estimate of ``filt``'s published state ``out`` (12,), ``P`` (12, 12)."""
+    def _estimate_from(
+        self, filt: LosEkf, out: FloatArray, P: FloatArray, t: float
+    ) -> StateEstimate:
+        """The estimate of ``filt``'s published state ``out`` (12,), ``P`` (12, 12) at the
+        run-relative time ``t`` (s) it was brought to."""
         if isinstance(filt, ImuEkf):
             bias, Pb = filt.biases()
             return StateEstimate(
-                stamp=self._ns(filt.t),
+                stamp=self._ns(t),
                 position=out[0:3],
                 sigma=out[3:6],
                 velocity=out[6:9],
@@ -1481,7 +1498,7 @@ class Estimator:
             )
         assert isinstance(filt, ZeroAccelEkf)
         return StateEstimate(
-            stamp=self._ns(filt.t),
+            stamp=self._ns(t),
             position=out[0:3],
             sigma=out[3:6],
             velocity=out[6:9],

@@ -338,7 +338,9 @@ def _filter_messages(
 
 
 def _glsdc_pose(out: EstimatorOutput, target: str) -> bytes:
-    """The ``glsdc/pose`` bytes of a converged epoch (:func:`render_kernels.pose_values`)."""
+    """The ``glsdc/pose`` bytes of a converged epoch (:func:`render_kernels.pose_values`):
+    the epoch's stamp on a pose that refers to ``out.glsdc_stamp`` (stamp + mean
+    ``t_offset``)."""
     g = out.glsdc
     values = np.empty(builders.POSE_VALUES)
     if render_kernels.pose_values(g.p, g.sigma, g.P, values):
