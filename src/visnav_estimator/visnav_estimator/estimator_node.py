@@ -31,8 +31,10 @@ back) and counted by reason in ``/diagnostics`` (``rejected_<reason>``, the word
 counted (``events_<reason>``): a jump back of the input stamps or, under
 ``use_sim_time``, of ``/clock`` resets the estimator; a stamp far ahead of the recent ones
 or of the node's clock never captures it. Every output of an epoch carries the epoch's
-``header.stamp`` exactly. The service ``~/reset`` (std_srvs/Trigger) re-initializes the
-estimator.
+``header.stamp`` exactly, and the filter's pose, twist and odometry are its estimate at
+that stamp (brought back from the epoch's latest beacon sample time by the filter's
+model); ``glsdc/pose`` refers to stamp + mean ``t_offset``. The service ``~/reset``
+(std_srvs/Trigger) re-initializes the estimator.
 """
 
 from __future__ import annotations
