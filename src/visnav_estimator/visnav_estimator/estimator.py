@@ -1471,7 +1471,10 @@ class Estimator:
         )
 
     def estimate(self) -> StateEstimate | None:
-        """The running filter's current estimate (``None`` without a filter)."""
+        """The running filter's current estimate at the filter's own time (after an epoch:
+        its latest beacon sample time, which ``stamp`` says), ``None`` without a filter.
+        An epoch's :attr:`EstimatorOutput.estimate` is this brought back to the epoch's
+        stamp."""
         filt = self._filter
         if filt is None:
             return None
