@@ -126,6 +126,9 @@ def check_command(argv: list[str], helps: dict[str, tuple[str, str]]) -> list[st
             problems.append(f"ros2 launch {pkg} {launch}: no such launch file")
     elif name in helps:
         text = helps[name][1]
+        if args and _subcommands(text) and args[0] in _subcommands(text):
+            text = _subcommand_help(name, args[0])  # e.g. visnav-campaign run --help
+            args = args[1:]
         known = _options(text)
         if name.endswith("_node"):
             problems += _check_ros_args(name, args, helps)
@@ -135,6 +138,21 @@ def check_command(argv: list[str], helps: dict[str, tuple[str, str]]) -> list[st
     elif name not in SYSTEM_COMMANDS:
         problems.append(f"command {name!r} is neither an executable of the packages nor known")
     return problems
+
+
+def _subcommands(text: str) -> set[str]:
+    """The subcommands an argparse usage line lists as ``{a,b,c}``."""
+    match = re.search(r"\{([\w,-]+)\}", text)
+    return set(match.group(1).split(",")) if match else set()
+
+
+def _subcommand_help(exe: str, sub: str) -> str:
+    """``exe sub --help`` of a console script installed beside this Python."""
+    script = Path(sys.executable).with_name(exe)
+    res = subprocess.run([str(script), sub, "--help"], capture_output=True, text=True,
+                         timeout=60, check=False)
+    assert res.returncode == 0, f"{exe} {sub} --help exited {res.returncode}: {res.stderr}"
+    return res.stdout
 
 
 def _check_ros_args(exe: str, args: list[str], helps: dict[str, tuple[str, str]]) -> list[str]:
