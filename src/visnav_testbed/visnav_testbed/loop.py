@@ -1,0 +1,626 @@
+"""The closed loop offline: the commanded world, the very ``Estimator`` the node runs, and a
+controller callable, in one process, deterministic, many times faster than real time.
+
+Public API::
+
+    run_closed_loop(controller, config=LoopConfig()) -> DockRunResult
+    LoopConfig(scenario, seed, estimator_params, mode, truth_navigation, latency_s,
+               max_time_s, faults, bag, namespace, corridor_length_m)
+    Fault(kind, at_distance_m=None, at_time_s=None, duration_s=0.0)
+    ControllerInput(t_ns, odom, health, contact)       # what the controller is called with
+    DockRunResult(...), CommandStats(...), HealthChange(t_s, health, level)
+
+One step of the loop is one epoch of :class:`visnav_sim.closed_loop.ClosedLoopWorld`:
+
+1. the world integrates the chaser under the commands it holds and returns the epoch's
+   IMU samples, its line-of-sight set, the truth and, at the port plane, the contact;
+2. the estimator takes the IMU samples and then the set (the order of a bag and of
+   ``estimator_node``'s sequencer), and its output is rendered into the bytes the node
+   publishes (:func:`visnav_estimator.outputs.render_epoch`);
+3. the controller is called with what a node subscribed to ``odom`` and ``/diagnostics``
+   holds at that moment: the odometry decoded from those bytes, and the estimator's
+   status as the node publishes it (every :data:`EPOCH_STATUS_PERIOD_NS` of measurement
+   time, as ``estimator_node`` thins it);
+4. its command reaches the world at the epoch's stamp plus ``latency_s`` (the LOS stamp →
+   command time of a live loop: the estimator's and the controller's computation and two
+   DDS hops), and the world applies it from there plus its actuator delay.
+
+With ``truth_navigation`` the controller gets the true state instead (stamp = the
+epoch's, covariance at the truth's floor, health always ``ok``) with the same latency: the
+difference of the two runs is the cost of navigation.
+
+Faults (:class:`Fault`) start when the true probe comes within ``at_distance_m`` of the
+port (or at ``at_time_s``): ``blackout`` removes every beacon from the sets for
+``duration_s``; ``estimator_reset`` calls ``Estimator.reset()`` (the node's ``~/reset``);
+``command_silence`` drops the controller's commands for ``duration_s`` (the world's
+command time-out then zeroes the command).
+
+With ``bag`` the loop writes the bag a live run records: ``los``, ``imu``,
+``truth/odom``, the estimator's topics and its ``/diagnostics``, the commands, the
+contact, and the controller's status (when the controller has a ``status()`` method
+returning ``(level, message, values)``, as the reference controller does).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from visnav_testbed.errors import VisnavTestbedError
+from visnav_testbed.navmsg import NavHealth, NavState, odometry_from_cdr, truth_nav_state
+
+FloatArray = npt.NDArray[np.float64]
+
+__all__ = [
+    "DEFAULT_LATENCY_S",
+    "EPOCH_STATUS_PERIOD_NS",
+    "FAULT_KINDS",
+    "CommandStats",
+    "ControllerInput",
+    "DockRunResult",
+    "Fault",
+    "FaultEvent",
+    "HealthChange",
+    "LoopConfig",
+    "LoopError",
+    "run_closed_loop",
+]
+
+#: estimator_node publishes its per-epoch status every 0.1 s of measurement time
+#: (``estimator_node.EPOCH_STATUS_PERIOD``; a test keeps the two equal).
+EPOCH_STATUS_PERIOD_NS = 100_000_000
+
+#: LOS stamp → command received by the simulator in the live loop on this machine
+#: (bench/bench_closed_loop.py measures it: p50 about 2 ms), s.
+DEFAULT_LATENCY_S = 0.002
+
+FAULT_KINDS = ("blackout", "estimator_reset", "command_silence")
+
+#: The name of the controller's status in the bag's /diagnostics.
+CONTROLLER_STATUS_NAME = "docking_controller"
+
+
+class LoopError(VisnavTestbedError):
+    """A closed-loop run that cannot be set up (bad configuration, mismatched beacons)."""
+
+
+class Fault(NamedTuple):
+    """An injected fault.
+
+    Attributes:
+        kind: ``blackout`` | ``estimator_reset`` | ``command_silence``.
+        at_distance_m: start when the true probe is first within this distance of the
+            port, m.
+        at_time_s: or start at this run time, s (one of the two).
+        duration_s: how long a blackout or a silence lasts, s.
+    """
+
+    kind: str
+    at_distance_m: float | None = None
+    at_time_s: float | None = None
+    duration_s: float = 0.0
+
+
+class FaultEvent(NamedTuple):
+    """A fault as it happened: its kind, start and end (run time, s), the true probe
+    distance to the port at its start (m)."""
+
+    kind: str
+    start_s: float
+    end_s: float
+    distance_m: float
+
+
+class ControllerInput(NamedTuple):
+    """What a controller is called with at one epoch.
+
+    Attributes:
+        t_ns: now: the time the estimate became available (epoch stamp + latency), ns.
+        odom: the latest odometry (``None`` before the first estimate).
+        health: the estimator's latest status (``None`` before the first).
+        contact: the contact result once there is one (``captured``, ``t_ns``, ...).
+    """
+
+    t_ns: int
+    odom: NavState | None
+    health: NavHealth | None
+    contact: Any
+
+
+class HealthChange(NamedTuple):
+    """A change of the estimator's health: run time (s), the health, its level."""
+
+    t_s: float
+    health: str
+    level: int
+
+
+class CommandStats(NamedTuple):
+    """The commands of a run.
+
+    Attributes:
+        count: commands sent to the world.
+        kind: their kind (``accel`` | ``vel``; empty without any).
+        max_linear: largest linear magnitude (m/s² or m/s).
+        max_angular: largest angular magnitude (rad/s² or rad/s).
+        rms_linear: RMS of the linear magnitude.
+        dropped: commands a ``command_silence`` fault dropped.
+        timeouts: epochs at which the world reported the command timed out.
+    """
+
+    count: int
+    kind: str
+    max_linear: float
+    max_angular: float
+    rms_linear: float
+    dropped: int
+    timeouts: int
+
+
+class DockRunResult(NamedTuple):
+    """The outcome of one closed-loop run.
+
+    Attributes:
+        docked: contact happened and was captured.
+        contact: the world's contact result (``None`` without contact).
+        time_s: run time at the end (contact, or ``max_time_s``), s.
+        worst_lateral_error_m: largest true lateral offset of the probe from the docking
+            axis while it was within ``corridor_length_m`` of the port plane (0 if never).
+        health_timeline: the estimator's health changes.
+        commands: command statistics.
+        faults: the faults as they happened.
+        transitions: the controller's transitions, if it records them (its
+            ``transitions`` attribute), else empty.
+        final_state: the controller's ``state`` name at the end ('' if none).
+        error_code: the controller's ``error`` at the end (0 if none).
+        retries: the controller's ``retries`` at the end (0 if none).
+        position_error_at_contact_m: |estimated − true| sensor position at contact, m
+            (NaN without contact or estimate).
+        bag: the bag written, if any.
+        wall_time_s: wall-clock duration of the run, s.
+        real_time_factor: run time / wall time.
+        seed, truth_navigation: the run's.
+    """
+
+    docked: bool
+    contact: Any
+    time_s: float
+    worst_lateral_error_m: float
+    health_timeline: list[HealthChange]
+    commands: CommandStats
+    faults: list[FaultEvent]
+    transitions: list[Any]
+    final_state: str
+    error_code: int
+    retries: int
+    position_error_at_contact_m: float
+    bag: Path | None
+    wall_time_s: float
+    real_time_factor: float
+    seed: int
+    truth_navigation: bool
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of one run.
+
+    Attributes:
+        scenario: a closed-loop scenario name or YAML path
+            (:func:`visnav_sim.closed_loop.load_dock_scenario`).
+        seed: the world's seed.
+        estimator_params: a ROS parameter file for the estimator (default: the
+            ``approach.yaml`` shipped with visnav_estimator).
+        mode: override of the estimator mode (``None``: the file's).
+        truth_navigation: feed the controller the truth instead of the estimate.
+        latency_s: LOS stamp → command received by the world, s.
+        max_time_s: end the run without contact after this much run time, s.
+        faults: faults to inject.
+        bag: write the run's bag to this directory (must not exist), or ``None``.
+        namespace: topic namespace of the bag.
+        corridor_length_m: axial length of the corridor the worst lateral error is
+            measured over, m.
+    """
+
+    scenario: str | Path = "dock"
+    seed: int = 0
+    estimator_params: str | Path | None = None
+    mode: str | None = None
+    truth_navigation: bool = False
+    latency_s: float = DEFAULT_LATENCY_S
+    max_time_s: float = 180.0
+    faults: tuple[Fault, ...] = field(default_factory=tuple)
+    bag: str | Path | None = None
+    namespace: str = "/visnav"
+    corridor_length_m: float = 5.0
+
+    def validate(self) -> None:
+        """Raise :class:`LoopError` naming the first bad setting."""
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise LoopError(f"seed must be an int >= 0, got {self.seed!r}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0.0):
+            raise LoopError(f"latency_s must be finite and >= 0, got {self.latency_s!r}")
+        if not (math.isfinite(self.max_time_s) and self.max_time_s > 0.0):
+            raise LoopError(f"max_time_s must be finite and > 0, got {self.max_time_s!r}")
+        if not self.corridor_length_m > 0.0:
+            raise LoopError(f"corridor_length_m must be > 0, got {self.corridor_length_m!r}")
+        for f in self.faults:
+            if f.kind not in FAULT_KINDS:
+                raise LoopError(f"fault kind {f.kind!r} is not one of {FAULT_KINDS!r}")
+            if (f.at_distance_m is None) == (f.at_time_s is None):
+                raise LoopError(f"fault {f!r} needs exactly one of at_distance_m, at_time_s")
+            if not (math.isfinite(f.duration_s) and f.duration_s >= 0.0):
+                raise LoopError(f"fault duration_s must be finite and >= 0, got {f.duration_s!r}")
+        if self.bag is not None and Path(self.bag).exists():
+            raise LoopError(f"bag {str(self.bag)!r} exists already")
+
+
+def default_estimator_params() -> Path:
+    """The ``approach.yaml`` parameter file of visnav_estimator (source tree or install)."""
+    import visnav_estimator
+
+    here = Path(visnav_estimator.__file__).resolve().parent
+    for candidate in (here.parent / "config" / "approach.yaml", here / "config" / "approach.yaml"):
+        if candidate.exists():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("visnav_estimator")) / "config" / "approach.yaml"
+    except ImportError as err:  # pragma: no cover - neither a source tree nor an install
+        raise LoopError("visnav_estimator's approach.yaml not found") from err
+
+
+class _Faults:
+    """Fault state during a run."""
+
+    def __init__(self, faults: tuple[Fault, ...]) -> None:
+        self.pending = list(faults)
+        self.active: list[tuple[Fault, int, int]] = []  # fault, start ns, end ns
+        self.events: list[FaultEvent] = []
+
+    def tick(self, t_ns: int, distance: float) -> list[Fault]:
+        """Start the faults whose trigger has come; return those that started."""
+        started = []
+        for f in list(self.pending):
+            due = (f.at_time_s is not None and t_ns >= round(f.at_time_s * 1e9)) or (
+                f.at_distance_m is not None and distance <= f.at_distance_m
+            )
+            if due:
+                self.pending.remove(f)
+                end = t_ns + round(f.duration_s * 1e9)
+                self.active.append((f, t_ns, end))
+                self.events.append(FaultEvent(f.kind, t_ns * 1e-9, end * 1e-9, distance))
+                started.append(f)
+        self.active = [a for a in self.active if a[2] > t_ns or a[0].duration_s == 0.0]
+        return started
+
+    def on(self, kind: str, t_ns: int) -> bool:
+        return any(f.kind == kind and start <= t_ns < end for f, start, end in self.active)
+
+
+def _command_to_world(cmd: Any) -> Any:
+    """The world's :class:`visnav_sim.closed_loop.Command` of a controller's command
+    (any object with ``kind``, ``frame_id``, ``linear``, ``angular``)."""
+    from visnav_sim.closed_loop import Command
+
+    try:
+        linear = np.asarray(cmd.linear, dtype=np.float64).reshape(3)
+        angular = np.asarray(cmd.angular, dtype=np.float64).reshape(3)
+        kind, frame = str(cmd.kind), str(cmd.frame_id)
+    except (AttributeError, TypeError, ValueError) as err:
+        raise LoopError(
+            f"the controller returned {cmd!r}: a command needs kind, frame_id and 3-vectors "
+            f"linear, angular"
+        ) from err
+    return Command(kind, frame, linear, angular)
+
+
+def run_closed_loop(
+    controller: Callable[[ControllerInput], Any], config: LoopConfig | None = None,
+    **overrides: Any,
+) -> DockRunResult:
+    """Run one docking in the offline closed loop (module docstring).
+
+    Args:
+        controller: called once per epoch with a :class:`ControllerInput`; returns a
+            command (``kind``, ``frame_id``, ``linear``, ``angular``) or ``None`` (no new
+            command: the world holds the last one until its time-out).
+        config: the settings; ``overrides`` replace single fields of it.
+
+    Raises:
+        LoopError: bad settings, or a controller that returns something else than a
+            command.
+    """
+    cfg = replace(config or LoopConfig(), **overrides)
+    cfg.validate()
+    return _Run(controller, cfg).run()
+
+
+class _Run:
+    """One run's state (see :func:`run_closed_loop`)."""
+
+    def __init__(self, controller: Callable[[ControllerInput], Any], cfg: LoopConfig) -> None:
+        from visnav_estimator.config import EstimatorConfig
+        from visnav_estimator.estimator import Estimator, warm_up
+        from visnav_sim.closed_loop import ClosedLoopWorld, load_dock_scenario
+
+        self.cfg = cfg
+        self.controller = controller
+        self.scenario = load_dock_scenario(cfg.scenario)
+        self.world = ClosedLoopWorld(self.scenario, seed=cfg.seed)
+        params = cfg.estimator_params or default_estimator_params()
+        est_cfg = EstimatorConfig.from_ros_yaml(params)
+        if cfg.mode is not None:
+            est_cfg = est_cfg.with_updates(mode=cfg.mode)
+        ids = [int(i) for i in self.scenario.beacon_ids]
+        if sorted(est_cfg.beacon_ids) != sorted(ids):
+            raise LoopError(
+                f"the estimator's beacon_ids {list(est_cfg.beacon_ids)!r} are not the "
+                f"scenario's {ids!r}"
+            )
+        self.est_config = est_cfg
+        warm_up()
+        self.estimator = Estimator(est_cfg)
+        self.latency_ns = round(cfg.latency_s * 1e9)
+        self.faults = _Faults(tuple(cfg.faults))
+        self.port_p, self.port_n = (np.asarray(v, dtype=np.float64) for v in
+                                    self.world.port_pose())
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> DockRunResult:
+        from visnav_estimator.outputs import diagnostic_status, render_epoch
+
+        cfg, world, est = self.cfg, self.world, self.estimator
+        writer = _BagOut(cfg, self.scenario, self.est_config) if cfg.bag is not None else None
+        odom: NavState | None = None
+        health: NavHealth | None = None
+        last_status_ns = -(10**18)
+        last_health = ""
+        timeline: list[HealthChange] = []
+        worst_lateral = 0.0
+        n_cmd = dropped = timeouts = 0
+        max_lin = max_ang = sum_lin2 = 0.0
+        kind = ""
+        contact = None
+        rejected = 0
+        pos_error = math.nan
+        t0 = world.t_ns
+        end_ns = t0 + round(cfg.max_time_s * 1e9)
+        wall = time.perf_counter()
+        try:
+            while not world.done and world.t_ns < end_ns:
+                res = world.step()
+                t_ns = world.t_ns
+                truth = res.truth
+                probe = np.asarray(world.probe_position_target(), dtype=np.float64)
+                rel = probe - self.port_p
+                axial = float(self.port_n @ rel)
+                lateral = float(np.linalg.norm(rel - axial * self.port_n))
+                if 0.0 <= axial <= cfg.corridor_length_m:
+                    worst_lateral = max(worst_lateral, lateral)
+                for f in self.faults.tick(t_ns - t0, float(np.linalg.norm(rel))):
+                    if f.kind == "estimator_reset":
+                        est.reset()
+                if res.command_timed_out:
+                    timeouts += 1
+                if writer is not None:
+                    writer.world_step(res, t_ns)
+                for s in res.imu:
+                    _feed_imu(est, s)
+                los = res.los
+                now = t_ns + self.latency_ns
+                if los is not None:
+                    if self.faults.on("blackout", t_ns - t0):
+                        los = _empty(los)
+                    out = _feed_los(est, los)
+                    if out is not None:
+                        status_due = out_stamp_ns(los) - last_status_ns >= EPOCH_STATUS_PERIOD_NS
+                        msgs = render_epoch(out, self.est_config, rejected, diagnostics=status_due)
+                        if writer is not None:
+                            writer.estimator(msgs, out_stamp_ns(los))
+                        if not cfg.truth_navigation:
+                            for m in msgs:
+                                if m.topic == "odom":
+                                    odom = odometry_from_cdr(m.data)
+                        if status_due:
+                            last_status_ns = out_stamp_ns(los)
+                            st = diagnostic_status(out, rejected)
+                            if cfg.truth_navigation:
+                                health = NavHealth(out_stamp_ns(los), 0, "ok", "ok")
+                            else:
+                                health = NavHealth(out_stamp_ns(los), int(st.level),
+                                                   str(out.health), st.message)
+                        if out.health != last_health:
+                            last_health = out.health
+                            timeline.append(HealthChange((t_ns - t0) * 1e-9, out.health,
+                                                         int(diagnostic_status(out).level)))
+                    if cfg.truth_navigation:
+                        odom = truth_nav_state(
+                            out_stamp_ns(los), truth.p[0], truth.sigma[0], truth.v[0],
+                            truth.omega[0])
+                        if health is None:
+                            health = NavHealth(out_stamp_ns(los), 0, "ok", "ok")
+                if res.contact is not None:
+                    contact = res.contact
+                    e = est.estimate()
+                    if e is not None:
+                        pos_error = float(np.linalg.norm(np.asarray(e.position) - truth.p[0]))
+                cmd = self.controller(ControllerInput(now, odom, health, contact))
+                if writer is not None:
+                    writer.controller_status(self.controller, now)
+                if contact is not None:
+                    if writer is not None:
+                        writer.contact(contact, t_ns)
+                    break
+                if cmd is None:
+                    continue
+                wcmd = _command_to_world(cmd)
+                if self.faults.on("command_silence", t_ns - t0):
+                    dropped += 1
+                    continue
+                world.command(wcmd, now)
+                if writer is not None:
+                    writer.command(wcmd, now)
+                n_cmd += 1
+                kind = wcmd.kind
+                lin = float(np.linalg.norm(wcmd.linear))
+                max_lin = max(max_lin, lin)
+                max_ang = max(max_ang, float(np.linalg.norm(wcmd.angular)))
+                sum_lin2 += lin * lin
+        finally:
+            if writer is not None:
+                writer.close()
+        wall_s = time.perf_counter() - wall
+        run_s = (world.t_ns - t0) * 1e-9
+        ctrl = self.controller
+        transitions = list(getattr(ctrl, "transitions", []) or [])
+        state = getattr(ctrl, "state", None)
+        return DockRunResult(
+            docked=bool(contact is not None and contact.captured),
+            contact=contact,
+            time_s=run_s,
+            worst_lateral_error_m=worst_lateral,
+            health_timeline=timeline,
+            commands=CommandStats(n_cmd, kind, max_lin, max_ang,
+                                  math.sqrt(sum_lin2 / n_cmd) if n_cmd else 0.0, dropped,
+                                  timeouts),
+            faults=self.faults.events,
+            transitions=transitions,
+            final_state=getattr(state, "name", str(state) if state is not None else ""),
+            error_code=int(getattr(ctrl, "error", 0) or 0),
+            retries=int(getattr(ctrl, "retries", 0) or 0),
+            position_error_at_contact_m=pos_error,
+            bag=Path(cfg.bag) if cfg.bag is not None else None,
+            wall_time_s=wall_s,
+            real_time_factor=run_s / wall_s if wall_s > 0 else math.inf,
+            seed=cfg.seed,
+            truth_navigation=cfg.truth_navigation,
+        )
+
+
+# ---------------------------------------------------------------------- estimator adapter
+def out_stamp_ns(los: Any) -> int:
+    """The LOS set's stamp, integer ns."""
+    return int(los.stamp)
+
+
+def _feed_imu(est: Any, sample: Any) -> None:
+    est.on_imu(int(sample.t_ns), sample.accel, sample.gyro)
+
+
+def _feed_los(est: Any, los: Any) -> Any:
+    from visnav_estimator.estimator import RejectedMeasurement
+
+    try:
+        return est.on_los(los)
+    except RejectedMeasurement as err:  # the world makes none; a changed world would
+        raise LoopError(f"the estimator rejected the world's epoch: {err}") from err
+
+
+def _empty(los: Any) -> Any:
+    """The set with no beacon (a blackout epoch)."""
+    return los._replace(
+        beacon_ids=los.beacon_ids[:0], vectors=los.vectors[:0], sigma=los.sigma[:0],
+        v_y=los.v_y[:0], v_z=los.v_z[:0], intensity=los.intensity[:0],
+        t_offset=los.t_offset[:0],
+    )
+
+
+# ---------------------------------------------------------------------- the bag
+class _BagOut:
+    """The bag of a run: the topics a live recording of the closed loop holds."""
+
+    def __init__(self, cfg: LoopConfig, scenario: Any, est_config: Any) -> None:
+        from visnav_estimator.outputs import OUTPUT_TOPICS
+        from visnav_msgs_py.bag import BagWriter
+
+        ns = "/" + cfg.namespace.strip("/")
+        self.ns = ns.rstrip("/")
+        self.scenario = scenario
+        self.writer = BagWriter(Path(cfg.bag))  # type: ignore[arg-type]
+        self.writer.open()
+        self.topics: set[str] = set()
+        self.est_topics = OUTPUT_TOPICS
+        self._last_status_ns = -(10**18)
+        self._last_state = None
+
+    def _full(self, rel: str) -> str:
+        return rel if rel.startswith("/") else f"{self.ns}/{rel}"
+
+    def _write(self, rel: str, msgtype: str, t_ns: int, data: bytes) -> None:
+        topic = self._full(rel)
+        if topic not in self.topics:
+            self.writer.add_topic(topic, msgtype)
+            self.topics.add(topic)
+        self.writer.write(topic, int(t_ns), data)
+
+    def world_step(self, res: Any, t_ns: int) -> None:
+        from visnav_sim.closed_loop import step_messages
+
+        for m in step_messages(res, self.scenario, t_ns):
+            self._write(m.topic, m.msgtype, m.t_ns, m.data)
+
+    def estimator(self, msgs: list[Any], t_ns: int) -> None:
+        for m in msgs:
+            self._write(m.topic, m.msgtype, t_ns, m.data)
+
+    def command(self, cmd: Any, t_ns: int) -> None:
+        from visnav_msgs_py.builders import ns_to_time
+        from visnav_msgs_py.cdr import serialize
+        from visnav_msgs_py.types import msg_class
+
+        V = msg_class("geometry_msgs/msg/Vector3")
+        lin = V(*(float(x) for x in cmd.linear))
+        ang = V(*(float(x) for x in cmd.angular))
+        if cmd.kind == "vel":
+            msg = msg_class("geometry_msgs/msg/Twist")(linear=lin, angular=ang)
+            self._write("cmd_vel", "geometry_msgs/msg/Twist", t_ns,
+                        serialize(msg, "geometry_msgs/msg/Twist"))
+            return
+        header = msg_class("std_msgs/msg/Header")(stamp=ns_to_time(t_ns), frame_id=cmd.frame_id)
+        accel = msg_class("geometry_msgs/msg/Accel")(linear=lin, angular=ang)
+        msg = msg_class("geometry_msgs/msg/AccelStamped")(header=header, accel=accel)
+        self._write("cmd_accel", "geometry_msgs/msg/AccelStamped", t_ns,
+                    serialize(msg, "geometry_msgs/msg/AccelStamped"))
+
+    def contact(self, contact: Any, t_ns: int) -> None:
+        from visnav_sim.closed_loop import contact_status_cdr
+
+        self._write("dock/contact", "diagnostic_msgs/msg/DiagnosticStatus", t_ns,
+                    contact_status_cdr(contact))
+
+    def controller_status(self, controller: Any, t_ns: int) -> None:
+        status = getattr(controller, "status", None)
+        if not callable(status):
+            return
+        state = getattr(controller, "state", None)
+        if state == self._last_state and t_ns - self._last_status_ns < 1_000_000_000:
+            return
+        self._last_state = state
+        self._last_status_ns = t_ns
+        from visnav_msgs_py import builders
+        from visnav_msgs_py.cdr import serialize
+
+        level, message, values = status()
+        st = builders.DiagStatus(name=CONTROLLER_STATUS_NAME, level=int(level),
+                                 message=str(message), hardware_id="visnav", values=values)
+        array = builders.diagnostic_array(_stamp_arg(t_ns), [st])
+        self._write("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", t_ns,
+                    serialize(array, "diagnostic_msgs/msg/DiagnosticArray"))
+
+    def close(self) -> None:
+        if self.writer.is_open:
+            self.writer.close()
+
+
+def _stamp_arg(t_ns: int) -> Any:
+    """The stamp argument of the builders (integer ns)."""
+    return int(t_ns)
