@@ -215,7 +215,7 @@ def _vector(value: Any, name: str, unit: bool = False) -> FloatArray:
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
     if unit:
-        norm = float(np.linalg.norm(v))
+        norm = _norm(v)
         if norm < 1e-9:
             raise ValueError(f"{name} must be a non-zero direction, got {value!r}")
         v = v / norm
@@ -362,9 +362,28 @@ def _skew(v: FloatArray) -> FloatArray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def _norm(v: FloatArray) -> float:
+    return math.sqrt(float(v @ v))
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``a × b`` of two 3-vectors (np.cross costs ten times more for one pair)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _clip_norm(v: FloatArray, limit: float) -> FloatArray:
-    norm = float(np.linalg.norm(v))
+    norm = _norm(v)
     return v * (limit / norm) if norm > limit else v
+
+
+def _perpendicular_basis(n: FloatArray) -> FloatArray:
+    """(2, 3): two unit vectors perpendicular to the unit ``n`` and to each other."""
+    helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    t1 = _cross(n, helper)
+    t1 /= _norm(t1)
+    return np.vstack((t1, _cross(n, t1)))
 
 
 @dataclass
@@ -378,6 +397,7 @@ class _Probe:
     omega: FloatArray
     sigma_lat: float
     velocity_std: float
+    guidance: Guidance | None = None
 
 
 @dataclass
@@ -412,7 +432,7 @@ class DockingController:
         self._n = _vector(c.port_axis, "port_axis", unit=True)
         self._r = _vector(c.probe_offset, "probe_offset")
         self._u = _vector(c.probe_axis, "probe_axis", unit=True)
-        self._tan = math.tan(math.radians(c.corridor_half_angle_deg))
+        self._lateral_axes = _perpendicular_basis(self._n)
         self.state = DockState.IDLE
         self.error = DockError.NONE
         self.error_message = ""
@@ -531,20 +551,20 @@ class DockingController:
         c, run = self.config, self._run
         g = self._geometry(probe)
         if self.state is DockState.APPROACH:
-            if float(np.linalg.norm(self._staging() - probe.c)) < 3.0 * c.align_position_tolerance:
+            if _norm(self._staging() - probe.c) < 3.0 * c.align_position_tolerance:
                 self._go(t_ns, DockState.ALIGN, "near the staging point")
             return self._to_staging(probe, look_at_port=True)
         if self.state is DockState.RETREAT:
-            if float(np.linalg.norm(self._staging() - probe.c)) < 3.0 * c.align_position_tolerance:
+            if _norm(self._staging() - probe.c) < 3.0 * c.align_position_tolerance:
                 run.aligned_since_ns = None
                 self._go(t_ns, DockState.ALIGN, "back at the staging point")
             return self._to_staging(probe, look_at_port=False)
         if self.state is DockState.ALIGN:
             aligned = (
-                float(np.linalg.norm(self._staging() - probe.c)) < c.align_position_tolerance
-                and float(np.linalg.norm(probe.c_dot)) < c.align_speed_tolerance
+                _norm(self._staging() - probe.c) < c.align_position_tolerance
+                and _norm(probe.c_dot) < c.align_speed_tolerance
                 and g.misalignment_deg < c.align_angle_tolerance_deg
-                and float(np.linalg.norm(probe.omega)) < 0.01
+                and _norm(probe.omega) < 0.01
             )
             if not aligned:
                 run.aligned_since_ns = None
@@ -614,27 +634,32 @@ class DockingController:
         Rr = R @ self._r
         omega = np.asarray(nav.angular_velocity, dtype=np.float64)
         c = np.asarray(nav.position, dtype=np.float64) + Rr
-        c_dot = R @ (np.asarray(nav.velocity, dtype=np.float64) + np.cross(omega, self._r))
+        c_dot = R @ (np.asarray(nav.velocity, dtype=np.float64) + _cross(omega, self._r))
         # c_true - c_est = dp + dtheta x (R r) = [I, -[Rr x]] [dp; dtheta]
         J = np.hstack((np.eye(3), -_skew(Rr)))
         P_c = J @ np.asarray(nav.pose_covariance, dtype=np.float64) @ J.T
-        lat = np.eye(3) - np.outer(self._n, self._n)
-        P_lat = lat @ P_c @ lat
-        sigma_lat = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_lat))), 0.0))
+        T = self._lateral_axes
+        (a, b), (_, d) = (T @ P_c @ T.T).tolist()
+        # largest eigenvalue of the lateral 2 x 2 covariance [[a, b], [b, d]]
+        top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+        sigma_lat = math.sqrt(max(top, 0.0))
         Pv = np.asarray(nav.twist_covariance, dtype=np.float64)[:3, :3]
         velocity_std = math.sqrt(max(float(np.max(np.diag(Pv))), 0.0))
         return _Probe(R, c, c_dot, R @ self._u, omega, sigma_lat, velocity_std)
 
     def _geometry(self, probe: _Probe) -> Guidance:
+        if probe.guidance is not None:
+            return probe.guidance
         rel = probe.c - self._P
         d = float(self._n @ rel)
         e = rel - d * self._n
-        cosang = float(np.clip(-(self._n @ probe.axis), -1.0, 1.0))
+        cosang = max(-1.0, min(1.0, -float(self._n @ probe.axis)))
         g = Guidance(
-            axial=d, lateral=float(np.linalg.norm(e)), lateral_sigma=probe.sigma_lat,
-            corridor=self.config.corridor(d), closing_speed=float(-(self._n @ probe.c_dot)),
+            axial=d, lateral=_norm(e), lateral_sigma=probe.sigma_lat,
+            corridor=self.config.corridor(d), closing_speed=-float(self._n @ probe.c_dot),
             misalignment_deg=math.degrees(math.acos(cosang)),
         )
+        probe.guidance = g
         self.guidance = g
         return g
 
@@ -670,14 +695,14 @@ class DockingController:
     def _to_staging(self, probe: _Probe, look_at_port: bool) -> Command:
         c = self.config
         s = self._staging() - probe.c
-        dist = float(np.linalg.norm(s))
+        dist = _norm(s)
         speed = min(c.approach_speed, math.sqrt(2.0 * c.brake_accel * dist),
                     c.position_gain * dist)
         v_des = s / dist * speed if dist > 1e-9 else np.zeros(3)
         a = _clip_norm(c.velocity_gain * (v_des - probe.c_dot), c.max_accel)
         if look_at_port:
             to_port = self._P - probe.c
-            direction = to_port / max(float(np.linalg.norm(to_port)), 1e-9)
+            direction = to_port / max(_norm(to_port), 1e-9)
         else:
             direction = -self._n
         return self._command(probe, a, direction, v_des)
@@ -707,13 +732,13 @@ class DockingController:
         w_des = np.zeros(3)
         if direction is not None:
             d_b = Rt @ direction
-            axis = np.cross(self._u, d_b)
-            s = float(np.linalg.norm(axis))
+            axis = _cross(self._u, d_b)
+            s = _norm(axis)
             angle = math.atan2(s, float(self._u @ d_b))
             if s > 1e-12:
                 w_des = _clip_norm(axis / s * (c.attitude_gain * angle), c.max_rate)
         if c.command_kind == "vel":
-            linear = Rt @ v_des - np.cross(w_des, self._r)
+            linear = Rt @ v_des - _cross(w_des, self._r)
             return Command("vel", c.body_frame, linear, w_des)
         alpha = _clip_norm(c.rate_gain * (w_des - probe.omega), c.max_angular_accel)
         return Command("accel", c.body_frame, Rt @ accel, alpha)
