@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import visnav_testbed
 from visnav_testbed.errors import VisnavTestbedError
+
+import visnav_testbed
 
 
 def test_version_and_errors() -> None:

@@ -348,9 +348,10 @@ class _Run:
     """One run's state (see :func:`run_closed_loop`)."""
 
     def __init__(self, controller: Callable[[ControllerInput], Any], cfg: LoopConfig) -> None:
-        from visnav_estimator.config import EstimatorConfig
         from visnav_estimator.estimator import Estimator, warm_up
         from visnav_sim.closed_loop import ClosedLoopWorld, load_dock_scenario
+
+        from visnav_estimator.config import EstimatorConfig
 
         self.cfg = cfg
         self.controller = controller
@@ -606,8 +607,9 @@ class _BagOut:
             return
         self._last_state = state
         self._last_status_ns = t_ns
-        from visnav_msgs_py import builders
         from visnav_msgs_py.cdr import serialize
+
+        from visnav_msgs_py import builders
 
         level, message, values = status()
         st = builders.DiagStatus(name=CONTROLLER_STATUS_NAME, level=int(level),
