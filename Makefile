@@ -5,9 +5,11 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
 PKGS := visnav_msgs_py visnav_sim visnav_driver visnav_estimator visnav_testbed
+EXAMPLES := examples/visnav_docking_controller
 PURE_PATHS := $(shell cat config/pure_modules.txt 2>/dev/null)
 RATE ?=
 HARDWARE ?= 0
+DOCK ?= 0
 
 # DDS stays on this machine; every make invocation gets a domain of its own.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -18,15 +20,15 @@ export MPLBACKEND := Agg
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py)
+$(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py) $(foreach e,$(EXAMPLES),$(e)/setup.py)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==26.3
 	$(PY) -m pip install -q -r requirements.txt
-	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p)) $(foreach e,$(EXAMPLES),-e $(e))
 	touch $(STAMP)
 
 lint: setup
-	$(VENV)/bin/ruff check src test bench conftest.py
+	$(VENV)/bin/ruff check src examples test bench conftest.py
 
 typecheck: setup
 	$(VENV)/bin/mypy --strict $(PURE_PATHS)
@@ -36,8 +38,14 @@ pytest: setup
 
 test: lint typecheck pytest
 
+# DOCK=1: the docking closed loop (sim_node, estimator_node, the reference controller,
+# recorder_node) instead of the approach.
 demo: setup
+ifeq ($(DOCK),1)
+	$(PY) -m visnav_testbed.dock_demo $(if $(RATE),--rate $(RATE)) --out bags/demo_dock
+else
 	$(PY) -m visnav_estimator.demo $(if $(RATE),--rate $(RATE)) --hardware $(HARDWARE) --out bags/demo
+endif
 
 BENCH_STAMP := $(VENV)/.bench-stamp
 
@@ -55,4 +63,4 @@ sweep: setup
 	$(PY) bench/sweep_process_noise.py --seeds $(SEEDS)
 
 clean:
-	rm -rf build install log bags/demo .pytest_cache .mypy_cache .ruff_cache
+	rm -rf build install log bags/demo bags/demo_dock .pytest_cache .mypy_cache .ruff_cache

@@ -1,4 +1,4 @@
-"""Build ``src/`` with colcon as on a robot and run every installed executable's ``--help``.
+"""Build ``src/`` and ``examples/`` with colcon as on a robot; run each executable's ``--help``.
 
 ``ros2 run PKG NAME`` executes ``install/PKG/lib/PKG/NAME``; this test checks exactly that
 file for every console script that a package's ``setup.py`` declares.
@@ -17,6 +17,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("visnav_msgs_py", "visnav_sim", "visnav_driver", "visnav_estimator", "visnav_testbed")
+#: Example packages under examples/, built the same way (a user copies them).
+EXAMPLES = ("visnav_docking_controller",)
+
+
+def package_dir(package: str) -> Path:
+    return ROOT / ("examples" if package in EXAMPLES else "src") / package
 
 
 def console_scripts(setup_py: Path) -> list[tuple[str, str]]:
@@ -33,7 +39,7 @@ def console_scripts(setup_py: Path) -> list[tuple[str, str]]:
 
 
 def test_console_scripts_parse() -> None:
-    scripts = {p: console_scripts(ROOT / "src" / p / "setup.py") for p in PACKAGES}
+    scripts = {p: console_scripts(package_dir(p) / "setup.py") for p in PACKAGES + EXAMPLES}
     assert all(isinstance(v, list) for v in scripts.values())
     for entries in scripts.values():
         for name, target in entries:
@@ -50,10 +56,11 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ws = tmp_path_factory.mktemp("colcon_ws")
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info")
     shutil.copytree(ROOT / "src", ws / "src", ignore=ignore)
+    shutil.copytree(ROOT / "examples", ws / "examples", ignore=ignore)
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     result = subprocess.run(
-        [str(colcon), "--log-base", "log", "build", "--base-paths", "src"],
+        [str(colcon), "--log-base", "log", "build", "--base-paths", "src", "examples"],
         cwd=ws, env=env, capture_output=True, text=True, timeout=300, check=False,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -61,7 +68,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return ws
 
 
-@pytest.mark.parametrize("package", PACKAGES)
+@pytest.mark.parametrize("package", PACKAGES + EXAMPLES)
 def test_colcon_installs_package_index(workspace: Path, package: str) -> None:
     install = workspace / "install" / package
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / package).exists()
@@ -70,7 +77,8 @@ def test_colcon_installs_package_index(workspace: Path, package: str) -> None:
 
 def _executables() -> list[tuple[str, str]]:
     return [
-        (p, name) for p in PACKAGES for name, _ in console_scripts(ROOT / "src" / p / "setup.py")
+        (p, name) for p in PACKAGES + EXAMPLES
+        for name, _ in console_scripts(package_dir(p) / "setup.py")
     ]
 
 

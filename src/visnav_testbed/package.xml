@@ -12,6 +12,8 @@
   <exec_depend>visnav_estimator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pytest</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

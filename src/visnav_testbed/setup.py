@@ -26,5 +26,6 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [],
+        "pytest11": ["visnav_testbed = visnav_testbed.pytest_plugin"],
     },
 )
