@@ -70,7 +70,6 @@ from visnav_estimator.ekf import (
 )
 from visnav_estimator.ekf_imu import ImuEkf, ImuEkfSettings
 from visnav_estimator.errors import ConfigError, EstimatorError, MeasurementError
-from visnav_estimator.reasons import Reason
 from visnav_estimator.glsdc import (
     GlsdcResult,
     GlsdcSettings,
@@ -78,6 +77,7 @@ from visnav_estimator.glsdc import (
     solve,
     too_few_result,
 )
+from visnav_estimator.reasons import Reason
 
 __all__ = [
     "COASTING_MESSAGE",
@@ -582,7 +582,7 @@ class Estimator:
                 Reason.MALFORMED, f"{what} stamp {t_ns!r} is not an integer of ns within "
                 f"builtin_interfaces/Time",
             )
-        t = int(t_ns)  # type: ignore[call-overload]
+        t: int = int(cast(int, t_ns))
         cfg = self._config
         if self._t0 is None:
             self._t0 = t
@@ -602,7 +602,7 @@ class Estimator:
         jump = round(cfg.max_stamp_jump * NS_PER_S)
         if t - latest > jump:
             cand = self._candidate
-            if cand is not None and cand[0] < t <= cand[0] + jump:
+            if cand is not None and cand[0] <= t <= cand[0] + jump:
                 cand = (t, cand[1] + 1)
             else:
                 cand = (t, 1)
