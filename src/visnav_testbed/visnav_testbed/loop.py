@@ -15,12 +15,14 @@ One step of the loop is one epoch of :class:`visnav_sim.closed_loop.ClosedLoopWo
 1. the world integrates the chaser under the commands it holds and returns the epoch's
    IMU samples, its line-of-sight set, the truth and, at the port plane, the contact;
 2. the estimator takes the IMU samples and then the set (the order of a bag and of
-   ``estimator_node``'s sequencer), and its output is rendered into the bytes the node
-   publishes (:func:`visnav_estimator.outputs.render_epoch`);
+   ``estimator_node``'s sequencer); the inputs of the ``control_every`` epochs between two
+   controller calls go in as one block (``Estimator.process_block``: the same results,
+   bit for bit, as one ``on_imu``/``on_los`` call per input, which the node makes);
 3. the controller is called with what a node subscribed to ``odom`` and ``/diagnostics``
-   holds at that moment: the odometry decoded from those bytes, and the estimator's
-   status as the node publishes it (every :data:`EPOCH_STATUS_PERIOD_NS` of measurement
-   time, as ``estimator_node`` thins it);
+   holds at that moment: the latest odometry, decoded from the bytes the node publishes
+   (:func:`visnav_estimator.outputs.render_epoch`), and the estimator's latest status as
+   the node publishes it (every :data:`EPOCH_STATUS_PERIOD_NS` of measurement time, as
+   ``estimator_node`` thins it);
 4. its command reaches the world at the epoch's stamp plus ``latency_s`` (the LOS stamp →
    command time of a live loop: the estimator's and the controller's computation and two
    DDS hops), and the world applies it from there plus its actuator delay.
@@ -64,12 +66,16 @@ __all__ = [
     "FAULT_KINDS",
     "CommandStats",
     "ControllerInput",
+    "DockGeometry",
     "DockRunResult",
     "Fault",
     "FaultEvent",
     "HealthChange",
     "LoopConfig",
     "LoopError",
+    "contact_status",
+    "dock_geometry",
+    "envelope_text",
     "run_closed_loop",
 ]
 
@@ -181,8 +187,8 @@ class DockRunResult(NamedTuple):
         final_state: the controller's ``state`` name at the end ('' if none).
         error_code: the controller's ``error`` at the end (0 if none).
         retries: the controller's ``retries`` at the end (0 if none).
-        position_error_at_contact_m: |estimated − true| sensor position at contact, m
-            (NaN without contact or estimate).
+        position_error_at_contact_m: |estimated − true| sensor position of the last
+            odometry before the end, m (NaN with ideal navigation or without estimate).
         bag: the bag written, if any.
         wall_time_s: wall-clock duration of the run, s.
         real_time_factor: run time / wall time.
@@ -227,6 +233,9 @@ class LoopConfig:
         namespace: topic namespace of the bag.
         corridor_length_m: axial length of the corridor the worst lateral error is
             measured over, m.
+        control_every: the controller is called after every this many epochs (5: 20 Hz
+            at the 100 Hz epoch rate), with the estimator's latest odometry, as a node
+            that acts on every n-th ``odom`` message.
     """
 
     scenario: str | Path = "dock"
@@ -240,6 +249,7 @@ class LoopConfig:
     bag: str | Path | None = None
     namespace: str = "/visnav"
     corridor_length_m: float = 5.0
+    control_every: int = 5
 
     def validate(self) -> None:
         """Raise :class:`LoopError` naming the first bad setting."""
@@ -249,6 +259,10 @@ class LoopConfig:
             raise LoopError(f"latency_s must be finite and >= 0, got {self.latency_s!r}")
         if not (math.isfinite(self.max_time_s) and self.max_time_s > 0.0):
             raise LoopError(f"max_time_s must be finite and > 0, got {self.max_time_s!r}")
+        if isinstance(self.control_every, bool) or not isinstance(self.control_every, int) or (
+            self.control_every < 1
+        ):
+            raise LoopError(f"control_every must be an int >= 1, got {self.control_every!r}")
         if not self.corridor_length_m > 0.0:
             raise LoopError(f"corridor_length_m must be > 0, got {self.corridor_length_m!r}")
         for f in self.faults:
@@ -361,7 +375,7 @@ class _Run:
         est_cfg = EstimatorConfig.from_ros_yaml(params)
         if cfg.mode is not None:
             est_cfg = est_cfg.with_updates(mode=cfg.mode)
-        ids = [int(i) for i in self.scenario.beacon_ids]
+        ids = [int(i) for i in self.scenario.base.beacon_ids]
         if sorted(est_cfg.beacon_ids) != sorted(ids):
             raise LoopError(
                 f"the estimator's beacon_ids {list(est_cfg.beacon_ids)!r} are not the "
@@ -372,113 +386,92 @@ class _Run:
         self.estimator = Estimator(est_cfg)
         self.latency_ns = round(cfg.latency_s * 1e9)
         self.faults = _Faults(tuple(cfg.faults))
-        self.port_p, self.port_n = (np.asarray(v, dtype=np.float64) for v in
-                                    self.world.port_pose())
+        geometry = dock_geometry(self.scenario)
+        self.port_p, self.port_n = geometry.port_position, geometry.port_axis
+        self.probe_s = geometry.probe_offset
 
     # ------------------------------------------------------------------ run
     def run(self) -> DockRunResult:
-        from visnav_estimator.outputs import diagnostic_status, render_epoch
-
-        cfg, world, est = self.cfg, self.world, self.estimator
-        writer = _BagOut(cfg, self.scenario, self.est_config) if cfg.bag is not None else None
-        odom: NavState | None = None
-        health: NavHealth | None = None
-        last_status_ns = -(10**18)
-        last_health = ""
-        timeline: list[HealthChange] = []
+        cfg, world = self.cfg, self.world
+        self.writer = _BagOut(cfg, self.scenario) if cfg.bag is not None else None
+        self.odom: NavState | None = None
+        self.health: NavHealth | None = None
+        self.last_status_ns = -(10**18)
+        self.last_health = ""
+        self.timeline: list[HealthChange] = []
+        self.pos_error = math.nan
+        self.pending: list[Any] = []
+        self.truths: list[Any] = []
         worst_lateral = 0.0
         n_cmd = dropped = timeouts = 0
         max_lin = max_ang = sum_lin2 = 0.0
         kind = ""
         contact = None
-        rejected = 0
-        pos_error = math.nan
-        t0 = world.t_ns
+        self.t0 = t0 = world.t_ns
         end_ns = t0 + round(cfg.max_time_s * 1e9)
+        epoch = 0
         wall = time.perf_counter()
         try:
             while not world.done and world.t_ns < end_ns:
                 res = world.step()
                 t_ns = world.t_ns
-                truth = res.truth
-                probe = np.asarray(world.probe_position_target(), dtype=np.float64)
-                rel = probe - self.port_p
+                epoch_ns = res.t_ns
+                truth = res.truth  # the probe at the epoch, from the true sensor pose
+                rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
                 axial = float(self.port_n @ rel)
                 lateral = float(np.linalg.norm(rel - axial * self.port_n))
                 if 0.0 <= axial <= cfg.corridor_length_m:
                     worst_lateral = max(worst_lateral, lateral)
-                for f in self.faults.tick(t_ns - t0, float(np.linalg.norm(rel))):
+                los = res.los
+                for f in self.faults.tick(epoch_ns - t0, float(np.linalg.norm(rel))):
                     if f.kind == "estimator_reset":
-                        est.reset()
+                        self._flush()
+                        self.estimator.reset()  # the node's ~/reset
                 if res.command_timed_out:
                     timeouts += 1
-                if writer is not None:
-                    writer.world_step(res, t_ns)
-                for s in res.imu:
-                    _feed_imu(est, s)
-                los = res.los
-                now = t_ns + self.latency_ns
+                if los is not None and self.faults.on("blackout", epoch_ns - t0):
+                    los = _empty(los)
+                if self.writer is not None:
+                    self.writer.world_step(los, res, epoch_ns)
+                self.pending.extend((int(s.t_ns), s.accel, s.gyro) for s in res.imu)
                 if los is not None:
-                    if self.faults.on("blackout", t_ns - t0):
-                        los = _empty(los)
-                    out = _feed_los(est, los)
-                    if out is not None:
-                        status_due = out_stamp_ns(los) - last_status_ns >= EPOCH_STATUS_PERIOD_NS
-                        msgs = render_epoch(out, self.est_config, rejected, diagnostics=status_due)
-                        if writer is not None:
-                            writer.estimator(msgs, out_stamp_ns(los))
-                        if not cfg.truth_navigation:
-                            for m in msgs:
-                                if m.topic == "odom":
-                                    odom = odometry_from_cdr(m.data)
-                        if status_due:
-                            last_status_ns = out_stamp_ns(los)
-                            st = diagnostic_status(out, rejected)
-                            if cfg.truth_navigation:
-                                health = NavHealth(out_stamp_ns(los), 0, "ok", "ok")
-                            else:
-                                health = NavHealth(out_stamp_ns(los), int(st.level),
-                                                   str(out.health), st.message)
-                        if out.health != last_health:
-                            last_health = out.health
-                            timeline.append(HealthChange((t_ns - t0) * 1e-9, out.health,
-                                                         int(diagnostic_status(out).level)))
-                    if cfg.truth_navigation:
-                        odom = truth_nav_state(
-                            out_stamp_ns(los), truth.p[0], truth.sigma[0], truth.v[0],
-                            truth.omega[0])
-                        if health is None:
-                            health = NavHealth(out_stamp_ns(los), 0, "ok", "ok")
+                    self.pending.append(los)
+                    self.truths.append(res.truth)
                 if res.contact is not None:
                     contact = res.contact
-                    e = est.estimate()
-                    if e is not None:
-                        pos_error = float(np.linalg.norm(np.asarray(e.position) - truth.p[0]))
-                cmd = self.controller(ControllerInput(now, odom, health, contact))
-                if writer is not None:
-                    writer.controller_status(self.controller, now)
+                epoch += 1
+                if contact is None and epoch % cfg.control_every != 0:
+                    continue
+                self._flush()
+                # The set is complete, and published, at the end of its cycle (the world's
+                # time after the step); the command reaches the world latency_s later.
+                now = t_ns + self.latency_ns
+                cmd = self.controller(ControllerInput(now, self.odom, self.health, contact))
+                if self.writer is not None:
+                    self.writer.controller_status(self.controller, now)
                 if contact is not None:
-                    if writer is not None:
-                        writer.contact(contact, t_ns)
+                    if self.writer is not None:
+                        self.writer.contact(contact, contact.t_ns)
                     break
                 if cmd is None:
                     continue
                 wcmd = _command_to_world(cmd)
-                if self.faults.on("command_silence", t_ns - t0):
+                if self.faults.on("command_silence", epoch_ns - t0):
                     dropped += 1
                     continue
                 world.command(wcmd, now)
-                if writer is not None:
-                    writer.command(wcmd, now)
+                if self.writer is not None:
+                    self.writer.command(wcmd, now)
                 n_cmd += 1
                 kind = wcmd.kind
                 lin = float(np.linalg.norm(wcmd.linear))
                 max_lin = max(max_lin, lin)
                 max_ang = max(max_ang, float(np.linalg.norm(wcmd.angular)))
                 sum_lin2 += lin * lin
+            self._flush()
         finally:
-            if writer is not None:
-                writer.close()
+            if self.writer is not None:
+                self.writer.close()
         wall_s = time.perf_counter() - wall
         run_s = (world.t_ns - t0) * 1e-9
         ctrl = self.controller
@@ -489,7 +482,7 @@ class _Run:
             contact=contact,
             time_s=run_s,
             worst_lateral_error_m=worst_lateral,
-            health_timeline=timeline,
+            health_timeline=self.timeline,
             commands=CommandStats(n_cmd, kind, max_lin, max_ang,
                                   math.sqrt(sum_lin2 / n_cmd) if n_cmd else 0.0, dropped,
                                   timeouts),
@@ -498,7 +491,7 @@ class _Run:
             final_state=getattr(state, "name", str(state) if state is not None else ""),
             error_code=int(getattr(ctrl, "error", 0) or 0),
             retries=int(getattr(ctrl, "retries", 0) or 0),
-            position_error_at_contact_m=pos_error,
+            position_error_at_contact_m=self.pos_error,
             bag=Path(cfg.bag) if cfg.bag is not None else None,
             wall_time_s=wall_s,
             real_time_factor=run_s / wall_s if wall_s > 0 else math.inf,
@@ -507,23 +500,126 @@ class _Run:
         )
 
 
-# ---------------------------------------------------------------------- estimator adapter
-def out_stamp_ns(los: Any) -> int:
-    """The LOS set's stamp, integer ns."""
-    return int(los.stamp)
+    def _flush(self) -> None:
+        """Feed the inputs since the last flush to the estimator (one block: the same
+        results as input by input), record the bag's and the controller's view."""
+        if not self.pending:
+            return
+        from visnav_estimator.estimator import InputBlock, RejectedMeasurement
+        from visnav_estimator.outputs import diagnostic_status, render_epoch, render_epochs
+        from visnav_msgs_py.errors import VisnavMsgsError
+
+        inputs, self.pending = self.pending, []
+        truths, self.truths = self.truths, []
+        results = self.estimator.process_block(InputBlock.from_inputs(inputs))
+        outs = []
+        for item, res in zip(inputs, results, strict=True):
+            if isinstance(res, RejectedMeasurement | VisnavMsgsError):
+                raise LoopError(f"the estimator rejected the world's input {item!r}: {res}")
+            if res is not None:
+                outs.append(res)
+        if not outs:
+            return
+        due = []
+        for out in outs:
+            stamp = int(out.stamp)
+            d = stamp - self.last_status_ns >= EPOCH_STATUS_PERIOD_NS
+            if d:
+                self.last_status_ns = stamp
+            due.append(d)
+            if out.health != self.last_health:
+                self.last_health = out.health
+                self.timeline.append(HealthChange((stamp - self.t0) * 1e-9, out.health,
+                                                  int(diagnostic_status(out).level)))
+        if self.writer is not None:
+            for out, d, msgs in zip(outs, due, render_epochs(outs, self.est_config,
+                                                              [0] * len(outs), True),
+                                    strict=True):
+                self.writer.estimator([m for m in msgs if d or m.topic != "/diagnostics"],
+                                      int(out.stamp))
+        last, truth = outs[-1], truths[-1]
+        stamp = int(last.stamp)
+        if self.cfg.truth_navigation:
+            self.odom = truth_nav_state(stamp, truth.p[0], truth.sigma[0], truth.v[0],
+                                        truth.omega[0])
+            self.health = NavHealth(stamp, 0, "ok", "ideal navigation")
+            return
+        for m in render_epoch(last, self.est_config, 0, diagnostics=False):
+            if m.topic == "odom":
+                self.odom = odometry_from_cdr(m.data)
+                self.pos_error = float(np.linalg.norm(self.odom.position - truth.p[0]))
+        for out, d in zip(reversed(outs), reversed(due), strict=True):
+            if d:
+                st = diagnostic_status(out, 0)
+                self.health = NavHealth(int(out.stamp), int(st.level), str(out.health),
+                                        st.message)
+                break
 
 
-def _feed_imu(est: Any, sample: Any) -> None:
-    est.on_imu(int(sample.t_ns), sample.accel, sample.gyro)
+# ---------------------------------------------------------------------- geometry, contact
+class DockGeometry(NamedTuple):
+    """The docking geometry of a scenario, in the frames a controller works in.
+
+    Attributes:
+        port_position: (3,) port point, target frame, m.
+        port_axis: (3,) unit axis out of the port, target frame.
+        probe_offset: (3,) probe tip in the sensor frame (the odometry's child), m.
+        probe_axis: (3,) unit probe axis, sensor frame.
+        envelope: the capture envelope (``lateral_miss`` m, ``closing_speed`` m/s,
+            ``misalignment_deg``).
+    """
+
+    port_position: FloatArray
+    port_axis: FloatArray
+    probe_offset: FloatArray
+    probe_axis: FloatArray
+    envelope: Any
 
 
-def _feed_los(est: Any, los: Any) -> Any:
-    from visnav_estimator.estimator import RejectedMeasurement
+def dock_geometry(scenario: Any = "dock") -> DockGeometry:
+    """The :class:`DockGeometry` of a closed-loop scenario (name, path or loaded)."""
+    from visnav_sim.closed_loop import load_dock_scenario
 
-    try:
-        return est.on_los(los)
-    except RejectedMeasurement as err:  # the world makes none; a changed world would
-        raise LoopError(f"the estimator rejected the world's epoch: {err}") from err
+    sc = load_dock_scenario(scenario) if isinstance(scenario, str | Path) else scenario
+    ch, tg = sc.chaser, sc.target
+    A_sb = np.asarray(ch.sensor_attitude, dtype=np.float64)
+    return DockGeometry(
+        np.array(tg.port_position, dtype=np.float64), np.array(tg.port_axis, dtype=np.float64),
+        A_sb @ (np.asarray(ch.probe_position) - np.asarray(ch.sensor_position)),
+        A_sb @ np.asarray(ch.probe_axis, dtype=np.float64), sc.envelope,
+    )
+
+
+def envelope_text(envelope: Any) -> str:
+    """The capture envelope in one line."""
+    return (f"envelope: closing speed <= {envelope.closing_speed * 100:g} cm/s, lateral miss "
+            f"<= {envelope.lateral_miss * 100:g} cm, misalignment <= "
+            f"{envelope.misalignment_deg:g} deg")
+
+
+#: The type of ``dock/contact``.
+CONTACT_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
+
+
+def contact_status(contact: Any) -> Any:
+    """The ``dock/contact`` status of a contact result (SPEC §8): level OK when captured,
+    ERROR otherwise; keys ``captured``, ``closing_speed_m_s``, ``lateral_miss_m``,
+    ``misalignment_deg``, ``time_s``."""
+    from visnav_msgs_py.types import msg_class
+
+    kv = msg_class("diagnostic_msgs/msg/KeyValue")
+    values = [
+        kv(key="captured", value="true" if contact.captured else "false"),
+        kv(key="closing_speed_m_s", value=repr(float(contact.closing_speed_m_s))),
+        kv(key="lateral_miss_m", value=repr(float(contact.lateral_miss_m))),
+        kv(key="misalignment_deg", value=repr(float(contact.misalignment_deg))),
+        kv(key="time_s", value=repr(float(contact.time_s))),
+    ]
+    return msg_class(CONTACT_TYPE)(
+        level=0 if contact.captured else 2, name="dock/contact",
+        message="captured" if contact.captured else "contact outside the capture envelope",
+        hardware_id="visnav_sim", values=values,
+    )
 
 
 def _empty(los: Any) -> Any:
@@ -539,7 +635,7 @@ def _empty(los: Any) -> Any:
 class _BagOut:
     """The bag of a run: the topics a live recording of the closed loop holds."""
 
-    def __init__(self, cfg: LoopConfig, scenario: Any, est_config: Any) -> None:
+    def __init__(self, cfg: LoopConfig, scenario: Any) -> None:
         from visnav_estimator.outputs import OUTPUT_TOPICS
         from visnav_msgs_py.bag import BagWriter
 
@@ -563,10 +659,10 @@ class _BagOut:
             self.topics.add(topic)
         self.writer.write(topic, int(t_ns), data)
 
-    def world_step(self, res: Any, t_ns: int) -> None:
-        from visnav_sim.closed_loop import step_messages
+    def world_step(self, los: Any, res: Any, t_ns: int) -> None:
+        from visnav_sim.bagwrite import measurement_messages
 
-        for m in step_messages(res, self.scenario, t_ns):
+        for m in measurement_messages(los, res.imu, res.truth, t_ns, self.scenario.base):
             self._write(m.topic, m.msgtype, m.t_ns, m.data)
 
     def estimator(self, msgs: list[Any], t_ns: int) -> None:
@@ -593,10 +689,10 @@ class _BagOut:
                     serialize(msg, "geometry_msgs/msg/AccelStamped"))
 
     def contact(self, contact: Any, t_ns: int) -> None:
-        from visnav_sim.closed_loop import contact_status_cdr
+        from visnav_msgs_py.cdr import serialize
 
-        self._write("dock/contact", "diagnostic_msgs/msg/DiagnosticStatus", t_ns,
-                    contact_status_cdr(contact))
+        self._write("dock/contact", CONTACT_TYPE, t_ns, serialize(contact_status(contact),
+                                                                  CONTACT_TYPE))
 
     def controller_status(self, controller: Any, t_ns: int) -> None:
         status = getattr(controller, "status", None)
