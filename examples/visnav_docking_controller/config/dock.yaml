@@ -25,7 +25,8 @@
     corridor_min_radius: 0.03         # m
     corridor_sigma: 3.0
     # Trust, hold, retry, time-outs.
-    max_velocity_std: 0.1             # m/s
+    max_velocity_std: 0.05            # m/s at the port ...
+    velocity_std_per_m: 0.005         # ... plus this per m of distance (0.38 m/s at 66 m)
     odom_timeout: 0.25                # s
     lock_lost_time: 1.0               # s without an update in a final-approach hold: retreat
     hold_timeout: 20.0                # s

@@ -5,8 +5,9 @@ A thin adapter over :class:`visnav_docking_controller.state_machine.DockingContr
 - subscribes ``odom`` (nav_msgs/Odometry, the estimator's), ``/diagnostics`` (the
   estimator's status, by its ``estimator_status`` name, key ``health``) and
   ``dock/contact`` (diagnostic_msgs/DiagnosticStatus, key ``captured``);
-- runs the state machine on every odometry message (and on a ``watchdog_rate`` timer, so
-  that a silent estimator is noticed) and publishes the command on ``cmd_accel``
+- runs the state machine on every ``control_every``-th odometry message (and on a
+  ``watchdog_rate`` timer while the odometry is silent, so that a silent estimator is
+  noticed) and publishes the command on ``cmd_accel``
   (geometry_msgs/AccelStamped) or ``cmd_vel`` (geometry_msgs/Twist), by ``command_kind``;
 - offers ``dock/start`` and ``dock/stop`` (std_srvs/Trigger);
 - publishes its state on ``/diagnostics`` (status name: the node's full name) at every
@@ -52,7 +53,9 @@ NODE_PARAMS: dict[str, tuple[Any, str]] = {
     "odom_topic": ("odom", "estimator odometry (nav_msgs/Odometry)"),
     "contact_topic": ("dock/contact", "contact event (diagnostic_msgs/DiagnosticStatus)"),
     "estimator_status": ("visnav_estimator", "name of the estimator's status on /diagnostics"),
-    "watchdog_rate": (10.0, "Hz: the state machine also runs this often without odometry"),
+    "control_every": (5, "act on every n-th odometry message (5: 20 Hz at 100 Hz epochs)"),
+    "watchdog_rate": (10.0, "Hz: without odometry for odom_timeout / 2 the state machine "
+                            "runs this often (to hold on a silent estimator)"),
     "auto_start": (False, "start docking at once instead of waiting for dock/start"),
 }
 
@@ -132,6 +135,10 @@ class DockingControllerNode(Node):
         self.create_timer(1.0, self._publish_status)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._last_odom_ns = 0
+        self._odom_count = 0
+        self._every = int(node_values["control_every"])
+        if self._every < 1:
+            raise ValueError(f"control_every must be >= 1, got {self._every!r}")
         self._transitions_published = 0
         if node_values["auto_start"]:
             self._controller.start()
@@ -174,7 +181,9 @@ class DockingControllerNode(Node):
         nav = nav_state(msg)
         self._last_odom_ns = nav.stamp_ns
         self._controller.on_odometry(nav)
-        self._step(self._now_ns(nav.stamp_ns))
+        self._odom_count += 1
+        if self._odom_count % self._every == 0:
+            self._step(self._now_ns(nav.stamp_ns))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
@@ -189,7 +198,9 @@ class DockingControllerNode(Node):
         self._step(self._now_ns())
 
     def _watchdog(self) -> None:
-        self._step(self._now_ns(self._last_odom_ns))
+        now = self._now_ns(self._last_odom_ns)
+        if (now - self._last_odom_ns) * 1e-9 > 0.5 * self._controller.config.odom_timeout:
+            self._step(now)
 
     def _step(self, t_ns: int) -> None:
         cmd = self._controller.update(t_ns)

@@ -51,7 +51,8 @@ Accelerations are clipped to ``max_accel`` / ``max_angular_accel`` (norm), rates
 (the simulator's inner loop tracks them).
 
 Trust in the estimate (HOLD): the odometry is fresh (``odom_timeout``), the estimator's
-last status is level OK, the velocity 1-sigma is below ``max_velocity_std`` and, from
+last status is level OK, the velocity 1-sigma is below ``max_velocity_std + velocity_std_per_m ·
+|c − P|`` and, from
 ALIGN on, ``corridor_sigma`` times the probe's lateral 1-sigma is inside the corridor.
 HOLD brakes to zero velocity while the velocity estimate is usable and commands nothing
 (zero) otherwise; it returns to the state it left once the estimate has been trusted for
@@ -250,7 +251,9 @@ class DockingConfig:
         corridor_half_angle_deg: half-angle of the docking corridor, deg.
         corridor_min_radius: ``r_min``, m: the corridor's radius at the port plane.
         corridor_sigma: k of the trust test ``k σ_lat <= corridor(d)``.
-        max_velocity_std: largest trusted velocity 1-sigma, m/s.
+        max_velocity_std: largest trusted velocity 1-sigma at the port, m/s.
+        velocity_std_per_m: and its growth with the probe's distance to the port, m/s per m
+            (far out the estimate is coarser and a coarse velocity still steers).
         odom_timeout: odometry older than this is stale, s.
         align_position_tolerance: staging reached within this, m.
         align_speed_tolerance: and slower than this, m/s.
@@ -288,7 +291,8 @@ class DockingConfig:
     corridor_half_angle_deg: float = 10.0
     corridor_min_radius: float = 0.03
     corridor_sigma: float = 3.0
-    max_velocity_std: float = 0.1
+    max_velocity_std: float = 0.05
+    velocity_std_per_m: float = 0.005
     odom_timeout: float = 0.25
     align_position_tolerance: float = 0.1
     align_speed_tolerance: float = 0.02
@@ -543,7 +547,7 @@ class DockingController:
             run.hold_reason = distrust
             self._go(t_ns, DockState.HOLD, distrust)
             return self._hold(t_ns, probe, distrust)
-        if probe is None or probe.velocity_std > c.max_velocity_std:
+        if probe is None or probe.velocity_std > self._velocity_limit(probe):
             return self._zero()  # RETREAT without a usable estimate
         return self._active(t_ns, probe)
 
@@ -604,7 +608,7 @@ class DockingController:
             assert probe is not None  # trusted implies a fresh estimate
             self._go(t_ns, run.held_from, f"estimate trusted for {c.resume_dwell:g} s")
             return self._active(t_ns, probe)
-        if probe is None or probe.velocity_std > c.max_velocity_std:
+        if probe is None or probe.velocity_std > self._velocity_limit(probe):
             return self._zero()
         # Brake to rest and stop rotating, with the estimate there is.
         a = _clip_norm(-c.velocity_gain * probe.c_dot, c.max_accel)
@@ -620,7 +624,7 @@ class DockingController:
         self._run.staging_start_ns = t_ns
         self._go(t_ns, DockState.RETREAT, f"{reason} (retry {self.retries})")
         probe = self._probe(t_ns)
-        if probe is None or probe.velocity_std > c.max_velocity_std:
+        if probe is None or probe.velocity_std > self._velocity_limit(probe):
             return self._zero()
         return self._to_staging(probe, look_at_port=False)
 
@@ -646,6 +650,11 @@ class DockingController:
         Pv = np.asarray(nav.twist_covariance, dtype=np.float64)[:3, :3]
         velocity_std = math.sqrt(max(float(np.max(np.diag(Pv))), 0.0))
         return _Probe(R, c, c_dot, R @ self._u, omega, sigma_lat, velocity_std)
+
+    def _velocity_limit(self, probe: _Probe) -> float:
+        """The largest trusted velocity 1-sigma where the probe is, m/s."""
+        c = self.config
+        return c.max_velocity_std + c.velocity_std_per_m * _norm(probe.c - self._P)
 
     def _geometry(self, probe: _Probe) -> Guidance:
         if probe.guidance is not None:
@@ -673,8 +682,9 @@ class DockingController:
             return "no estimator status yet"
         if h.level != HEALTH_LEVEL_OK:
             return f"estimator {h.health or 'not ok'}"
-        if probe.velocity_std > c.max_velocity_std:
-            return f"velocity sigma {probe.velocity_std:.3g} m/s > {c.max_velocity_std:g}"
+        if probe.velocity_std > self._velocity_limit(probe):
+            return (f"velocity sigma {probe.velocity_std:.3g} m/s > "
+                    f"{self._velocity_limit(probe):.3g}")
         corridor_states = (DockState.ALIGN, DockState.FINAL_APPROACH, DockState.CONTACT)
         state = self._run.held_from if self.state is DockState.HOLD else self.state
         if state in corridor_states:
