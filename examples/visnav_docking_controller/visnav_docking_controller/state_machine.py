@@ -51,9 +51,9 @@ Accelerations are clipped to ``max_accel`` / ``max_angular_accel`` (norm), rates
 (the simulator's inner loop tracks them).
 
 Trust in the estimate (HOLD): the odometry is fresh (``odom_timeout``), the estimator's
-last status is level OK, the velocity 1-sigma is below ``max_velocity_std + velocity_std_per_m ·
-|c − P|`` and, from
-ALIGN on, ``corridor_sigma`` times the probe's lateral 1-sigma is inside the corridor.
+last status is level OK, the velocity 1-sigma is below ``max_velocity_std +
+velocity_std_per_m · |c − P|`` and, from ALIGN on, ``corridor_sigma`` times the probe's
+lateral 1-sigma is inside the corridor.
 HOLD brakes to zero velocity while the velocity estimate is usable and commands nothing
 (zero) otherwise; it returns to the state it left once the estimate has been trusted for
 ``resume_dwell``. A hold that began in FINAL_APPROACH or CONTACT and finds the estimator
