@@ -16,10 +16,11 @@
     approach_speed: 2.0               # m/s
     brake_accel: 0.08                 # m/s^2 (the plant has 0.2 per axis)
     max_accel: 0.15                   # m/s^2, command limit (norm)
-    # Final approach: closing-speed profile sqrt(v_c^2 + 2 a d), capped.
+    # Final approach: closing-speed profile sqrt(v_c^2 + 2 a (d - d_creep)), capped.
     final_speed: 0.3                  # m/s
     final_decel: 0.01                 # m/s^2
     contact_speed: 0.02               # m/s at the port plane (envelope: 0.05)
+    creep_distance: 0.1               # m flown at contact_speed
     # Corridor: r(d) = r_min + d tan(half angle); hold when 3 sigma leaves it.
     corridor_half_angle_deg: 10.0
     corridor_min_radius: 0.03         # m
@@ -27,7 +28,7 @@
     # Trust, hold, retry, time-outs.
     max_velocity_std: 0.05            # m/s at the port ...
     velocity_std_per_m: 0.005         # ... plus this per m of distance (0.38 m/s at 66 m)
-    odom_timeout: 0.25                # s
+    odom_timeout: 0.5                 # s
     lock_lost_time: 1.0               # s without an update in a final-approach hold: retreat
     hold_timeout: 20.0                # s
     max_retries: 3

@@ -40,8 +40,8 @@ the estimated attitude (the thrusters are body-fixed):
   velocity ``v* = ŝ min(v_max, sqrt(2 a_brake |s|), k_p |s|)`` (``s = S − c``) tracked by
   ``a = k_v (v* − ċ)``;
 * FINAL_APPROACH / CONTACT: the closing-speed profile ``v_c(d) = min(v_final,
-  sqrt(v_contact² + 2 a_final d))`` along ``-n`` with its deceleration ``a_final n`` fed
-  forward, and a lateral law ``v*_lat = −k_lat e``;
+  sqrt(v_contact² + 2 a_final max(d − d_creep, 0)))`` along ``-n`` with its deceleration
+  ``a_final n`` fed forward, and a lateral law ``v*_lat = −k_lat e``;
 * attitude: the probe axis toward the port in APPROACH, along ``-n`` from ALIGN on, by a
   rate command ``ω* = k_att θ ê`` (``ê θ`` the rotation from ``u`` to the desired axis,
   body frame, roll about ``u`` not commanded) tracked by ``α = k_ω (ω* − ω)``.
@@ -243,6 +243,8 @@ class DockingConfig:
         final_speed: largest closing speed of the final approach, m/s.
         final_decel: ``a_final`` of the closing-speed profile, m/s².
         contact_speed: closing speed at the port plane, m/s.
+        creep_distance: the last this many m are flown at ``contact_speed``, m (a late or
+            missing estimate there leaves the chaser at the contact speed).
         lateral_gain: ``k_lat``, 1/s.
         attitude_gain: ``k_att``, 1/s.
         rate_gain: ``k_ω``, 1/s.
@@ -283,6 +285,7 @@ class DockingConfig:
     final_speed: float = 0.3
     final_decel: float = 0.01
     contact_speed: float = 0.02
+    creep_distance: float = 0.1
     lateral_gain: float = 0.4
     attitude_gain: float = 0.8
     rate_gain: float = 3.0
@@ -293,7 +296,7 @@ class DockingConfig:
     corridor_sigma: float = 3.0
     max_velocity_std: float = 0.05
     velocity_std_per_m: float = 0.005
-    odom_timeout: float = 0.25
+    odom_timeout: float = 0.5
     align_position_tolerance: float = 0.1
     align_speed_tolerance: float = 0.02
     align_angle_tolerance_deg: float = 0.5
@@ -721,9 +724,10 @@ class DockingController:
         c = self.config
         n = self._n
         d = max(g.axial, 0.0)
-        profile = math.sqrt(c.contact_speed**2 + 2.0 * c.final_decel * d)
+        ramp = max(d - c.creep_distance, 0.0)
+        profile = math.sqrt(c.contact_speed**2 + 2.0 * c.final_decel * ramp)
         closing = min(c.final_speed, profile)
-        feed_forward = c.final_decel * n if profile < c.final_speed and g.axial > 0.0 else 0.0 * n
+        feed_forward = c.final_decel * n if profile < c.final_speed and ramp > 0.0 else 0.0 * n
         rel = probe.c - self._P
         e = rel - float(n @ rel) * n
         v_des = -closing * n - c.lateral_gain * e

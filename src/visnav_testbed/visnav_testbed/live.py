@@ -138,6 +138,7 @@ class _Observer:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from geometry_msgs.msg import AccelStamped, Twist
+        from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
@@ -152,12 +153,15 @@ class _Observer:
         self.contact_event = threading.Event()
         self.los_wall: list[float] = []
         self.cmd_wall: list[float] = []
+        self.truth_count = 0
         self.node.create_subscription(DiagnosticStatus, f"{ns}/dock/contact", self._on_contact,
                                       qos)
         self.node.create_subscription(PointCloud2, f"{ns}/los", self._on_los, qos, raw=True)
         self.node.create_subscription(AccelStamped, f"{ns}/cmd_accel", self._on_cmd, qos,
                                       raw=True)
         self.node.create_subscription(Twist, f"{ns}/cmd_vel", self._on_cmd, qos, raw=True)
+        self.node.create_subscription(Odometry, f"{ns}/truth/odom", self._on_truth, qos,
+                                      raw=True)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -180,6 +184,9 @@ class _Observer:
 
     def _on_cmd(self, _data: bytes) -> None:
         self.cmd_wall.append(time.monotonic())
+
+    def _on_truth(self, _data: bytes) -> None:
+        self.truth_count += 1
 
     def count_subscribers(self, topic: str) -> int:
         return int(self.node.count_subscribers(topic))
@@ -301,9 +308,12 @@ class LiveStack:
         self._wait_graph(need)
         if controller_cmd and self.start_service:
             self._wait_service(self.start_service)
-        sim_args = ["-r", f"__ns:={ns}", "-p", f"scenario:={self.scenario}",
-                    "-p", f"seed:={self.seed}", "-p", f"rate_factor:={self.rate_factor}",
-                    "-p", "closed_loop:=true"]
+        sim_args = ["-r", f"__ns:={ns}", "-p", "closed_loop:=true",
+                    "-p", f"dock_scenario:={self.scenario}", "-p", f"seed:={self.seed}",
+                    "-p", f"rate_factor:={self.rate_factor}",
+                    # the first epoch waits for the estimator (los, imu) and this stack's
+                    # observer (truth/odom, /clock) to be matched
+                    "-p", "wait_for_subscribers:=1"]
         for name, value in self.sim_params.items():
             sim_args += ["-p", f"{name}:={value}"]
         self._add("sim_node", ros_node("visnav_sim.sim_node", *sim_args))

@@ -1,0 +1,45 @@
+"""The reference controller *node* in the live closed loop, tested the way a user tests
+theirs: ``visnav_live_stack`` starts ``sim_node`` (closed loop) and ``estimator_node`` on
+the session's localhost domain around the controller's command, calls its
+``dock/start`` and waits for ``dock/contact``; everything is stopped afterwards.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "dock.yaml"
+
+#: The node as ``ros2 run visnav_docking_controller docking_controller`` starts it.
+NODE = [sys.executable, "-m", "visnav_docking_controller.controller_node", "--ros-args",
+        "-r", "__ns:=/visnav", "--params-file", str(CONFIG), "-p", "use_sim_time:=true"]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_controller_node_docks_in_the_live_loop(visnav_live_stack) -> None:
+    stack = visnav_live_stack(NODE, seed=1, rate_factor=2.0)
+    assert stack.start_answer == (True, "docking started")
+    contact = stack.wait_for_contact(timeout_s=240.0)
+    assert contact.captured, contact
+    assert contact.closing_speed_m_s <= 0.03
+    assert contact.lateral_miss_m <= 0.01
+    assert contact.misalignment_deg <= 0.5
+    assert contact.time_s < 120.0
+    latency = stack.latencies_s()
+    assert latency.size > 100  # commands flowed, each after an epoch
+
+
+@pytest.mark.ros
+def test_controller_node_refuses_a_bad_parameter_with_its_reason(tmp_path: Path) -> None:
+    import subprocess
+
+    result = subprocess.run(
+        [*NODE, "-p", "command_kind:=force"], capture_output=True, text=True, timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "command_kind must be 'accel' or 'vel'" in result.stderr
