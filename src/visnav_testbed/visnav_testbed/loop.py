@@ -152,7 +152,7 @@ class CommandStats(NamedTuple):
     """The commands of a run.
 
     Attributes:
-        count: commands sent to the world.
+        sent: commands sent to the world.
         kind: their kind (``accel`` | ``vel``; empty without any).
         max_linear: largest linear magnitude (m/s² or m/s).
         max_angular: largest angular magnitude (rad/s² or rad/s).
@@ -161,7 +161,7 @@ class CommandStats(NamedTuple):
         timeouts: epochs at which the world reported the command timed out.
     """
 
-    count: int
+    sent: int
     kind: str
     max_linear: float
     max_angular: float

@@ -97,7 +97,7 @@ def _string_end(data: bytes, at: int) -> int:
     """Offset after the CDR string at body offset ``at`` (4-aligned)."""
     at += -at % 4
     (length,) = _U32.unpack_from(data, 4 + at)
-    return at + 4 + length
+    return at + 4 + int(length)
 
 
 def odometry_from_cdr(data: bytes | bytearray | memoryview) -> NavState:
