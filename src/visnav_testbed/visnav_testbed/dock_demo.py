@@ -18,28 +18,47 @@ contact.
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["controller_command", "controller_params", "main"]
+__all__ = ["controller_command", "controller_params", "corridor_of", "main"]
 
 #: The docking demo's default play rate (× real time).
 DOCK_RATE = 1.0
 
 
 def controller_params() -> Path:
-    """The reference controller's parameter file for the ``dock`` scenario."""
-    import visnav_docking_controller
+    """The reference controller's parameter file for the ``dock`` scenario (found, not
+    imported: the controller is an example package above this one)."""
+    import importlib.util
 
-    here = Path(visnav_docking_controller.__file__).resolve().parent
-    for candidate in (here.parent / "config" / "dock.yaml", here / "config" / "dock.yaml"):
-        if candidate.exists():
-            return candidate
+    spec = importlib.util.find_spec("visnav_docking_controller")
+    if spec is not None and spec.origin is not None:
+        here = Path(spec.origin).resolve().parent
+        for candidate in (here.parent / "config" / "dock.yaml", here / "config" / "dock.yaml"):
+            if candidate.exists():
+                return candidate
     from ament_index_python.packages import get_package_share_directory
 
     return Path(get_package_share_directory("visnav_docking_controller")) / "config" / "dock.yaml"
+
+
+def corridor_of(params: Path) -> tuple[Callable[[float], float], float]:
+    """The docking corridor ``r(d)`` and the staging distance of a controller parameter
+    file (the keys of the reference controller)."""
+    import yaml
+
+    data = yaml.safe_load(params.read_text(encoding="utf-8")) or {}
+    values: dict[str, float] = {}
+    for section in data.values():
+        if isinstance(section, dict):
+            values.update(section.get("ros__parameters", {}) or {})
+    r_min = float(values.get("corridor_min_radius", 0.03))
+    tan = math.tan(math.radians(float(values.get("corridor_half_angle_deg", 10.0))))
+    return (lambda d: r_min + max(d, 0.0) * tan), float(values.get("staging_distance", 5.0))
 
 
 def controller_command(namespace: str = "/visnav", params: Path | None = None) -> list[str]:
@@ -71,11 +90,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"visnav-dock-demo: --rate must be > 0, got {args.rate!r}", file=sys.stderr)
         return 2
     import numpy as np
-    from visnav_docking_controller.state_machine import DockingConfig
 
     from visnav_testbed.dock_plots import plot_dock, read_dock_bag
     from visnav_testbed.live import LiveStack, LiveStackError
-    from visnav_testbed.loop import CAPTURE_TEXT, dock_geometry
+    from visnav_testbed.loop import dock_geometry, envelope_text
 
     out: Path = args.out
     if out.exists():
@@ -85,15 +103,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"visnav dock demo: ROS_DOMAIN_ID={stack.domain_id} (localhost only), "
           f"scenario {args.scenario!r}, seed {args.seed}, rate {args.rate:g}x", flush=True)
     status = 1
+    geometry = dock_geometry(args.scenario)
+    params = controller_params()
     try:
-        stack.start(controller_command())
+        stack.start(controller_command(params=params))
         print(f"dock/start: {stack.start_answer}; waiting for the contact ...", flush=True)
         contact = stack.wait_for_contact(args.timeout)
         print(f"\ncontact at run time {contact.time_s:.2f} s: "
               f"{'CAPTURED' if contact.captured else 'NOT CAPTURED'}")
         print(f"  closing speed {contact.closing_speed_m_s * 100:.2f} cm/s, lateral miss "
               f"{contact.lateral_miss_m * 100:.2f} cm, misalignment "
-              f"{contact.misalignment_deg:.3f} deg   ({CAPTURE_TEXT})")
+              f"{contact.misalignment_deg:.3f} deg")
+        print(f"  ({envelope_text(geometry.envelope)})")
         lat = stack.latencies_s()
         if lat.size:
             p50, p90 = (1e3 * float(v) for v in np.percentile(lat, [50, 90]))
@@ -105,15 +126,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         stack.stop()
     if stack.bag is not None and stack.bag.exists():
-        geometry = dock_geometry(args.scenario)
-        cfg = DockingConfig()
+        corridor, staging = corridor_of(params)
         trace = read_dock_bag(stack.bag)
         transitions = list(zip(trace.t_state, trace.states, strict=True))
         shown = [f"{t:.1f} s {s}" for i, (t, s) in enumerate(transitions)
                  if i == 0 or s != transitions[i - 1][1]]
         print("controller states: " + " -> ".join(shown))
-        paths = plot_dock(trace, out, geometry.port_position, geometry.port_axis, cfg.corridor,
-                          cfg.staging_distance)
+        paths = plot_dock(trace, out, geometry.port_position, geometry.port_axis, corridor,
+                          staging)
         print(f"\nrecorded bag:   {stack.bag}")
         print("plots (PNG):    " + ", ".join(str(p) for p in paths))
         print(f"node logs:      {stack.logs}")
