@@ -1,4 +1,4 @@
-"""``docking_controller``: the reference docking controller as an rclpy node.
+"""docking_controller: the reference docking controller as an rclpy node.
 
 A thin adapter over :class:`visnav_docking_controller.state_machine.DockingController`:
 
