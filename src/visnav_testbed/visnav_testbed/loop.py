@@ -80,7 +80,7 @@ __all__ = [
 ]
 
 #: estimator_node publishes its per-epoch status every 0.1 s of measurement time
-#: (``estimator_node.EPOCH_STATUS_PERIOD``; a test keeps the two equal).
+#: (``estimator_node.EPOCH_STATUS_PERIOD_NS``; a test keeps the two equal).
 EPOCH_STATUS_PERIOD_NS = 100_000_000
 
 #: LOS stamp → command received by the simulator in the live loop on this machine
@@ -523,7 +523,7 @@ class _Run:
         due = []
         for out in outs:
             stamp = int(out.stamp)
-            d = stamp - self.last_status_ns >= EPOCH_STATUS_PERIOD_NS
+            d = not 0 <= stamp - self.last_status_ns < EPOCH_STATUS_PERIOD_NS
             if d:
                 self.last_status_ns = stamp
             due.append(d)
