@@ -253,7 +253,22 @@ def test_stale_odometry_holds() -> None:
     assert ctrl.update(0) is not None and ctrl.state is DockState.APPROACH
     cmd = ctrl.update(300_000_000)
     assert ctrl.state is DockState.HOLD and "no fresh odometry" in ctrl.transitions[-1].reason
-    assert cmd is not None and not cmd.linear.any()
+    assert cmd is not None and not cmd.angular.any()
+
+
+def test_a_hold_without_odometry_brakes_by_dead_reckoning() -> None:
+    ctrl = DockingController(_config())
+    plant = Plant()
+    ctrl.start()
+    _run(ctrl, plant, 20.0)  # cruising toward the staging point
+    speed = float(np.linalg.norm(plant.v))
+    assert ctrl.state is DockState.APPROACH and speed > 1.0
+    for _ in range(1600):  # 16 s without odometry: the estimator went silent
+        ctrl.on_health(OK._replace(stamp_ns=plant.t_ns))
+        plant.step(ctrl.update(plant.t_ns))
+    assert ctrl.state is DockState.HOLD
+    # braked on the last velocity and its own commands since: nearly at rest
+    assert float(np.linalg.norm(plant.v)) < 0.05 * speed
 
 
 def test_docking_timeout_aborts() -> None:

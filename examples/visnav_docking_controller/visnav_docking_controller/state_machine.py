@@ -54,8 +54,10 @@ Trust in the estimate (HOLD): the odometry is fresh (``odom_timeout``), the esti
 last status is level OK, the velocity 1-sigma is below ``max_velocity_std +
 velocity_std_per_m · |c − P|`` and, from ALIGN on, ``corridor_sigma`` times the probe's
 lateral 1-sigma is inside the corridor.
-HOLD brakes to zero velocity while the velocity estimate is usable and commands nothing
-(zero) otherwise; it returns to the state it left once the estimate has been trusted for
+HOLD brakes to zero velocity while the velocity estimate is usable; without a fresh one
+it brakes on the last trusted velocity and the accelerations it commanded since (dead
+reckoning, up to ``hold_timeout``; ``vel`` commands zero velocity); with an untrusted
+velocity it commands zero; it returns to the state it left once the estimate has been trusted for
 ``resume_dwell``. A hold that began in FINAL_APPROACH or CONTACT and finds the estimator
 without a measurement update for ``lock_lost_time`` retreats to the staging point
 (a retry); more than ``max_retries`` retries abort with ``FAILED_TO_CONTROL``.
@@ -404,6 +406,7 @@ class _Probe:
     omega: FloatArray
     sigma_lat: float
     velocity_std: float
+    t_ns: int
     guidance: Guidance | None = None
 
 
@@ -451,6 +454,9 @@ class DockingController:
         self.contact: tuple[bool, int] | None = None
         self._run = _Run()
         self._start_requested = False
+        #: (time ns, the probe of the last trusted estimate, the acceleration commanded
+        #: then, the velocity change commanded since): the dead reckoning of a hold.
+        self._braking: tuple[int, _Probe, FloatArray, FloatArray] | None = None
 
     # ------------------------------------------------------------------ inputs
     def start(self) -> tuple[bool, str]:
@@ -611,11 +617,32 @@ class DockingController:
             assert probe is not None  # trusted implies a fresh estimate
             self._go(t_ns, run.held_from, f"estimate trusted for {c.resume_dwell:g} s")
             return self._active(t_ns, probe)
-        if probe is None or probe.velocity_std > self._velocity_limit(probe):
+        if probe is None:
+            return self._dead_reckoned_brake(t_ns)
+        if probe.velocity_std > self._velocity_limit(probe):
             return self._zero()
         # Brake to rest and stop rotating, with the estimate there is.
         a = _clip_norm(-c.velocity_gain * probe.c_dot, c.max_accel)
+        self._braking = (t_ns, probe, a, np.zeros(3))
         return self._command(probe, a, None, np.zeros(3))
+
+    def _dead_reckoned_brake(self, t_ns: int) -> Command:
+        """Without a fresh estimate: brake on the last trusted velocity and the
+        accelerations commanded since (``vel``: a zero velocity command brakes by itself).
+        Beyond ``hold_timeout`` since that estimate, or without one: zero."""
+        c = self.config
+        last = self._braking
+        if c.command_kind == "vel" or last is None or (
+            (t_ns - last[0]) * 1e-9 > c.hold_timeout
+        ):
+            return self._zero()
+        t_prev, probe, a_prev, dv = last
+        dv = dv + a_prev * ((t_ns - t_prev) * 1e-9)
+        v = probe.c_dot + dv
+        a = _clip_norm(-c.velocity_gain * v, c.max_accel)
+        self._braking = (t_ns, probe, a, dv)
+        # no rate known: no angular command (the attitude of the last estimate is kept)
+        return Command("accel", c.body_frame, probe.R.T @ a, np.zeros(3))
 
     def _retreat(self, t_ns: int, reason: str) -> Command | None:
         c = self.config
@@ -652,7 +679,7 @@ class DockingController:
         sigma_lat = math.sqrt(max(top, 0.0))
         Pv = np.asarray(nav.twist_covariance, dtype=np.float64)[:3, :3]
         velocity_std = math.sqrt(max(float(np.max(np.diag(Pv))), 0.0))
-        return _Probe(R, c, c_dot, R @ self._u, omega, sigma_lat, velocity_std)
+        return _Probe(R, c, c_dot, R @ self._u, omega, sigma_lat, velocity_std, t_ns)
 
     def _velocity_limit(self, probe: _Probe) -> float:
         """The largest trusted velocity 1-sigma where the probe is, m/s."""
@@ -751,6 +778,10 @@ class DockingController:
             angle = math.atan2(s, float(self._u @ d_b))
             if s > 1e-12:
                 w_des = _clip_norm(axis / s * (c.attitude_gain * angle), c.max_rate)
+        if probe.velocity_std <= self._velocity_limit(probe) and (
+            self._braking is None or self._braking[1] is not probe
+        ):
+            self._braking = (probe.t_ns, probe, accel, np.zeros(3))
         if c.command_kind == "vel":
             linear = Rt @ v_des - _cross(w_des, self._r)
             return Command("vel", c.body_frame, linear, w_des)
