@@ -2,7 +2,7 @@
 
 1. Offline speed: one docking of the reference controller on ``ekf_imu`` in the offline
    closed loop (:mod:`visnav_testbed.loop`), run time / wall time, split into the world
-   (``ClosedLoopWorld.step``) and the rest (estimator, rendering, controller).
+   (``ClosedLoopWorld.step_block``) and the rest (estimator, rendering, controller).
 2. Acceptance (issue 18): ``--seeds`` dockings from the approach start on ``ekf_imu`` and
    the same on ideal navigation, metric by metric (docked, time, closing speed, lateral
    miss, misalignment; worst and median over the seeds), and the three faults.
@@ -40,26 +40,26 @@ def offline_speed(seed: int) -> None:
     from visnav_testbed.loop import LoopConfig, run_closed_loop
 
     spent = [0.0]
-    step = ClosedLoopWorld.step
+    step = ClosedLoopWorld.step_block
 
-    def timed(self: ClosedLoopWorld):  # type: ignore[no-untyped-def]
+    def timed(self: ClosedLoopWorld, n: int):  # type: ignore[no-untyped-def]
         t = time.perf_counter()
         try:
-            return step(self)
+            return step(self, n)
         finally:
             spent[0] += time.perf_counter() - t
 
-    ClosedLoopWorld.step = timed  # type: ignore[method-assign]
+    ClosedLoopWorld.step_block = timed  # type: ignore[method-assign]
     try:
         run_closed_loop(_controller(), LoopConfig(seed=seed, max_time_s=1.0))  # warm
         spent[0] = 0.0
         r = run_closed_loop(_controller(), LoopConfig(seed=seed))
     finally:
-        ClosedLoopWorld.step = step  # type: ignore[method-assign]
+        ClosedLoopWorld.step_block = step  # type: ignore[method-assign]
     rest = r.wall_time_s - spent[0]
     print(f"offline closed loop, seed {seed}: {r.time_s:.1f} s of run in {r.wall_time_s:.1f} s "
           f"wall = {r.real_time_factor:.1f} x real time (docked {r.docked})")
-    print(f"  world.step {spent[0]:.1f} s ({r.time_s / max(spent[0], 1e-9):.1f} x alone), "
+    print(f"  world.step_block {spent[0]:.1f} s ({r.time_s / max(spent[0], 1e-9):.1f} x alone), "
           f"estimator + rendering + controller {rest:.1f} s "
           f"({r.time_s / max(rest, 1e-9):.1f} x alone)")
 

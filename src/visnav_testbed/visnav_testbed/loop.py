@@ -413,35 +413,37 @@ class _Run:
         wall = time.perf_counter()
         try:
             while not world.done and world.t_ns < end_ns:
-                res = world.step()
+                # The epochs up to the next controller call, under the commands queued
+                # now: the same results as one step() each (ClosedLoopWorld.step_block).
+                left = -(-(end_ns - world.t_ns) // world.period_ns)
+                n = min(cfg.control_every - epoch % cfg.control_every, left)
+                for res in world.step_block(n):
+                    epoch += 1
+                    epoch_ns = res.t_ns
+                    truth = res.truth  # the probe at the epoch, from the true sensor pose
+                    rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
+                    axial = float(self.port_n @ rel)
+                    lateral = float(np.linalg.norm(rel - axial * self.port_n))
+                    if 0.0 <= axial <= cfg.corridor_length_m:
+                        worst_lateral = max(worst_lateral, lateral)
+                    los = res.los
+                    for f in self.faults.tick(epoch_ns - t0, float(np.linalg.norm(rel))):
+                        if f.kind == "estimator_reset":
+                            self._flush()
+                            self.estimator.reset()  # the node's ~/reset
+                    if res.command_timed_out:
+                        timeouts += 1
+                    if los is not None and self.faults.on("blackout", epoch_ns - t0):
+                        los = _empty(los)
+                    if self.writer is not None:
+                        self.writer.world_step(los, res, epoch_ns)
+                    self.pending.extend((int(s.t_ns), s.accel, s.gyro) for s in res.imu)
+                    if los is not None:
+                        self.pending.append(los)
+                        self.truths.append(res.truth)
+                    if res.contact is not None:
+                        contact = res.contact
                 t_ns = world.t_ns
-                epoch_ns = res.t_ns
-                truth = res.truth  # the probe at the epoch, from the true sensor pose
-                rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
-                axial = float(self.port_n @ rel)
-                lateral = float(np.linalg.norm(rel - axial * self.port_n))
-                if 0.0 <= axial <= cfg.corridor_length_m:
-                    worst_lateral = max(worst_lateral, lateral)
-                los = res.los
-                for f in self.faults.tick(epoch_ns - t0, float(np.linalg.norm(rel))):
-                    if f.kind == "estimator_reset":
-                        self._flush()
-                        self.estimator.reset()  # the node's ~/reset
-                if res.command_timed_out:
-                    timeouts += 1
-                if los is not None and self.faults.on("blackout", epoch_ns - t0):
-                    los = _empty(los)
-                if self.writer is not None:
-                    self.writer.world_step(los, res, epoch_ns)
-                self.pending.extend((int(s.t_ns), s.accel, s.gyro) for s in res.imu)
-                if los is not None:
-                    self.pending.append(los)
-                    self.truths.append(res.truth)
-                if res.contact is not None:
-                    contact = res.contact
-                epoch += 1
-                if contact is None and epoch % cfg.control_every != 0:
-                    continue
                 self._flush()
                 # The set is complete, and published, at the end of its cycle (the world's
                 # time after the step); the command reaches the world latency_s later.
