@@ -423,11 +423,12 @@ class _Run:
                     truth = res.truth  # the probe at the epoch, from the true sensor pose
                     rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
                     axial = float(self.port_n @ rel)
-                    lateral = float(np.linalg.norm(rel - axial * self.port_n))
+                    distance = math.sqrt(float(rel @ rel))
                     if 0.0 <= axial <= cfg.corridor_length_m:
+                        lateral = math.sqrt(max(distance * distance - axial * axial, 0.0))
                         worst_lateral = max(worst_lateral, lateral)
                     los = res.los
-                    for f in self.faults.tick(epoch_ns - t0, float(np.linalg.norm(rel))):
+                    for f in self.faults.tick(epoch_ns - t0, distance):
                         if f.kind == "estimator_reset":
                             self._flush()
                             self.estimator.reset()  # the node's ~/reset
