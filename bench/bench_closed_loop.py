@@ -6,11 +6,13 @@
 2. Acceptance (issue 18): ``--seeds`` dockings from the approach start on ``ekf_imu`` and
    the same on ideal navigation, metric by metric (docked, time, closing speed, lateral
    miss, misalignment; worst and median over the seeds), and the three faults.
-3. Live latency (``--live``): the loop over localhost DDS (sim_node, estimator_node, the
-   reference controller node); LOS arrival → command arrival at an observer node, p50 and
-   p90, and the live contact against the offline one of the same seed.
+3. Live latency: the loop over localhost DDS (sim_node, estimator_node, the reference
+   controller node) at real time; LOS arrival → command arrival at an observer node, p50
+   and p90, and the live contact against the offline one of the same seed.
 
-``python bench/bench_closed_loop.py [--seeds 20] [--live] [--faults]``
+``python bench/bench_closed_loop.py`` (``make bench``) prints 1 and 3;
+``--seeds 20 --faults`` adds the acceptance table and the faults (about 10 minutes on
+two cores), ``--no-live`` leaves 3 out.
 """
 
 from __future__ import annotations
@@ -141,8 +143,9 @@ def live(seed: int, rate: float) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--live", action="store_true", help="also the live loop's latency")
+    parser.add_argument("--seeds", type=int, default=0,
+                        help="seeds of the acceptance table (0: none)")
+    parser.add_argument("--no-live", action="store_true", help="without the live loop")
     parser.add_argument("--faults", action="store_true", help="also the three faults")
     parser.add_argument("--rate", type=float, default=1.0, help="live play rate")
     parser.add_argument("--speed-only", action="store_true")
@@ -153,10 +156,11 @@ def main() -> int:
     offline_speed(1)
     if args.speed_only:
         return 0
-    acceptance(args.seeds)
+    if args.seeds > 0:
+        acceptance(args.seeds)
     if args.faults:
         faults()
-    if args.live:
+    if not args.no_live:
         live(1, args.rate)
     return 0
 
