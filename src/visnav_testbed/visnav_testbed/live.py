@@ -141,7 +141,8 @@ class _Observer:
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import PointCloud2
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Imu, PointCloud2
 
         self._rclpy = rclpy
         self.context = rclpy.context.Context()
@@ -160,8 +161,14 @@ class _Observer:
         self.node.create_subscription(AccelStamped, f"{ns}/cmd_accel", self._on_cmd, qos,
                                       raw=True)
         self.node.create_subscription(Twist, f"{ns}/cmd_vel", self._on_cmd, qos, raw=True)
-        self.node.create_subscription(Odometry, f"{ns}/truth/odom", self._on_truth, qos,
-                                      raw=True)
+        # sim_node's wait_for_subscribers counts every topic alike: with this node on
+        # los and imu beside the estimator, and twice on truth/odom, it waits for 2
+        # everywhere, that is for the estimator too (its first epoch reaches it).
+        self.node.create_subscription(Imu, f"{ns}/imu", lambda _d: None, qos, raw=True)
+        self.node.create_subscription(Clock, "/clock", lambda _d: None, qos, raw=True)
+        for _ in range(2):
+            self.node.create_subscription(Odometry, f"{ns}/truth/odom", self._on_truth, qos,
+                                          raw=True)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -186,7 +193,7 @@ class _Observer:
         self.cmd_wall.append(time.monotonic())
 
     def _on_truth(self, _data: bytes) -> None:
-        self.truth_count += 1
+        self.truth_count += 1  # (each of the two subscriptions counts)
 
     def count_subscribers(self, topic: str) -> int:
         return int(self.node.count_subscribers(topic))
@@ -302,7 +309,7 @@ class LiveStack:
         self._add("estimator_node", ros_node("visnav_estimator.estimator_node", *est_args))
         if controller_cmd:
             self._add("controller", list(controller_cmd))
-        need = {f"{ns}/los": 1, f"{ns}/imu": 1}
+        need = {f"{ns}/los": 2, f"{ns}/imu": 2}  # the estimator and this stack's observer
         if controller_cmd:
             need[f"{ns}/odom"] = 1
         self._wait_graph(need)
@@ -311,9 +318,9 @@ class LiveStack:
         sim_args = ["-r", f"__ns:={ns}", "-p", "closed_loop:=true",
                     "-p", f"dock_scenario:={self.scenario}", "-p", f"seed:={self.seed}",
                     "-p", f"rate_factor:={self.rate_factor}",
-                    # the first epoch waits for the estimator (los, imu) and this stack's
-                    # observer (truth/odom, /clock) to be matched
-                    "-p", "wait_for_subscribers:=1"]
+                    # the first epoch waits for the estimator and the observer (los,
+                    # imu, /clock) and the observer's two truth/odom subscriptions
+                    "-p", "wait_for_subscribers:=2"]
         for name, value in self.sim_params.items():
             sim_args += ["-p", f"{name}:={value}"]
         self._add("sim_node", ros_node("visnav_sim.sim_node", *sim_args))
