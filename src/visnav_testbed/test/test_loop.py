@@ -72,13 +72,14 @@ def test_contact_message_carries_the_spec_keys() -> None:
     c = ContactResult(True, 0.021, 0.002, 0.03, 91.5, 91_500_000_000)
     status = contact_status(c)
     values = {kv.key: kv.value for kv in status.values}
-    assert status.level == 0 and values["captured"] == "true"
+    assert status.level == 0 and values["captured"] == "True"  # as sim_node writes it
     assert float(values["closing_speed_m_s"]) == 0.021
     assert set(values) == {"captured", "closing_speed_m_s", "lateral_miss_m",
                            "misalignment_deg", "time_s"}
     assert contact_status(c._replace(captured=False)).level == 2
     data = serialize(status, "diagnostic_msgs/msg/DiagnosticStatus")
-    assert deserialize(data, "diagnostic_msgs/msg/DiagnosticStatus").name == "dock/contact"
+    assert deserialize(data, "diagnostic_msgs/msg/DiagnosticStatus").name == (
+        "sim_node: dock contact")
 
 
 def test_status_period_is_the_estimator_nodes() -> None:

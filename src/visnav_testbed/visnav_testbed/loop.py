@@ -604,25 +604,26 @@ def envelope_text(envelope: Any) -> str:
 CONTACT_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 
 
-def contact_status(contact: Any) -> Any:
-    """The ``dock/contact`` status of a contact result (SPEC §8): level OK when captured,
-    ERROR otherwise; keys ``captured``, ``closing_speed_m_s``, ``lateral_miss_m``,
-    ``misalignment_deg``, ``time_s``."""
-    from visnav_msgs_py.types import msg_class
+def contact_status(contact: Any, scenario_name: str = "dock") -> Any:
+    """The ``dock/contact`` status of a contact result, as ``sim_node`` publishes it
+    (SPEC §8): level OK when captured, ERROR otherwise; keys ``captured``,
+    ``closing_speed_m_s``, ``lateral_miss_m``, ``misalignment_deg``, ``time_s``."""
+    from visnav_msgs_py import builders
 
-    kv = msg_class("diagnostic_msgs/msg/KeyValue")
-    values = [
-        kv(key="captured", value="true" if contact.captured else "false"),
-        kv(key="closing_speed_m_s", value=repr(float(contact.closing_speed_m_s))),
-        kv(key="lateral_miss_m", value=repr(float(contact.lateral_miss_m))),
-        kv(key="misalignment_deg", value=repr(float(contact.misalignment_deg))),
-        kv(key="time_s", value=repr(float(contact.time_s))),
-    ]
-    return msg_class(CONTACT_TYPE)(
-        level=0 if contact.captured else 2, name="dock/contact",
+    status = builders.DiagStatus(
+        level=builders.DiagLevel.OK if contact.captured else builders.DiagLevel.ERROR,
+        name="sim_node: dock contact",
         message="captured" if contact.captured else "contact outside the capture envelope",
-        hardware_id="visnav_sim", values=values,
+        hardware_id=scenario_name,
+        values={
+            "captured": bool(contact.captured),
+            "closing_speed_m_s": float(contact.closing_speed_m_s),
+            "lateral_miss_m": float(contact.lateral_miss_m),
+            "misalignment_deg": float(contact.misalignment_deg),
+            "time_s": float(contact.time_s),
+        },
     )
+    return builders.diagnostic_array(int(contact.t_ns), [status]).status[0]
 
 
 def _empty(los: Any) -> Any:
@@ -694,8 +695,8 @@ class _BagOut:
     def contact(self, contact: Any, t_ns: int) -> None:
         from visnav_msgs_py.cdr import serialize
 
-        self._write("dock/contact", CONTACT_TYPE, t_ns, serialize(contact_status(contact),
-                                                                  CONTACT_TYPE))
+        status = contact_status(contact, self.scenario.name)
+        self._write("dock/contact", CONTACT_TYPE, t_ns, serialize(status, CONTACT_TYPE))
 
     def controller_status(self, controller: Any, t_ns: int) -> None:
         status = getattr(controller, "status", None)
