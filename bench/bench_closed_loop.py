@@ -66,34 +66,40 @@ def offline_speed(seed: int) -> None:
           f"({r.time_s / max(rest, 1e-9):.1f} x alone)")
 
 
-def _row(name: str, values: list[float], fmt: str, scale: float = 1.0) -> str:
-    v = np.asarray(values) * scale
-    return (f"  {name:<22} worst {fmt.format(float(np.max(v)))}  median "
-            f"{fmt.format(float(np.median(v)))}")
-
-
 def acceptance(seeds: int) -> None:
     from visnav_testbed.loop import LoopConfig, run_closed_loop
 
-    print(f"\nacceptance: {seeds} seeds from the approach start, Table 6 IMU, SPEC dropouts")
-    for truth in (False, True):
-        results = [run_closed_loop(_controller(), LoopConfig(seed=s, truth_navigation=truth))
-                   for s in range(1, seeds + 1)]
-        docked = [r for r in results if r.docked]
-        label = "ideal navigation (truth)" if truth else "ekf_imu"
-        print(f" {label}: docked {len(docked)}/{seeds}, within 120 s "
-              f"{sum(r.time_s <= 120.0 for r in docked)}/{seeds}")
-        if not docked:
-            continue
-        c = [r.contact for r in docked]
-        print(_row("time (s)", [r.time_s for r in docked], "{:7.2f}"))
-        print(_row("closing speed (cm/s)", [x.closing_speed_m_s for x in c], "{:7.3f}", 100))
-        print(_row("lateral miss (cm)", [x.lateral_miss_m for x in c], "{:7.3f}", 100))
-        print(_row("misalignment (deg)", [x.misalignment_deg for x in c], "{:7.4f}"))
-        print(_row("worst corridor (cm)", [r.worst_lateral_error_m for r in docked], "{:7.2f}",
-                   100))
-        print(f"  {'retries':<22} total {sum(r.retries for r in docked)}; real time factor "
-              f"median {statistics.median(r.real_time_factor for r in results):.1f} x")
+    print(f"\nacceptance: {seeds} seeds from the approach start, Table 6 IMU, SPEC dropouts "
+          "(worst / median over the seeds)")
+    runs = {truth: [run_closed_loop(_controller(), LoopConfig(seed=s, truth_navigation=truth))
+                    for s in range(1, seeds + 1)] for truth in (False, True)}
+    head = f"  {'metric':<22} {'ekf_imu':>17} {'ideal navigation':>17} {'cost (median)':>14}"
+    print(head)
+    counts = {t: f"{sum(r.docked for r in rs)}/{sum(r.docked and r.time_s <= 120.0 for r in rs)}"
+              for t, rs in runs.items()}
+    print(f"  {'docked / within 120 s':<22} {counts[False]:>17} {counts[True]:>17}")
+    metrics = (
+        ("time (s)", lambda r: r.time_s, 1.0, "{:.2f}"),
+        ("closing speed (cm/s)", lambda r: r.contact.closing_speed_m_s, 100.0, "{:.3f}"),
+        ("lateral miss (cm)", lambda r: r.contact.lateral_miss_m, 100.0, "{:.3f}"),
+        ("misalignment (deg)", lambda r: r.contact.misalignment_deg, 1.0, "{:.4f}"),
+        ("worst corridor (cm)", lambda r: r.worst_lateral_error_m, 100.0, "{:.2f}"),
+        ("retries", lambda r: r.retries, 1.0, "{:.0f}"),
+    )
+    for name, get, scale, fmt in metrics:
+        cells, medians = [], []
+        for truth in (False, True):
+            v = np.asarray([get(r) for r in runs[truth] if r.docked], dtype=float) * scale
+            if v.size == 0:
+                cells.append("-")
+                medians.append(float("nan"))
+                continue
+            cells.append(f"{fmt.format(float(v.max()))} / {fmt.format(float(np.median(v)))}")
+            medians.append(float(np.median(v)))
+        cost = fmt.format(medians[0] - medians[1])
+        print(f"  {name:<22} {cells[0]:>17} {cells[1]:>17} {cost:>14}")
+    rtf = [r.real_time_factor for rs in runs.values() for r in rs]
+    print(f"  real time factor median {statistics.median(rtf):.1f} x")
 
 
 def faults() -> None:
