@@ -163,3 +163,38 @@ def test_a_controller_returning_garbage_is_refused() -> None:
 def test_an_existing_bag_is_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(LoopError, match="exists already"):
         run_closed_loop(Scripted(), LoopConfig(max_time_s=0.1, bag=tmp_path))
+
+
+def test_the_controllers_odometry_is_the_bytes_the_estimator_publishes(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # The loop builds the controller's NavState from the estimator's values, without
+    # rendering: every one equals, bit for bit, the decoded odom message of the bag.
+    from visnav_msgs_py.bag import BagReader
+
+    ctrl = Scripted()
+    run_closed_loop(ctrl, LoopConfig(max_time_s=1.5, bag=tmp_path / "bag"))
+    with BagReader(tmp_path / "bag") as reader:
+        published = {nav.stamp_ns: nav for nav in (
+            odometry_from_cdr(m.data) for m in reader.messages(["/visnav/odom"]))}
+    seen = [i.odom for i in ctrl.inputs if i.odom is not None]
+    assert len(seen) == len(ctrl.inputs) and len(published) >= len(seen)
+    for nav in seen:
+        ref = published[nav.stamp_ns]
+        for a, b in zip(nav, ref, strict=True):
+            if isinstance(a, int):
+                assert a == b
+            else:
+                assert a.dtype == np.float64 and a.shape == b.shape
+                assert a.tobytes() == b.tobytes()
+
+
+def test_nav_state_of_an_epoch_without_estimate_is_none() -> None:
+    from visnav_testbed.loop import default_estimator_params, nav_state_of
+
+    from visnav_estimator.config import EstimatorConfig
+
+    class NoEstimate:
+        estimate = None
+        stamp = 5
+
+    cfg = EstimatorConfig.from_ros_yaml(default_estimator_params())
+    assert nav_state_of(NoEstimate(), cfg) is None

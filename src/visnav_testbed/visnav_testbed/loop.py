@@ -76,6 +76,7 @@ __all__ = [
     "contact_status",
     "dock_geometry",
     "envelope_text",
+    "nav_state_of",
     "run_closed_loop",
 ]
 
@@ -467,9 +468,9 @@ class _Run:
                     self.writer.command(wcmd, now)
                 n_cmd += 1
                 kind = wcmd.kind
-                lin = float(np.linalg.norm(wcmd.linear))
+                lin = math.sqrt(float(wcmd.linear @ wcmd.linear))  # = np.linalg.norm
                 max_lin = max(max_lin, lin)
-                max_ang = max(max_ang, float(np.linalg.norm(wcmd.angular)))
+                max_ang = max(max_ang, math.sqrt(float(wcmd.angular @ wcmd.angular)))
                 sum_lin2 += lin * lin
             self._flush()
         finally:
@@ -509,7 +510,7 @@ class _Run:
         if not self.pending:
             return
         from visnav_estimator.estimator import InputBlock, RejectedMeasurement
-        from visnav_estimator.outputs import diagnostic_status, render_epoch, render_epochs
+        from visnav_estimator.outputs import diagnostic_status, render_epochs
         from visnav_msgs_py.errors import VisnavMsgsError
 
         inputs, self.pending = self.pending, []
@@ -547,16 +548,51 @@ class _Run:
                                         truth.omega[0])
             self.health = NavHealth(stamp, 0, "ok", "ideal navigation")
             return
-        for m in render_epoch(last, self.est_config, 0, diagnostics=False):
-            if m.topic == "odom":
-                self.odom = odometry_from_cdr(m.data)
-                self.pos_error = float(np.linalg.norm(self.odom.position - truth.p[0]))
+        odom = nav_state_of(last, self.est_config)
+        if odom is not None:
+            self.odom = odom
+            d = odom.position - truth.p[0]
+            self.pos_error = math.sqrt(float(d @ d))
         for out, d in zip(reversed(outs), reversed(due), strict=True):
             if d:
                 st = diagnostic_status(out, 0)
                 self.health = NavHealth(int(out.stamp), int(st.level), str(out.health),
                                         st.message)
                 break
+
+
+def nav_state_of(out: Any, config: Any) -> NavState | None:
+    """The :class:`NavState` a subscriber of ``odom`` decodes from the epoch's odometry
+    (``None`` when the epoch has no estimate, so publishes none).
+
+    The numbers are those the bytes carry: the odometry's 85 float64 values are the first
+    85 of :func:`visnav_estimator.render_kernels.filter_values`, which
+    :func:`visnav_estimator.outputs.render_epoch` serializes, so nothing is rendered or
+    decoded here; an epoch the kernel refuses goes through the bytes (the builders'
+    checks). A test keeps this equal, bit for bit, to
+    ``odometry_from_cdr(render_epoch(out)["odom"])``.
+    """
+    e = out.estimate
+    if e is None:
+        return None
+    from visnav_msgs_py.builders import FILTER_VALUES
+
+    from visnav_estimator import render_kernels
+
+    values = np.empty(FILTER_VALUES)
+    if not render_kernels.filter_values(e.position, e.sigma, e.velocity, e.omega, e.P,
+                                        values):
+        from visnav_estimator.outputs import render_epoch
+
+        for m in render_epoch(out, config, 0, diagnostics=False):
+            if m.topic == "odom":
+                return odometry_from_cdr(m.data)
+        return None
+    return NavState(
+        int(out.stamp), values[0:3].copy(), values[3:7].copy(), values[43:46].copy(),
+        values[46:49].copy(), values[7:43].reshape(6, 6).copy(),
+        values[49:85].reshape(6, 6).copy(),
+    )
 
 
 # ---------------------------------------------------------------------- geometry, contact
