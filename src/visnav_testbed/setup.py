@@ -44,5 +44,6 @@ setup(
         "console_scripts": [
             "visnav-campaign = visnav_testbed.campaign_cli:main",
         ],
+        "pytest11": ["visnav_testbed = visnav_testbed.pytest_plugin"],
     },
 )
