@@ -9,10 +9,10 @@ import pytest
 from visnav_testbed import campaign_cli
 
 
-def test_kinds_lists_open_loop_and_why_closed_loop_is_not_there(capsys) -> None:
+def test_kinds_lists_closed_and_open_loop(capsys) -> None:
     assert campaign_cli.main(["kinds"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0] == "open_loop" and out[1].startswith("closed_loop (not available:")
+    assert out[:2] == ["closed_loop", "open_loop"]
 
 
 @pytest.mark.parametrize(
@@ -22,7 +22,7 @@ def test_kinds_lists_open_loop_and_why_closed_loop_is_not_there(capsys) -> None:
         (["report", "/nonexistent-dir"], "is not a campaign directory"),
         (["run", "CAMPAIGN", "--out", "OUT", "--workers", "0"], "--workers 0 must be >= 1"),
         (["run", "CAMPAIGN", "--out", "OUT", "--seeds", "0"], "--seeds 0 must be >= 1"),
-        (["run", "CLOSED", "--out", "OUT"], "case kind 'closed_loop'.*not provide yet"),
+        (["run", "CLOSED", "--out", "OUT"], "dock scenario 'approach'"),
     ],
 )
 def test_bad_input_exits_2_with_the_reason(argv, match, tmp_path: Path, capsys) -> None:

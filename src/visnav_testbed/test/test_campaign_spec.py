@@ -100,9 +100,22 @@ def test_bad_campaigns_are_refused_with_the_reason(changes: dict, match: str) ->
         _c(**changes)
 
 
-def test_closed_loop_is_refused_until_the_package_provides_it() -> None:
-    with pytest.raises(CaseKindUnavailable, match=r"closed_loop .*not provide yet"):
+def test_closed_loop_takes_dock_scenarios_and_its_own_modes() -> None:
+    with pytest.raises(CampaignError, match=r"dock scenario 'flyaround'"):
         _c(kind="closed_loop")
+    modes = r"\('ekf', 'ekf_imu', 'truth'\)"
+    with pytest.raises(CampaignError, match=rf"mode 'glsdc' is not one of {modes}"):
+        _c(kind="closed_loop", scenarios=["dock"], modes=["glsdc"])
+    c = _c(kind="closed_loop", scenarios=["dock"], modes=["truth", "ekf_imu"])
+    assert [s.mode for s in c.cases()] == ["truth", "ekf_imu"]
+
+
+def test_a_planned_kind_is_refused_as_unavailable(monkeypatch: pytest.MonkeyPatch) -> None:
+    from visnav_testbed import cases
+
+    monkeypatch.setattr(cases, "_PLANNED", {"rendezvous": "not in this installation"})
+    with pytest.raises(CaseKindUnavailable, match=r"'rendezvous': not in this installation"):
+        _c(kind="rendezvous")
 
 
 def test_unreadable_or_bad_yaml_files(tmp_path: Path) -> None:

@@ -16,9 +16,9 @@ Kinds:
 
 * ``open_loop`` — accuracy: simulate the seed's world, run it through the estimator in
   the case's mode, summarize against truth (:mod:`visnav_testbed.accuracy`).
-* ``closed_loop`` — docking: world + estimator + controller in one loop, one row of
-  contact conditions. Registered by the closed-loop module once the package provides
-  it; until then a campaign of this kind is refused with :class:`CaseKindUnavailable`.
+* ``closed_loop`` — docking: world + estimator + controller in one loop
+  (:func:`visnav_testbed.loop.run_closed_loop`), one row of contact conditions
+  (:mod:`visnav_testbed.closed_loop_case`).
 
 A worker process keeps what it built across cases: the estimator's compiled kernels
 (loaded once, :func:`warm_up`) and the parsed parameter files.
@@ -64,18 +64,28 @@ class CaseKind(NamedTuple):
         share_key: the fields of a spec that decide ``prepare``'s result.
         options: the names of the kind's own options (``CaseSpec.options``) with a
             one-line description each; any other name is refused.
+        modes: the modes the kind runs (``None``: the estimator's filter modes).
+        check_scenario: ``check_scenario(name)`` raises ``CampaignError`` for a scenario
+            the kind cannot run (``None``: the open loop's scenarios).
+        check_values: ``check_values(options)`` raises ``CampaignError`` for a bad option
+            value (``None``: any value).
+        path_options: options that are paths, taken relative to the campaign file.
     """
 
     run: CaseFunction
     prepare: Callable[[CaseSpec], Any] | None = None
     share_key: Callable[[CaseSpec], Hashable] | None = None
     options: Mapping[str, str] = {}
+    modes: tuple[str, ...] | None = None
+    check_scenario: Callable[[str], None] | None = None
+    check_values: Callable[[Mapping[str, Any]], None] | None = None
+    path_options: frozenset[str] = frozenset()
 
     def check_options(self, options: Mapping[str, Any]) -> None:
-        """Refuse option names the kind does not take.
+        """Refuse option names the kind does not take, and bad values.
 
         Raises:
-            CampaignError: an unknown option.
+            CampaignError: an unknown option or a bad value.
         """
         unknown = sorted(set(options) - set(self.options))
         if unknown:
@@ -83,17 +93,14 @@ class CaseKind(NamedTuple):
                 f"unknown option(s) {unknown!r} for this case kind; it takes "
                 f"{sorted(self.options)!r}"
             )
+        if self.check_values is not None:
+            self.check_values(options)
 
 
 _KINDS: dict[str, CaseKind] = {}
 
 #: Kinds the package documents but that this installation does not provide yet.
-_PLANNED: Mapping[str, str] = {
-    "closed_loop": (
-        "closed_loop (docking) campaigns need the testbed's offline closed loop "
-        "(world + estimator + controller), which this installation does not provide yet"
-    ),
-}
+_PLANNED: Mapping[str, str] = {}
 
 #: Lines of a failing case's traceback kept in its row.
 TRACEBACK_LINES = 12
@@ -104,6 +111,10 @@ def register_case_kind(
     prepare: Callable[[CaseSpec], Any] | None = None,
     share_key: Callable[[CaseSpec], Hashable] | None = None,
     options: Mapping[str, str] | None = None,
+    modes: Sequence[str] | None = None,
+    check_scenario: Callable[[str], None] | None = None,
+    check_values: Callable[[Mapping[str, Any]], None] | None = None,
+    path_options: Sequence[str] = (),
 ) -> Callable[[CaseFunction], CaseFunction]:
     """Decorator: register ``fn(spec, shared) -> row`` as the case function of ``name``
     (:class:`CaseKind`).
@@ -118,7 +129,11 @@ def register_case_kind(
     def deco(fn: CaseFunction) -> CaseFunction:
         if name in _KINDS and _KINDS[name].run is not fn:
             raise CampaignError(f"case kind {name!r} is registered already")
-        _KINDS[name] = CaseKind(fn, prepare, share_key, dict(options or {}))
+        _KINDS[name] = CaseKind(
+            fn, prepare, share_key, dict(options or {}),
+            tuple(modes) if modes is not None else None, check_scenario, check_values,
+            frozenset(path_options),
+        )
         return fn
 
     return deco
@@ -298,3 +313,7 @@ def run_cases(specs: Sequence[CaseSpec]) -> list[dict[str, Any]]:
 def run_case(spec: CaseSpec) -> dict[str, Any]:
     """:func:`run_cases` of one case."""
     return run_cases([spec])[0]
+
+
+# The closed-loop kind registers itself on import (it imports register_case_kind).
+from visnav_testbed import closed_loop_case as _closed_loop_case  # noqa: E402,F401

@@ -193,6 +193,9 @@ class DockRunResult(NamedTuple):
         wall_time_s: wall-clock duration of the run, s.
         real_time_factor: run time / wall time.
         seed, truth_navigation: the run's.
+        contact_offset_m: (3,) true probe tip − port point at contact, target frame, m
+            (``None`` without contact): its components across ``port_axis`` are the miss
+            vector in the port plane, its norm there ``contact.lateral_miss_m``.
     """
 
     docked: bool
@@ -212,6 +215,7 @@ class DockRunResult(NamedTuple):
     real_time_factor: float
     seed: int
     truth_navigation: bool
+    contact_offset_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -223,7 +227,7 @@ class LoopConfig:
             (:func:`visnav_sim.closed_loop.load_dock_scenario`).
         seed: the world's seed.
         estimator_params: a ROS parameter file for the estimator (default: the
-            ``approach.yaml`` shipped with visnav_estimator).
+            ``approach.yaml`` shipped with visnav_estimator), or an ``EstimatorConfig``.
         mode: override of the estimator mode (``None``: the file's).
         truth_navigation: feed the controller the truth instead of the estimate.
         latency_s: LOS stamp → command received by the world, s.
@@ -240,7 +244,7 @@ class LoopConfig:
 
     scenario: str | Path = "dock"
     seed: int = 0
-    estimator_params: str | Path | None = None
+    estimator_params: Any = None
     mode: str | None = None
     truth_navigation: bool = False
     latency_s: float = DEFAULT_LATENCY_S
@@ -372,7 +376,8 @@ class _Run:
         self.scenario = load_dock_scenario(cfg.scenario)
         self.world = ClosedLoopWorld(self.scenario, seed=cfg.seed)
         params = cfg.estimator_params or default_estimator_params()
-        est_cfg = EstimatorConfig.from_ros_yaml(params)
+        est_cfg = (params if isinstance(params, EstimatorConfig)
+                   else EstimatorConfig.from_ros_yaml(params))
         if cfg.mode is not None:
             est_cfg = est_cfg.with_updates(mode=cfg.mode)
         ids = [int(i) for i in self.scenario.base.beacon_ids]
@@ -500,6 +505,8 @@ class _Run:
             real_time_factor=run_s / wall_s if wall_s > 0 else math.inf,
             seed=cfg.seed,
             truth_navigation=cfg.truth_navigation,
+            contact_offset_m=(world.probe_position_target() - self.port_p
+                              if contact is not None else None),
         )
 
 

@@ -401,6 +401,14 @@ def campaign_from_dict(
     ):
         raise CampaignError(f"options must be a mapping of name: scalar, got {opts!r}")
     options = tuple(sorted((str(k), v) for k, v in opts.items()))
+    if check:
+        from visnav_testbed.cases import case_kind
+
+        paths = case_kind(kind).path_options  # raises CaseKindUnavailable / CampaignError
+        options = tuple(
+            (k, str((base / v).resolve()) if k in paths and isinstance(v, str) else v)
+            for k, v in options
+        )
     pf = data.get("params_file")
     params_files: dict[str, str] = {}
     for sc in scenarios:
@@ -440,10 +448,14 @@ def _validate(campaign: Campaign) -> None:
 
     kind = case_kind(campaign.kind)  # raises CaseKindUnavailable / CampaignError
     kind.check_options(dict(campaign.options))
+    modes = tuple(MODES) if kind.modes is None else kind.modes
     for m in campaign.modes:
-        if m not in MODES:
-            raise CampaignError(f"mode {m!r} is not one of {tuple(MODES)!r}")
+        if m not in modes:
+            raise CampaignError(f"mode {m!r} is not one of {modes!r} (kind {campaign.kind!r})")
     for sc in campaign.scenarios:
+        if kind.check_scenario is not None:
+            kind.check_scenario(sc)
+            continue
         try:
             load_case_scenario(sc, campaign.duration)
         except (SimError, CaseError) as err:

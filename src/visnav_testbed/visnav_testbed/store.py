@@ -91,6 +91,21 @@ def _closed_loop_fields() -> list[pa.Field]:
         pa.field("misalignment_deg", pa.float64()),
         pa.field("time_s", pa.float64()),
         pa.field("outcome", pa.string()),
+        pa.field("docked", pa.bool_()),
+        pa.field("run_time_s", pa.float64()),
+        pa.field("worst_corridor_error_m", pa.float64()),
+        pa.field("retries", pa.int64()),
+        pa.field("abort_code", pa.int64()),
+        pa.field("final_state", pa.string()),
+        pa.field("position_error_at_contact_m", pa.float64()),
+        pa.field("commands_sent", pa.int64()),
+        pa.field("command_timeouts", pa.int64()),
+        pa.field("faults", pa.string()),
+        pa.field("real_time_factor", pa.float64()),
+        pa.field("health_worst_level", pa.int64()),
+        pa.field("health_changes", pa.int64()),
+        pa.field("health_final", pa.string()),
+        pa.field("health_summary", pa.string()),
     ]
 
 
