@@ -682,7 +682,7 @@ def _plot_docking(g: GroupSummary, path: Path) -> None:
     ax.set_xlabel("miss y [m]")
     ax.set_ylabel("miss z [m]")
     fig.suptitle(
-        f"{g.scenario} {g.setting} {g.mode}: captured {d.captured}/{d.runs} "
+        f"{g.scenario} {g.setting or 'shipped'} {g.mode}: captured {d.captured}/{d.runs} "
         f"[{100 * d.interval[0]:.1f}, {100 * d.interval[1]:.1f}] %"
     )
     fig.tight_layout()

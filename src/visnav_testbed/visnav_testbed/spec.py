@@ -18,6 +18,11 @@ A campaign file is YAML::
     statistics: {t_min: 5.0, bias_time: 40.0}
     options: {}                  # the case kind's own settings (scalars), checked by the kind
 
+A ``closed_loop`` campaign names dock scenarios (``dock`` or a dock scenario YAML) and
+the modes ``ekf``, ``ekf_imu``, ``truth``; its options are those of
+:mod:`visnav_testbed.closed_loop_case` (``controller``, ``controller_params`` — a path
+relative to the campaign file —, loop settings and one fault).
+
 With neither ``grid`` nor ``settings`` the one setting is the parameter file as it is.
 Without ``params_file`` each scenario runs with the estimator's shipped parameter file of
 its name (``visnav_estimator/config/<scenario>.yaml``) when there is one, else
