@@ -74,7 +74,9 @@ def test_a_small_campaign_completes_resumes_and_reports(client, tmp_path: Path) 
     view = accuracy_view(summary, "approach")
     assert view.runs == 3 and set(view.nees) == {"ekf", "ekf_imu"}
     for r in view.nees.values():
-        assert r.runs == 3 and r.epochs == 201 and r.interval[0] < r.value < r.interval[1]
+        # the epochs after t_min = 1 s of 3 s at 100 Hz: 1.01 .. 3.00 s (integer-ns stamps
+        # put the epoch at 1.00 s exactly on t_min, which ``t > t_min`` leaves out)
+        assert r.runs == 3 and r.epochs == 200 and r.interval[0] < r.value < r.interval[1]
     assert "dock" in view.band_ci["ekf"]
     text = files[0].read_text()
     assert "### approach" in text and "95 % interval" in text and "Worst seeds" in text
