@@ -149,6 +149,9 @@ def test_a_user_factory_gets_the_controller_params(short_dock: Path, tmp_path: P
         c = load_campaign(tmp_path / "c.yaml")
         opts = dict(c.options)
         assert opts["controller_params"] == str((tmp_path / "p.yaml").resolve())  # resolved
+        key = next(c.cases()).key
+        (tmp_path / "p.yaml").write_bytes(params.read_bytes() + b"# edited\n")
+        assert next(load_campaign(tmp_path / "c.yaml").cases()).key != key  # its bytes count
         controller = make_controller(opts)
         import my_dock_ctrl  # type: ignore[import-not-found]
 

@@ -140,8 +140,30 @@ def case_key(spec: CaseSpec) -> str:
     }
     if spec.options:  # (absent otherwise: the keys of kinds without options stay as they were)
         doc["options"] = [[k, repr(v)] for k, v in spec.options]
+        files = _path_option_digests(spec)
+        if files:  # the content of the files a kind's path options name (a controller's)
+            doc["option_files"] = files
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+
+
+def _path_option_digests(spec: CaseSpec) -> list[list[str]]:
+    """``[name, SHA-256 of the file's bytes]`` of the spec's path options that name a file."""
+    from visnav_testbed.cases import case_kind
+
+    try:
+        paths = case_kind(spec.kind).path_options
+    except CampaignError:
+        return []
+    return [[k, _file_digest(str(v))] for k, v in spec.options
+            if k in paths and isinstance(v, str) and Path(v).is_file()]
+
+
+def _file_digest(path: str) -> str:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as err:
+        raise CampaignError(f"cannot read {path!r}: {err}") from err
 
 
 def shipped_params_file(scenario: str) -> Path:
