@@ -367,10 +367,6 @@ def quat_to_matrix(q: FloatArray) -> FloatArray:
     ])
 
 
-def _skew(v: FloatArray) -> FloatArray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _norm(v: FloatArray) -> float:
     return math.sqrt(float(v @ v))
 
@@ -670,7 +666,12 @@ class DockingController:
         c = np.asarray(nav.position, dtype=np.float64) + Rr
         c_dot = R @ (np.asarray(nav.velocity, dtype=np.float64) + _cross(omega, self._r))
         # c_true - c_est = dp + dtheta x (R r) = [I, -[Rr x]] [dp; dtheta]
-        J = np.hstack((np.eye(3), -_skew(Rr)))
+        r0, r1, r2 = Rr.tolist()
+        J = np.array([  # [I, -[Rr x]] (the -0.0 of -[Rr x]'s diagonal kept)
+            [1.0, 0.0, 0.0, -0.0, r2, -r1],
+            [0.0, 1.0, 0.0, -r2, -0.0, r0],
+            [0.0, 0.0, 1.0, r1, -r0, -0.0],
+        ])
         P_c = J @ np.asarray(nav.pose_covariance, dtype=np.float64) @ J.T
         T = self._lateral_axes
         (a, b), (_, d) = (T @ P_c @ T.T).tolist()

@@ -125,6 +125,9 @@ class TrueDistortion:
         if np.any(self._rip_width <= 0.0):
             raise SensorModelError(f"ripple widths must be > 0, got {widths!r}")
         self._rip_at_zero = self.envelope(np.zeros(2)) * np.sin(self._rip_phase)
+        self._rip_on_axis = [self._rip_axis == ax for ax in (0, 1)]
+        self._mix_t = self._mix.T
+        self._rip_k_t = self._rip_k.T
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> TrueDistortion:
@@ -148,12 +151,12 @@ class TrueDistortion:
         rho2 = np.sum(u * u, axis=-1, keepdims=True) / self.psd.full_scale**2
         k1, k2 = self.psd.radial
         u = u * (1.0 + k1 * rho2 + k2 * rho2 * rho2)
-        v = u @ self._mix.T
+        v = u @ self._mix_t
         if self._rip_amp.size:
-            phase = u @ self._rip_k.T + self._rip_phase  # (..., R)
+            phase = u @ self._rip_k_t + self._rip_phase  # (..., R)
             terms = self._rip_amp * (self.envelope(u) * np.sin(phase) - self._rip_at_zero)
             v = v + np.stack(
-                [np.sum(terms * (self._rip_axis == ax), axis=-1) for ax in (0, 1)], axis=-1
+                [np.sum(terms * on_axis, axis=-1) for on_axis in self._rip_on_axis], axis=-1
             )
         return np.asarray(v + self._offset, dtype=np.float64)
 

@@ -429,13 +429,16 @@ class _Run:
                         lateral = math.sqrt(max(distance * distance - axial * axial, 0.0))
                         worst_lateral = max(worst_lateral, lateral)
                     los = res.los
-                    for f in self.faults.tick(epoch_ns - t0, distance):
+                    for f in (self.faults.tick(epoch_ns - t0, distance)
+                              if self.faults.pending or self.faults.active else ()):
                         if f.kind == "estimator_reset":
                             self._flush()
                             self.estimator.reset()  # the node's ~/reset
                     if res.command_timed_out:
                         timeouts += 1
-                    if los is not None and self.faults.on("blackout", epoch_ns - t0):
+                    if los is not None and self.faults.active and self.faults.on(
+                        "blackout", epoch_ns - t0
+                    ):
                         los = _empty(los)
                     if self.writer is not None:
                         self.writer.world_step(los, res, epoch_ns)
