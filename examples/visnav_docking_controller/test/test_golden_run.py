@@ -49,5 +49,8 @@ def test_seed_3_docks_with_the_recorded_numbers() -> None:
     assert r.contact.closing_speed_m_s.hex() == "0x1.548f4b49e92d3p-6"
     assert r.contact.lateral_miss_m.hex() == "0x1.f07e3012ebcfcp-11"
     assert r.commands.sent == 1944
-    text = canonical(r._replace(wall_time_s=0.0, real_time_factor=0.0))
+    # contact_offset_m came after the recording: its part across the port axis is the miss
+    offset = r.contact_offset_m
+    assert math.hypot(offset[1], offset[2]) == np.float64(r.contact.lateral_miss_m)
+    text = canonical(r._replace(wall_time_s=0.0, real_time_factor=0.0, contact_offset_m=None))
     assert hashlib.sha256(text.encode()).hexdigest() == GOLDEN_SHA256, text
