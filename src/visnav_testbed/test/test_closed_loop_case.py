@@ -183,6 +183,9 @@ def test_a_campaign_on_a_local_cluster_and_its_report(short_dock: Path, tmp_path
         line = next(ln for ln in text.splitlines() if ln.startswith(f"| {g.scenario} |")
                     and f"| {g.mode} |" in ln)
         assert f"| 1 | {g.docking.captured} |" in line
+        outcome = rows[[r["mode"] for r in rows].index(g.mode)]["outcome"]
+        assert g.docking.outcomes == {outcome: 1}
+        assert f"{g.mode}: outcomes {outcome} 1; contact time " in text
     pngs = [f for f in files if f.suffix == ".png"]
     assert len(pngs) == 2 and all(p.stat().st_size > 10_000 for p in pngs)
 

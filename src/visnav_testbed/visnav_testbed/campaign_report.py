@@ -14,7 +14,8 @@ time, grouped by (scenario, setting, mode):
 * **Worst seeds**: the five largest per-seed position RMS (after ``t_min``).
 * 3-sigma containment (overall and through the dropouts), the worst bias error at
   ``bias_time`` over the Table 6 amplitudes, GLSDC solves within 10 iterations.
-* **Docking** (closed-loop rows): success rate with its Wilson 95 % interval, histograms
+* **Docking** (closed-loop rows): success rate with its Wilson 95 % interval, the outcomes,
+  contact time range, miss spread, worst corridor error and retries per group, histograms
   of the contact conditions, and the lateral miss scatter with its 95 % ellipse
   (``χ²₂(0.95)`` scaled covariance).
 * Failed cases: how many, and their first errors.
@@ -27,6 +28,7 @@ from __future__ import annotations
 import heapq
 import math
 import re
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,6 +117,9 @@ class DockingSummary(NamedTuple):
     miss_yz_m: FloatArray
     misalignment_deg: FloatArray
     time_s: FloatArray
+    outcomes: Mapping[str, int] = {}
+    worst_corridor_error_m: FloatArray = np.zeros(0)
+    retries: int = 0
 
 
 def mean_interval(values: Sequence[float], probability: float = 0.95) -> tuple[float, float, float]:
@@ -257,6 +262,9 @@ class _GroupAcc:
                         "miss_z_m",
                         "misalignment_deg",
                         "time_s",
+                        "outcome",
+                        "worst_corridor_error_m",
+                        "retries",
                     )
                 }
             )
@@ -361,6 +369,10 @@ def _docking(rows: Sequence[Mapping[str, Any]]) -> DockingSummary:
         yz,
         col("misalignment_deg"),
         col("time_s"),
+        dict(Counter(str(r["outcome"]) for r in rows if r.get("outcome") is not None)),
+        np.array([float(r["worst_corridor_error_m"]) for r in rows
+                  if r.get("worst_corridor_error_m") is not None]),
+        sum(int(r.get("retries") or 0) for r in rows),
     )
 
 
@@ -764,6 +776,29 @@ def format_summary(summary: CampaignSummary) -> str:
                 f"{_mean(d.closing_speed_m_s)} | {_mean(d.lateral_miss_m)} | "
                 f"{_mean(d.misalignment_deg)} |"
             )
+        lines.append("")
+        for g in summary.groups:
+            d = g.docking
+            if d is None:
+                continue
+            parts = []
+            if d.outcomes:
+                counts = ", ".join(f"{k} {v}" for k, v in sorted(d.outcomes.items()))
+                parts.append(f"outcomes {counts}")
+            if d.time_s.size:
+                t0, t1 = float(d.time_s.min()), float(d.time_s.max())
+                parts.append(f"contact time {_f(t0)}–{_f(t1)} s")
+            if d.lateral_miss_m.size:
+                parts.append(f"lateral miss max {_f(float(d.lateral_miss_m.max()))} m")
+            if d.miss_yz_m.shape[0] >= 2:
+                sd = d.miss_yz_m.std(axis=0, ddof=1)
+                parts.append(f"miss σy {_f(float(sd[0]))} m, σz {_f(float(sd[1]))} m")
+            if d.worst_corridor_error_m.size:
+                parts.append(
+                    f"worst corridor error max {_f(float(d.worst_corridor_error_m.max()))} m"
+                )
+            parts.append(f"retries {d.retries}")
+            lines.append(f"- {g.scenario} `{g.setting or 'shipped'}` {g.mode}: " + "; ".join(parts))
         lines.append("")
     else:
         lines.append("## Table 7 by scenario, setting and mode")
