@@ -18,6 +18,11 @@ A campaign file is YAML::
     statistics: {t_min: 5.0, bias_time: 40.0}
     options: {}                  # the case kind's own settings (scalars), checked by the kind
 
+A ``closed_loop`` campaign names dock scenarios (``dock`` or a dock scenario YAML) and
+the modes ``ekf``, ``ekf_imu``, ``truth``; its options are those of
+:mod:`visnav_testbed.closed_loop_case` (``controller``, ``controller_params`` — a path
+relative to the campaign file —, loop settings and one fault).
+
 With neither ``grid`` nor ``settings`` the one setting is the parameter file as it is.
 Without ``params_file`` each scenario runs with the estimator's shipped parameter file of
 its name (``visnav_estimator/config/<scenario>.yaml``) when there is one, else
@@ -135,8 +140,30 @@ def case_key(spec: CaseSpec) -> str:
     }
     if spec.options:  # (absent otherwise: the keys of kinds without options stay as they were)
         doc["options"] = [[k, repr(v)] for k, v in spec.options]
+        files = _path_option_digests(spec)
+        if files:  # the content of the files a kind's path options name (a controller's)
+            doc["option_files"] = files
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:24]
+
+
+def _path_option_digests(spec: CaseSpec) -> list[list[str]]:
+    """``[name, SHA-256 of the file's bytes]`` of the spec's path options that name a file."""
+    from visnav_testbed.cases import case_kind
+
+    try:
+        paths = case_kind(spec.kind).path_options
+    except CampaignError:
+        return []
+    return [[k, _file_digest(str(v))] for k, v in spec.options
+            if k in paths and isinstance(v, str) and Path(v).is_file()]
+
+
+def _file_digest(path: str) -> str:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as err:
+        raise CampaignError(f"cannot read {path!r}: {err}") from err
 
 
 def shipped_params_file(scenario: str) -> Path:
@@ -401,6 +428,14 @@ def campaign_from_dict(
     ):
         raise CampaignError(f"options must be a mapping of name: scalar, got {opts!r}")
     options = tuple(sorted((str(k), v) for k, v in opts.items()))
+    if check:
+        from visnav_testbed.cases import case_kind
+
+        paths = case_kind(kind).path_options  # raises CaseKindUnavailable / CampaignError
+        options = tuple(
+            (k, str((base / v).resolve()) if k in paths and isinstance(v, str) else v)
+            for k, v in options
+        )
     pf = data.get("params_file")
     params_files: dict[str, str] = {}
     for sc in scenarios:
@@ -440,10 +475,14 @@ def _validate(campaign: Campaign) -> None:
 
     kind = case_kind(campaign.kind)  # raises CaseKindUnavailable / CampaignError
     kind.check_options(dict(campaign.options))
+    modes = tuple(MODES) if kind.modes is None else kind.modes
     for m in campaign.modes:
-        if m not in MODES:
-            raise CampaignError(f"mode {m!r} is not one of {tuple(MODES)!r}")
+        if m not in modes:
+            raise CampaignError(f"mode {m!r} is not one of {modes!r} (kind {campaign.kind!r})")
     for sc in campaign.scenarios:
+        if kind.check_scenario is not None:
+            kind.check_scenario(sc)
+            continue
         try:
             load_case_scenario(sc, campaign.duration)
         except (SimError, CaseError) as err:
