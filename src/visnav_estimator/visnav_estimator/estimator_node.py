@@ -91,6 +91,7 @@ from visnav_estimator.estimator import (
 )
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.outputs import render_epoch
+from visnav_estimator.process_memory import bound_process_memory
 from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
 from visnav_msgs_py import builders
@@ -693,6 +694,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(usage_text(NODE_NAME, __doc__.splitlines()[0].split(": ", 1)[1], docs))
         return 0
     refused = {ConfigError: "invalid parameter: ", VisnavMsgsError: ""}
+    bound_process_memory()  # before rclpy.init: huge los sets leave no memory behind
     return run_node(args, NODE_NAME, EstimatorNode, _spin, refused, close=EstimatorNode.close)
 
 
