@@ -33,6 +33,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, PointCloud2
+from visnav_estimator.estimator_node import bounded_log_message
 from visnav_estimator.reasons import Reason
 from visnav_msgs_py.cdr import serialize
 from visnav_msgs_py.los import POINT_STEP, LosSet, los_to_cdr
@@ -57,6 +58,8 @@ HUGE_SETS = 100
 MAX_RSS_GROWTH_KB = 10 * 1024
 MAX_LINE = 400
 TIMEOUT = 20.0
+#: 680 MB through loopback DDS: 8-13 s on an idle 2-core machine, far longer when loaded.
+BURST_TIMEOUT = 120.0
 
 
 class Run:
@@ -168,7 +171,8 @@ class Probe:
             assert self.process.proc.poll() is None, (
                 f"estimator_node exited ({self.process.proc.returncode}) waiting for {what}: "
                 + "\n".join(self.process.lines[-20:]))
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            assert time.monotonic() < deadline, (
+                f"timed out waiting for {what}; /diagnostics: {self.counters}")
             self.executor.spin_once(timeout_sec=0.02)
 
     def feed(self, run: Run, ks: range) -> None:
@@ -218,7 +222,7 @@ def test_huge_malformed_sets_leave_memory_and_log_lines_bounded(
         probe.los.publish(above if i % 2 == 0 else at_limit)
     probe.spin_until(lambda: probe.counter(Reason.TOO_MANY_POINTS) >= HUGE_SETS // 2
                      and probe.counter(Reason.NON_FINITE) >= HUGE_SETS // 2,
-                     "every huge set counted on /diagnostics")
+                     "every huge set counted on /diagnostics", timeout=BURST_TIMEOUT)
     t_rejected = time.monotonic() - t_start
     peak = rss_kb(node.proc.pid)
 
@@ -241,4 +245,22 @@ def test_huge_malformed_sets_leave_memory_and_log_lines_bounded(
     assert any(f"({Reason.TOO_MANY_POINTS.value})" in line for line in lines), lines
     assert any(f"({Reason.NON_FINITE.value})" in line for line in lines), lines
     longest = max(lines, key=len)
+    print(f"longest of the node's {len(lines)} lines: {len(longest)} characters")
     assert len(longest) <= MAX_LINE, (len(longest), longest[:600])
+
+
+@pytest.mark.parametrize("text_chars", [0, 100, 400, 800_000])
+def test_a_log_line_is_cut_to_its_bound_saying_so(text_chars: int) -> None:
+    name = "visnav_memory.estimator_node"
+    text = "x" * text_chars
+    message = bounded_log_message("rejected input (malformed): ", text, " (+3 more)", name)
+    # The line rcutils writes with its default format, at a 10-digit wall-clock time.
+    line = f"[ERROR] [1800000000.123456789] [{name}]: {message}"
+    assert len(line) <= MAX_LINE
+    assert message.startswith("rejected input (malformed): x" if text_chars else
+                              "rejected input (malformed):  (+3 more)")
+    assert message.endswith(" (+3 more)")
+    if len(line) < MAX_LINE - 20:
+        assert text in message
+    else:
+        assert message.endswith(f"... ({text_chars} characters) (+3 more)")

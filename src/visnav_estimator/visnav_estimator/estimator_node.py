@@ -134,11 +134,27 @@ FIXED_AT_START = (
 #: writes every epoch; live it is thinned to 10 Hz), in measurement time, ns.
 EPOCH_STATUS_PERIOD_NS = 100_000_000
 
-#: Longest log line of a rejected input (the message is cut, saying so).
+#: Longest log line of a rejected input or event, as rcutils writes it with its default
+#: format (the message is cut, saying so).
 MAX_LOG_CHARS = 400
+
+#: Characters of rcutils' default line format around the message and the logger name:
+#: ``[WARN] [1766000000.123456789] [`` and ``]: ``, with margin.
+_LOG_PREFIX_CHARS = 40
 
 #: Rejections of one reason are logged at most once per this long (wall clock), s.
 LOG_THROTTLE = 1.0
+
+
+def bounded_log_message(head: str, text: str, tail: str, logger_name: str) -> str:
+    """``head + text + tail``, ``text`` cut (saying so) so that the line rcutils writes
+    for logger ``logger_name`` with its default format (``[LEVEL] [time] [name]:
+    message``) has at most MAX_LOG_CHARS characters."""
+    room = MAX_LOG_CHARS - _LOG_PREFIX_CHARS - len(logger_name) - len(head) - len(tail)
+    if len(text) > room:
+        cut = f"... ({len(text)} characters)"
+        text = text[:max(room - len(cut), 0)] + cut
+    return f"{head}{text}{tail}"
 
 
 def los_point_count(data: bytes | memoryview) -> int | None:
@@ -366,15 +382,16 @@ class EstimatorNode(Node):
             return
         self._log_last[reason.value] = now
         held = self._log_held.pop(reason.value, 0)
-        if len(text) > MAX_LOG_CHARS:
-            text = f"{text[:MAX_LOG_CHARS]}... ({len(text)} characters)"
         more = f" (+{held} more since the last line)" if held else ""
-        self.get_logger().warning(f"rejected input ({reason.value}): {text}{more}")
+        self.get_logger().warning(self._bounded(f"rejected input ({reason.value}): ", text, more))
+
+    def _bounded(self, head: str, text: str, tail: str = "") -> str:
+        return bounded_log_message(head, text, tail, self.get_logger().name)
 
     def _on_event(self, reason: Reason, text: str) -> None:
         """A time jump or IMU fault of the estimator: counted, logged once."""
         self._events[reason.value] = self._events.get(reason.value, 0) + 1
-        self.get_logger().warning(f"{reason.value}: {text[:MAX_LOG_CHARS]}")
+        self.get_logger().warning(self._bounded(f"{reason.value}: ", text))
         if reason in (Reason.TIME_JUMP_BACK, Reason.TIME_JUMP_FORWARD):
             self._reset_ordering()
 
@@ -542,7 +559,7 @@ class EstimatorNode(Node):
         except VisnavMsgsError as err:
             key = Reason.UNPUBLISHABLE.value
             self._rejected[key] = self._rejected.get(key, 0) + 1
-            self.get_logger().error(f"output not published: {str(err)[:MAX_LOG_CHARS]}",
+            self.get_logger().error(self._bounded("output not published: ", str(err)),
                                     throttle_duration_sec=1.0)
             return
         if epoch_status:
