@@ -21,7 +21,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -224,12 +223,12 @@ def test_huge_malformed_sets_leave_memory_and_log_lines_bounded(
                      and probe.counter(Reason.NON_FINITE) >= HUGE_SETS // 2,
                      "every huge set counted on /diagnostics", timeout=BURST_TIMEOUT)
     t_rejected = time.monotonic() - t_start
-    peak = rss_kb(node.proc.pid)
+    counted = rss_kb(node.proc.pid)
 
     poses = len(probe.poses)
     probe.feed(run, range(100, N))
     after = rss_kb(node.proc.pid)
-    print(f"estimator_node VmRSS: {before} kB before, {peak} kB once the {HUGE_SETS} huge "
+    print(f"estimator_node VmRSS: {before} kB before, {counted} kB once the {HUGE_SETS} huge "
           f"sets were counted ({t_rejected:.1f} s), {after} kB after {N - 100} more epochs")
 
     assert probe.counter(Reason.TOO_MANY_POINTS) == HUGE_SETS // 2
@@ -238,10 +237,10 @@ def test_huge_malformed_sets_leave_memory_and_log_lines_bounded(
     # Poses resume at once, each stamped with its los stamp.
     assert [builders.time_to_ns(m.header.stamp) for m in probe.poses[poses:]] == \
         run.stamps[100:N]
-    assert after - before < MAX_RSS_GROWTH_KB, (before, peak, after)
+    assert after - before < MAX_RSS_GROWTH_KB, (before, counted, after)
 
     assert node.stop() == 0
-    lines: list[Any] = node.lines
+    lines = node.lines
     assert any(f"({Reason.TOO_MANY_POINTS.value})" in line for line in lines), lines
     assert any(f"({Reason.NON_FINITE.value})" in line for line in lines), lines
     longest = max(lines, key=len)

@@ -26,7 +26,8 @@ next GLSDC pose); topics, QoS, frames and ``record_path`` are fixed at start.
 Bad input (malformed cloud, NaN, unknown beacon, a stamp older than the last processed,
 an implausible IMU sample, a set above ``max_los_points``) is dropped with a bounded,
 throttled warning (one line per reason and second, with the count of lines it held
-back) and counted by reason in ``/diagnostics`` (``rejected_<reason>``, the words of
+back; at most 400 characters as rcutils writes it) and counted by reason in
+``/diagnostics`` (``rejected_<reason>``, the words of
 :mod:`visnav_estimator.reasons`). Time jumps and IMU faults are logged once each and
 counted (``events_<reason>``): a jump back of the input stamps or, under
 ``use_sim_time``, of ``/clock`` resets the estimator; a stamp far ahead of the recent ones
@@ -35,6 +36,10 @@ or of the node's clock never captures it. Every output of an epoch carries the e
 that stamp (brought back from the epoch's latest beacon sample time by the filter's
 model); ``glsdc/pose`` refers to stamp + mean ``t_offset``. The service ``~/reset``
 (std_srvs/Trigger) re-initializes the estimator.
+
+The ``estimator_node`` process gives back the memory of a burst of huge messages
+(:func:`visnav_estimator.process_memory.bound_process_memory`: Fast DDS readers that free
+each sample's buffer, glibc's mmap threshold fixed), unless the user configures Fast DDS.
 """
 
 from __future__ import annotations
