@@ -41,10 +41,11 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -90,6 +91,7 @@ from visnav_estimator.estimator import (
     warm_up,
 )
 from visnav_estimator.los_decode import decode_los
+from visnav_estimator.node_profile import from_environment as stage_profile
 from visnav_estimator.outputs import render_epoch
 from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
@@ -200,6 +202,50 @@ _MSG_CLASSES: dict[str, Any] = {
 }
 
 
+class RestampedMessage:
+    """The CDR bytes of a message that only its header stamps change, made once.
+
+    ``make(stamp)`` serializes the message at ``stamp`` (ns). The bytes are made at two
+    probe stamps whose 8 stamp bytes all differ; the places where the first probe's
+    ``(sec, nanosec)`` sits in its bytes and the second's in its, and nothing else
+    differs, are the stamps. :meth:`at` then writes a stamp into a copy of the template
+    (microseconds, where rosbags' generic serializer takes about a millisecond and, on
+    a loaded machine, tens of them). When the probes do not show such places (a
+    message whose other bytes depend on the stamp), every call serializes anew.
+    """
+
+    _PROBES = (0x01020304 * 10**9 + 0x05060708, 0x11121314 * 10**9 + 0x15161718)
+    _STAMP = struct.Struct("<iI")
+
+    def __init__(self, make: Callable[[int], bytes]) -> None:
+        self._make = make
+        self._template = b""
+        self._offsets: list[int] | None = None
+        (a, b) = (make(s) for s in self._PROBES)
+        pa, pb = (self._STAMP.pack(*divmod(s, 10**9)) for s in self._PROBES)
+        if len(a) != len(b):
+            return
+        offsets, at = [], a.find(pa)
+        while at >= 0:
+            offsets.append(at)
+            at = a.find(pa, at + len(pa))
+        patched = bytearray(a)
+        for at in offsets:
+            patched[at:at + len(pb)] = pb
+        if offsets and bytes(patched) == b:
+            self._template, self._offsets = a, offsets
+
+    def at(self, stamp: int) -> bytes:
+        """The message's bytes at ``stamp`` (ns)."""
+        if self._offsets is None or not 0 <= stamp < 2**31 * 10**9:
+            return self._make(stamp)
+        data = bytearray(self._template)
+        head = self._STAMP.pack(*divmod(stamp, 10**9))
+        for at in self._offsets:
+            data[at:at + 8] = head
+        return bytes(data)
+
+
 def _descriptor(name: str, read_only: bool = False) -> ParameterDescriptor:
     return ParameterDescriptor(
         description=PARAM_DOCS.get(name, name.replace("_", " ")), read_only=read_only
@@ -285,9 +331,13 @@ class EstimatorNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         self._beacon_pub = self.create_publisher(MarkerArray, "beacons", latched)
+        self._beacons: tuple[tuple[Any, ...], RestampedMessage] | None = None
         self._writer: BagWriter | None = None
         if self._config.record_path:
             self._open_recording(self._config.record_path)
+        self._profile = stage_profile()  # $VISNAV_NODE_PROFILE: stage timing, off by default
+        if self._profile is not None:
+            self._instrument(self._profile)
         self.create_subscription(
             PointCloud2, self._config.los_topic, self._on_los_raw, qos_in, raw=True
         )
@@ -310,6 +360,20 @@ class EstimatorNode(Node):
             f"beacons; los {self.resolve_topic_name(self._config.los_topic)!r}, imu "
             f"{self.resolve_topic_name(self._config.imu_topic)!r}"
         )
+
+    def _instrument(self, profile: Any) -> None:
+        """Time the callbacks and stages (:mod:`visnav_estimator.node_profile`)."""
+        for name, attr in (("los", "_on_los_raw"), ("imu", "_on_imu_raw"),
+                           ("flush", "_flush_sequencer"), ("diagnostics", "_publish_diagnostics"),
+                           ("beacons", "_publish_beacons"), ("after_pose", "_publish")):
+            setattr(self, attr, profile.wrap(name, getattr(self, attr)))
+        publish_pose = self._publish_pose
+
+        def timed_publish_pose(e: StateEstimate) -> None:
+            publish_pose(e)
+            profile.mark_pose()
+
+        self._publish_pose = timed_publish_pose  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
@@ -563,11 +627,17 @@ class EstimatorNode(Node):
             self._last_good_wall = time.monotonic()
 
     def _publish_beacons(self) -> None:
-        markers = builders.beacon_markers(
-            self.get_clock().now().nanoseconds, self._config.target_frame,
-            self._config.beacon_ids, self._config.beacons,
-        )
-        self._beacon_pub.publish(serialize(markers, "visualization_msgs/msg/MarkerArray"))
+        """The beacon markers at the node's time, restamped from bytes made once: the 5 s
+        timer runs between epochs, so it must not take the milliseconds a fresh
+        MarkerArray serialization takes."""
+        c = self._config
+        key = (c.target_frame, c.beacon_ids, c.beacon_positions)
+        if self._beacons is None or self._beacons[0] != key:
+            self._beacons = (key, RestampedMessage(lambda stamp: serialize(
+                builders.beacon_markers(stamp, c.target_frame, c.beacon_ids, c.beacons),
+                "visualization_msgs/msg/MarkerArray",
+            )))
+        self._beacon_pub.publish(self._beacons[1].at(self.get_clock().now().nanoseconds))
 
     def _publish_diagnostics(self) -> None:
         out = self._last
@@ -610,8 +680,10 @@ class EstimatorNode(Node):
             name=f"{self.get_fully_qualified_name()}", level=int(level), message=message,
             hardware_id="visnav", values=values,
         )
-        array = builders.diagnostic_array(self.get_clock().now().nanoseconds, [status])
-        self._diag_pub.publish(serialize(array, "diagnostic_msgs/msg/DiagnosticArray"))
+        # The CDR fast path (the bytes of diagnostic_array serialized, a tenth of the time).
+        self._diag_pub.publish(
+            builders.diagnostic_array_cdr(self.get_clock().now().nanoseconds, [status])
+        )
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._estimator.reset()
@@ -640,6 +712,8 @@ class EstimatorNode(Node):
         """Close the recording, if any (idempotent)."""
         if self._writer is not None and self._writer.is_open:
             self._writer.close()
+        if self._profile is not None:
+            self._profile.write(f"mode {self._config.mode}, spin {self.spin_mode}")
         summary = ", ".join(f"{k}: {v}" for k, v in self._counts.items())
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self._rejected.items())) or "none"
         self.get_logger().info(f"processed {summary}; rejected {rejected}")
