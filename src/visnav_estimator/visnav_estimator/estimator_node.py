@@ -35,6 +35,12 @@ or of the node's clock never captures it. Every output of an epoch carries the e
 that stamp (brought back from the epoch's latest beacon sample time by the filter's
 model); ``glsdc/pose`` refers to stamp + mean ``t_offset``. The service ``~/reset``
 (std_srvs/Trigger) re-initializes the estimator.
+
+Nothing slow runs between epochs: the 5 s ``beacons`` markers are restamped bytes made
+once, the 1 Hz ``/diagnostics`` summary uses the CDR fast path (at 1 kHz a callback of
+milliseconds queues that many epochs behind it). With ``VISNAV_NODE_PROFILE=<file>`` in
+its environment the node times its callbacks and the garbage collector and appends a
+summary to the file at shutdown (:mod:`visnav_estimator.node_profile`).
 """
 
 from __future__ import annotations
