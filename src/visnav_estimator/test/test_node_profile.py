@@ -48,9 +48,13 @@ def test_stage_profile_times_calls_and_gc_and_writes_a_summary(tmp_path, monkeyp
     monkeypatch.setenv(PROFILE_ENV, str(path))
     profile = from_environment()
     assert isinstance(profile, StageProfile)
-    timed = profile.wrap("los", lambda x: time.sleep(0.002) or x * 2)
+    def callback(x: int) -> int:
+        time.sleep(0.002)
+        profile.mark_pose()
+        return x * 2
+
+    timed = profile.wrap("los", callback)
     assert [timed(i) for i in range(3)] == [0, 2, 4]
-    profile.mark_pose()
     gc.collect()
     profile.write("test")
     text = path.read_text()
@@ -58,6 +62,9 @@ def test_stage_profile_times_calls_and_gc_and_writes_a_summary(tmp_path, monkeyp
     assert los[1] == "3" and float(los[2]) >= 2000.0  # 3 calls, each >= 2 ms (µs)
     assert any(line.split()[:1] == ["gc2"] for line in text.splitlines())
     assert "los callbacks 3" in text
+    assert "poses published in callbacks {'los': 3}" in text
+    pose = next(line.split() for line in text.splitlines() if line.split()[:1] == ["los_to_pose"])
+    assert pose[1] == "3" and float(pose[2]) >= 2000.0
     assert profile._on_gc not in gc.callbacks
 
 

@@ -9,8 +9,10 @@ it was waiting in the executor's queue), and the longest stages above 2 ms with 
 start time (s since the node was made).
 
 Stages: ``los`` (the whole callback), ``los_to_pose`` (callback start to the ``pose``
-publish), ``imu``, ``flush`` (the sync timer), ``diagnostics`` (1 Hz), ``beacons``
-(5 s), ``gc<N>`` (one collection of generation N, from :data:`gc.callbacks`).
+publish, when the pose goes out in that callback; the summary counts the poses each
+callback published: in ``ekf_imu`` an epoch waiting for its IMU goes out in ``imu``),
+``imu``, ``flush`` (the sync timer), ``diagnostics`` (1 Hz), ``beacons`` (5 s), ``gc<N>``
+(one collection of generation N, from :data:`gc.callbacks`).
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ class StageProfile:
         self._clock = time.perf_counter_ns
         self._t0 = self._clock()
         self.slow: list[tuple[int, str, int]] = []  # (start ns since creation, stage, ns)
+        self.current = ""  # the callback running now
+        self.poses_in: dict[str, int] = {}  # callback -> poses published inside it
         gc.callbacks.append(self._on_gc)
 
     def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
@@ -79,9 +83,11 @@ class StageProfile:
                 self._los_start = t0
                 self.los_calls += 1
                 self.queued += t0 - self._last_end < QUEUED_GAP_NS
+            outer, self.current = self.current, name
             try:
                 return fn(*args)
             finally:
+                self.current = outer
                 t1 = clock()
                 record(name, t0, t1)
                 self._last_end = t1
@@ -90,7 +96,9 @@ class StageProfile:
 
     def mark_pose(self) -> None:
         """The ``pose`` of the current line-of-sight callback is published now."""
-        self._record("los_to_pose", self._los_start, self._clock())
+        self.poses_in[self.current] = self.poses_in.get(self.current, 0) + 1
+        if self.current == "los":
+            self._record("los_to_pose", self._los_start, self._clock())
 
     def write(self, title: str) -> None:
         """Append the summary under ``title`` to :attr:`path` (and stop timing the GC)."""
@@ -108,7 +116,7 @@ class StageProfile:
                          f"{a.max():>9.1f} {a.sum() * 1e-3:>9.1f}")
         lines.append(f"los callbacks {self.los_calls}, queued behind the previous "
                      f"{self.queued}; gc thresholds {gc.get_threshold()}, frozen "
-                     f"{gc.get_freeze_count()}")
+                     f"{gc.get_freeze_count()}; poses published in callbacks {self.poses_in}")
         longest = sorted(self.slow, key=lambda x: -x[2])[:MAX_SLOW]
         lines += [f"slow: {name} at {at * 1e-9:.3f} s took {ns * 1e-3:.0f} µs"
                   for at, name, ns in sorted(longest)]
