@@ -7,8 +7,8 @@ The build compiles the numba kernels into the install tree (the packages' ``setu
 install/develop hooks), and the installed ``estimator_node`` is started with an empty
 user cache: it must subscribe to ``los`` loading every kernel from the install tree and
 compiling none (the 5 s target itself is timed by ``bench/bench_first_start.py``: speed
-targets are benchmarks, and this suite also runs on loaded machines). The workspace's sources carry the checkout's kernel
-cache files (numba keys each on its source file's SHA-256, so only current ones are
+targets are benchmarks, and this suite also runs on loaded machines). The workspace's
+sources carry the checkout's kernel cache files (numba keys each on its source file's SHA-256, so only current ones are
 used), which keeps the build at seconds; ``bench/bench_first_start.py`` builds from no
 cache at all and prints both first-start times.
 """
@@ -186,7 +186,9 @@ def _check_loaded_from(output: str, tree: Path) -> None:
     )
 
 
-def test_installed_estimator_node_loads_its_kernels_from_the_install_tree(workspace: Path, tmp_path: Path) -> None:
+def test_installed_estimator_node_loads_its_kernels_from_the_install_tree(
+    workspace: Path, tmp_path: Path
+) -> None:
     site = next((workspace / "install" / "visnav_estimator" / "lib").glob("python3*"))
     caches = sorted((site / "site-packages" / "visnav_estimator" / "__pycache__").glob("*.nbc"))
     assert caches, "colcon build put no compiled kernel into the install tree"
