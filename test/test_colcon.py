@@ -8,8 +8,8 @@ install/develop hooks), and the installed ``estimator_node`` is started with an 
 user cache: it must subscribe to ``los`` loading every kernel from the install tree and
 compiling none (the 5 s target itself is timed by ``bench/bench_first_start.py``: speed
 targets are benchmarks, and this suite also runs on loaded machines). The workspace's
-sources carry the checkout's kernel cache files (numba keys each on its source file's SHA-256, so only current ones are
-used), which keeps the build at seconds; ``bench/bench_first_start.py`` builds from no
+sources carry the checkout's kernel cache files (numba keys each on its source file's
+SHA-256, so only current ones are used), which keeps the build at seconds; ``bench/bench_first_start.py`` builds from no
 cache at all and prints both first-start times.
 """
 
