@@ -9,8 +9,9 @@ user cache: it must subscribe to ``los`` loading every kernel from the install t
 compiling none (the 5 s target itself is timed by ``bench/bench_first_start.py``: speed
 targets are benchmarks, and this suite also runs on loaded machines). The workspace's
 sources carry the checkout's kernel cache files (numba keys each on its source file's
-SHA-256, so only current ones are used), which keeps the build at seconds; ``bench/bench_first_start.py`` builds from no
-cache at all and prints both first-start times.
+SHA-256, so only current ones are used), which keeps the build at seconds;
+``bench/bench_first_start.py`` builds from no cache at all and prints both first-start
+times.
 """
 
 from __future__ import annotations
