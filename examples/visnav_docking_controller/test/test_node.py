@@ -18,16 +18,34 @@ NODE = [sys.executable, "-m", "visnav_docking_controller.controller_node", "--ro
         "-r", "__ns:=/visnav", "--params-file", str(CONFIG), "-p", "use_sim_time:=true"]
 
 
+def _short_dock(directory: Path) -> Path:
+    """The shipped ``dock`` scenario from 12 m instead of 66 m (the whole approach is
+    flown live by ``bench/bench_closed_loop.py``), written into ``directory``."""
+    from importlib import resources
+
+    import yaml
+
+    data = yaml.safe_load((resources.files("visnav_sim") / "data" / "dock.yaml").read_text())
+    data["name"] = "dock_short"
+    data["duration"] = 120.0
+    data["initial"]["position"] = [-10.0, 4.0, 4.0]
+    data["dropouts"] = []
+    path = directory / "dock_short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 @pytest.mark.ros
 @pytest.mark.slow
-def test_controller_node_docks_in_the_live_loop(visnav_live_stack) -> None:
+def test_controller_node_docks_in_the_live_loop(visnav_live_stack, tmp_path: Path) -> None:
     # Real time: the estimator and the controller share two cores with the simulator;
     # the acceptance figures over 20 seeds are the offline loop's (bench_closed_loop.py).
-    stack = visnav_live_stack(NODE, seed=1, rate_factor=1.0)
+    stack = visnav_live_stack(NODE, scenario=str(_short_dock(tmp_path)), seed=1,
+                              rate_factor=1.0)
     assert stack.start_answer == (True, "docking started")
     contact = stack.wait_for_contact(timeout_s=300.0)
     assert contact.captured, contact  # inside the dock scenario's capture envelope
-    assert contact.time_s < 180.0
+    assert contact.time_s < 120.0
     latency = stack.latencies_s()
     assert latency.size > 100  # commands flowed, each after an epoch
 
