@@ -4,6 +4,7 @@ controller callable, in one process, deterministic, many times faster than real 
 Public API::
 
     run_closed_loop(controller, config=LoopConfig()) -> DockRunResult
+    nav_state_of(estimator_output, estimator_config) -> NavState | None
     LoopConfig(scenario, seed, estimator_params, mode, truth_navigation, latency_s,
                max_time_s, faults, bag, namespace, corridor_length_m)
     Fault(kind, at_distance_m=None, at_time_s=None, duration_s=0.0)
@@ -19,8 +20,10 @@ One step of the loop is one epoch of :class:`visnav_sim.closed_loop.ClosedLoopWo
    controller calls go in as one block (``Estimator.process_block``: the same results,
    bit for bit, as one ``on_imu``/``on_los`` call per input, which the node makes);
 3. the controller is called with what a node subscribed to ``odom`` and ``/diagnostics``
-   holds at that moment: the latest odometry, decoded from the bytes the node publishes
-   (:func:`visnav_estimator.outputs.render_epoch`), and the estimator's latest status as
+   holds at that moment: the latest odometry, with the numbers of the bytes the node
+   publishes (:func:`nav_state_of`: the values
+   :func:`visnav_estimator.outputs.render_epoch` serializes, taken before they are
+   serialized; the bytes are rendered only for a bag), and the estimator's latest status as
    the node publishes it (every :data:`EPOCH_STATUS_PERIOD_NS` of measurement time, as
    ``estimator_node`` thins it);
 4. its command reaches the world at the epoch's stamp plus ``latency_s`` (the LOS stamp →
