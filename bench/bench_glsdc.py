@@ -85,7 +85,7 @@ def load_epochs(seed: int, stride: int) -> list[EpochData]:
         p = ep.truth.p[0]
         out.append(
             EpochData(
-                ep.stamp, ep.los.vectors, ep.los.sigma, X, p, ep.truth.A[0],
+                ep.t, ep.los.vectors, ep.los.sigma, X, p, ep.truth.A[0],
                 float(np.linalg.norm(p - centroid)),
             )
         )

@@ -60,7 +60,7 @@ import numpy as np
 from _results import fmt, record
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
-from visnav_estimator.block_kernels import DONE_IMU, DONE_LOS, GLSDC_CONVERGED, RI_GLSDC
+from visnav_estimator.block_kernels import GLSDC_CONVERGED, RI_GLSDC
 from visnav_estimator.estimate_cli import READ_BLOCK, RENDER_BLOCK, run
 from visnav_estimator.estimator import Estimator, EstimatorOutput, InputBlock, warm_up
 from visnav_estimator.los_decode import decode_los
@@ -367,22 +367,19 @@ def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
     # go through render_epochs and write instead).
     est = Estimator(config)
     decoded = [item[0] if len(item) == 1 else item for item in _decoded(messages, config)]
-    los_times = [m.t_ns for m in messages if m.topic == LOS]
-    runs: list[tuple[Any, Any, Any]] = []
-    at = 0
+    runs: list[tuple[Any, Any, Any, Any]] = []
     for i in range(0, len(decoded), READ_BLOCK):
         recs = est.process_block_records(InputBlock.from_inputs(decoded[i : i + READ_BLOCK]))
-        rows = np.flatnonzero(recs.done[recs.done != DONE_IMU] == DONE_LOS) + at
-        at += int(np.count_nonzero(recs.done != DONE_IMU))
         per_epoch = 5 + (recs.rec_i[:, RI_GLSDC] == GLSDC_CONVERGED)
-        times = np.repeat(np.array(los_times, dtype=np.uint64)[rows], per_epoch)
-        runs.append((recs.rec_f, recs.rec_i, times))
+        # the simulator's bag logs each set at its stamp: the records' stamps are the times
+        times = np.repeat(recs.stamps.astype(np.uint64), per_epoch)
+        runs.append((recs.rec_f, recs.rec_i, recs.stamps, times))
     topic_list = [names[rel] for rel in OUTPUT_TOPICS]
     zeros = np.zeros(READ_BLOCK, dtype=np.int64)
 
     def render_records_only() -> None:
-        for rec_f, rec_i, _ in runs:
-            render_records((rec_f, rec_i), "ekf_imu", config, est.glsdc_settings,
+        for rec_f, rec_i, stamps, _ in runs:
+            render_records((rec_f, rec_i, stamps), "ekf_imu", config, est.glsdc_settings,
                            zeros[: rec_f.shape[0]], MESSAGE_HEAD_SIZE)
 
     def records_written() -> None:
@@ -390,8 +387,8 @@ def parts(bag: Path, tmp: Path, repeats: int) -> tuple[float, float]:
         with BagWriter(path) as writer:
             for rel, msgtype in OUTPUT_TOPICS.items():
                 writer.add_topic(names[rel], msgtype)
-            for rec_f, rec_i, times in runs:
-                got = render_records((rec_f, rec_i), "ekf_imu", config, est.glsdc_settings,
+            for rec_f, rec_i, stamps, times in runs:
+                got = render_records((rec_f, rec_i, stamps), "ekf_imu", config, est.glsdc_settings,
                                      zeros[: rec_f.shape[0]], MESSAGE_HEAD_SIZE)
                 assert got is not None
                 writer.write_block(topic_list, got[1], times, *got[::2])

@@ -83,7 +83,7 @@ def _run(tmp: Path) -> int:
     with BagReader(tmp / "approach_0") as bag:
         los = [los_from_cdr(m.data) for m in bag.messages(["/visnav/los"])]
     ids = np.concatenate([s.beacon_ids for s in los])
-    t = np.concatenate([s.stamp + s.t_offset for s in los])
+    t = np.concatenate([s.stamp * 1e-9 + s.t_offset for s in los])  # bag starts at 0 s
     vec = np.concatenate([s.vectors for s in los])
     tr = truth_at(sc, t)
     idx = np.searchsorted(sc.beacon_ids, ids)
