@@ -153,9 +153,13 @@ def main(argv: list[str] | None = None) -> int:
         ("every case stored, none failed", failed == 0 and stored == 6 * seeds * args.rounds,
          f"{stored} stored, {failed} failed"),
     ]
+    from _results import record
+
     print("acceptance")
     for text, ok, detail in verdicts:
         print(f"   {'PASS' if ok else 'FAIL'}  {text}: {detail}")
+        record("Campaigns on Dask: 1 and 2 workers in interleaved rounds (approach cases)",
+               text, detail, "", "", ok)
     return 0
 
 

@@ -64,6 +64,12 @@ def offline_speed(seed: int) -> None:
     print(f"  world.step_block {spent[0]:.1f} s ({r.time_s / max(spent[0], 1e-9):.1f} x alone), "
           f"estimator + rendering + controller {rest:.1f} s "
           f"({r.time_s / max(rest, 1e-9):.1f} x alone)")
+    from _results import record
+
+    record("Closed-loop docking: the offline loop (reference controller, ekf_imu)",
+           f"seed {seed}: run time over wall time", f"{r.real_time_factor:.1f} x",
+           f"world alone {r.time_s / max(spent[0], 1e-9):.1f} x, estimator + controller alone "
+           f"{r.time_s / max(rest, 1e-9):.1f} x", ">= 50 x", r.real_time_factor >= 50.0)
 
 
 def acceptance(seeds: int) -> None:
@@ -141,10 +147,22 @@ def live(seed: int, rate: float) -> None:
           f"p90 {p90:.2f} ms ({lat.size} commands, wall clock at an observer node)")
     print(f"  live contact: {contact.time_s:.2f} s, {contact.closing_speed_m_s * 100:.2f} cm/s, "
           f"captured {contact.captured}")
+    from _results import record
+
+    section = "Closed-loop docking: the live loop over localhost DDS (real time)"
+    record(section, f"seed {seed}: LOS arrival -> command arrival, p50 / p90",
+           f"{p50:.2f} / {p90:.2f} ms", f"{lat.size} commands")
     if offline is not None:
         print(f"  offline:      {offline.time_s:.2f} s, {offline.closing_speed_m_s * 100:.2f} cm/s"
               f"  (difference {contact.time_s - offline.time_s:+.2f} s, "
               f"{100 * (contact.closing_speed_m_s / offline.closing_speed_m_s - 1):+.1f} %)")
+        dt = contact.time_s - offline.time_s
+        dv = contact.closing_speed_m_s / offline.closing_speed_m_s - 1.0
+        record(section, f"seed {seed}: live contact time and closing speed",
+               f"{contact.time_s:.2f} s, {100 * contact.closing_speed_m_s:.2f} cm/s",
+               f"offline {offline.time_s:.2f} s, {100 * offline.closing_speed_m_s:.2f} cm/s",
+               "within 0.2 s and 10 %", bool(contact.captured) and abs(dt) <= 0.2
+               and abs(dv) <= 0.1)
 
 
 def main() -> int:

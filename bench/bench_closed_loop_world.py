@@ -64,8 +64,12 @@ def main(argv: list[str]) -> int:
     print(f"closed-loop world, dock scenario, {epochs} epochs, median of {REPEATS} "
           f"(target <= {TARGET_US:.0f} us/epoch amortized)")
     print(f"{'path':<16} {'us/epoch':>10} {'x real time':>12}")
+    from _results import record
+
     for name, us in rows:
         print(f"{name:<16} {us:>10.1f} {period_us / us:>12.0f}")
+        record("Closed-loop world (dock scenario), per epoch", name, f"{us:.1f} us",
+               f"{period_us / us:.0f} x real time", f"<= {TARGET_US:.0f} us amortized")
     return 0
 
 

@@ -112,9 +112,19 @@ def main() -> int:
     print("estimator_node on a fresh colcon install, empty user cache: time to `los` subscribed")
     print(f"{'':28s} {'colcon build':>13s} {'first start':>12s} {'compiled':>9s} "
           f"{'second start':>13s}")  # fmt: skip
+    from _results import record
+
     for name, seconds, first, second in rows:
         print(f"{name:28s} {seconds:11.1f} s {first[0]:10.2f} s {first[2]:9d} "
               f"{second[0]:11.2f} s")  # fmt: skip
+    if len(rows) == 2:
+        (_, b_build, b_first, _), (_, a_build, a_first, _) = rows
+        section = "First start of estimator_node on a fresh colcon install, empty user cache"
+        record(section, "time to the los subscription, kernels built at install",
+               f"{a_first[0]:.2f} s ({a_first[2]} compiled)",
+               f"compiled at start: {b_first[0]:.2f} s ({b_first[2]} compiled)", "<= 5 s",
+               a_first[0] <= 5.0)
+        record(section, "colcon build", f"{a_build:.1f} s", f"without the kernels {b_build:.1f} s")
     return 0
 
 
