@@ -17,20 +17,22 @@
     max_iterations: 20
     tolerance: 2.5               # eps of eq. 4.40: relative change of J < eps/||W|| = 1e-5
     max_condition_number: 1.0e10
-    # EKF start (eq. 6.1 / 6.3). Zero-acceleration process noise: tuned from eq. 6.2's
-    # 1e-5 / 1e-3 to cover the approach's 0.1 m/s^2 accelerations (NEES 450 -> 5.7; see
-    # visnav_estimator.config).
-    initial_covariance: 1000.0
+    # EKF start (eq. 6.1 / 6.3) and process noise, tuned for a consistent NEES over 200
+    # seeds (ekf 6.08, ekf_imu 6.08 for 6 dof; see visnav_estimator.config). The seed's
+    # velocity prior of 1e3 (31 m/s) lets the zero-acceleration filter run away along the
+    # weak lateral direction when GLSDC starts it metres off at 67 m (NEES 1e5 for
+    # seconds); eq. 6.2's 1e-5 / 1e-3 lag the approach's 0.1 m/s^2 accelerations.
+    initial_covariance: 10.0    # (m/s)^2, (rad/s)^2: velocity and rate prior
     initial_accel_bias_std: 0.5   # m/s^2, bias prior of the IMU filter
     initial_gyro_bias_std: 0.05   # rad/s
-    q_velocity: 1.0e-2            # m^2/s^3
-    q_rate: 1.0e-4                # rad^2/s^3
+    q_velocity: 5.5e-3            # m^2/s^3
+    q_rate: 1.0e-5                # rad^2/s^3
     # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
     accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
     gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
-    # Bias random walks wide enough for Table 6's sinusoidal bias drift (eq. 6.4: 1e-4).
-    q_accel_bias: 1.0e-4          # m^2/s^5
-    q_gyro_bias: 1.0e-6           # rad^2/s^3
+    # Bias random walks that follow Table 6's sinusoidal bias drift (eq. 6.4: 1e-4).
+    q_accel_bias: 2.0e-5          # m^2/s^5
+    q_gyro_bias: 3.5e-7           # rad^2/s^3
     outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
     divergence_epochs: 50
     max_position_std: 1000.0      # m

@@ -22,7 +22,7 @@
     # (~5e-4 m/s^2), which leaves the filter conservative (NEES 4.5 for 6 dof) whatever
     # their size; 5e-6 / 3e-8 let the real motion fill the covariance (NEES 5.6 over 20
     # seeds, make sweep) and keep the errors 10x below GLSDC.
-    initial_covariance: 1000.0
+    initial_covariance: 10.0    # (m/s)^2, (rad/s)^2: velocity and rate prior (as approach.yaml)
     initial_accel_bias_std: 0.5   # m/s^2, bias prior of the IMU filter
     initial_gyro_bias_std: 0.05   # rad/s
     q_velocity: 5.0e-6            # m^2/s^3

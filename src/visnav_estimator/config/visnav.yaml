@@ -39,16 +39,16 @@
     tolerance: 2.5               # eps of eq. 4.40: relative change of J < eps/||W|| = 1e-5
     max_condition_number: 1.0e10
     # Filter start (eq. 6.1 / 6.3) and process noise (see visnav_estimator.config).
-    initial_covariance: 1000.0
+    initial_covariance: 10.0    # (m/s)^2, (rad/s)^2: velocity and rate prior
     initial_accel_bias_std: 0.5   # m/s^2
     initial_gyro_bias_std: 0.05   # rad/s
-    q_velocity: 1.0e-2            # m^2/s^3
-    q_rate: 1.0e-4                # rad^2/s^3
+    q_velocity: 5.5e-3            # m^2/s^3
+    q_rate: 1.0e-5                # rad^2/s^3
     # IMU (Table 6 at 100 Hz): density = per-sample sigma * sqrt(0.01 s).
     accel_noise: [1.0e-4, 1.0e-4, 1.0e-4]            # m/s^2/sqrt(Hz)
     gyro_noise: [1.3963e-5, 1.7453e-6, 1.7453e-6]    # rad/s/sqrt(Hz)
-    q_accel_bias: 1.0e-4          # m^2/s^5
-    q_gyro_bias: 1.0e-6           # rad^2/s^3
+    q_accel_bias: 2.0e-5          # m^2/s^5
+    q_gyro_bias: 3.5e-7           # rad^2/s^3
     outlier_gate: 0.99999         # chi-square probability, 2 dof per beacon
     divergence_epochs: 50
     max_position_std: 1000.0      # m

@@ -13,12 +13,12 @@ from visnav_estimator.config import EstimatorConfig
 SHIPPED = Path(__file__).resolve().parents[1] / "config" / "approach.yaml"
 
 
-def test_defaults_are_valid_and_match_the_seed() -> None:
+def test_defaults_are_valid_and_the_tuned_ones() -> None:
     c = EstimatorConfig()
     assert c.mode == "ekf"
-    assert c.initial_covariance == 1e3  # eq. 6.1
-    assert (c.q_velocity, c.q_rate) == (1e-2, 1e-4)  # tuned from eq. 6.2 (module doc)
-    assert c.q_accel_bias == 1e-4  # eq. 6.4
+    assert c.initial_covariance == 10.0  # tuned from eq. 6.1 (module doc)
+    assert (c.q_velocity, c.q_rate) == (5.5e-3, 1e-5)  # tuned from eq. 6.2 (module doc)
+    assert (c.q_accel_bias, c.q_gyro_bias) == (2e-5, 3.5e-7)  # tuned from eq. 6.4
     assert c.beacons.shape == (8, 3)
     np.testing.assert_array_equal(c.beacons[4], [3.0, 0.5, 0.0])
     assert c.beacon_id_array.dtype == np.uint32

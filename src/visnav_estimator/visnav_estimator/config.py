@@ -10,8 +10,8 @@ Units and frames:
 * ``gravity``: m/s², target frame. ``(0, 0, 0)`` in space; ``(0, 0, -9.80665)`` for a ground
   robot whose IMU reports specific force.
 * ``default_sigma``: rad, 1-sigma angular noise of a line of sight without ``sigma`` field.
-* ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3, ``c = 1e3``) for the
-  states GLSDC does not give (velocity (m/s)², rate (rad/s)²); position and attitude start
+* ``initial_covariance``: the filter's ``P0 = c I`` (seed eq. 6.1 / 6.3 use ``c = 1e3``) for
+  the states GLSDC does not give (velocity (m/s)², rate (rad/s)²); position and attitude start
   with GLSDC's covariance plus the bearing model's second-order terms
   (:func:`visnav_estimator.ekf.pose_covariance_second_order`).
 * ``initial_accel_bias_std`` (m/s²) and ``initial_gyro_bias_std`` (rad/s): the bias prior of
@@ -29,19 +29,30 @@ Units and frames:
 * ``outlier_gate``: chi-square probability of the per-beacon innovation gate (2 degrees
   of freedom); ``1.0`` disables the gate.
 
-Process-noise defaults (tuned; the seed's values are kept in mind but do not fit):
+Filter-start and process-noise defaults (tuned on the reference approach for a consistent
+NEES of position+attitude, 6 dof, over 200 seeds: ekf 6.08 ± 0.03, ekf_imu 6.08 ± 0.06; the
+seed's values are kept in mind but do not fit):
 
-* ``q_velocity = 1e-2`` m²/s³, ``q_rate = 1e-4`` rad²/s³ instead of eq. 6.2's ``1e-5`` and
-  ``1e-3``. The reference approach accelerates at up to 0.1 m/s² (a minimum-jerk profile
-  over 60 s); a white-acceleration density of ``1e-5`` lets the velocity wander only
-  3 mm/s per √s, so the zero-acceleration filter lags by metres at 30–60 m and its NEES
-  of position+attitude is about 450 instead of 6 (approach, seed 1). ``1e-2`` covers the
-  acceleration (NEES ≈ 5.7) and keeps the errors about 10× below GLSDC at long range.
-  The body rates change slowly (≤ 1e-3 rad/s²), so ``q_rate = 1e-4`` suffices.
-* ``q_accel_bias = 1e-4`` m²/s⁵ (eq. 6.4's value) and ``q_gyro_bias = 1e-6`` rad²/s³: the
-  Table 6 biases are sinusoids, drifting up to 3e-3 m/s³ and 3.5e-4 rad/s², far faster
+* ``initial_covariance = 10`` ((m/s)², (rad/s)²: 3.2 m/s and 3.2 rad/s 1-sigma, above any
+  docking approach) instead of eq. 6.1's ``1e3``. At 67 m GLSDC can start the filter
+  metres off along the weakly observable lateral-translation/rotation direction (seed
+  181: 24 m and 19°, 4 sigma); with a 31 m/s velocity prior the first updates turn that
+  offset into a velocity and the zero-acceleration filter runs away along the
+  direction, 50 m off with a 0.7 m sigma for seconds (NEES 1e5). With ``10`` it stays
+  within 2 m of the truth from 0.5 s on (NEES 6.3 over t > 5 s, against 145).
+* ``q_velocity = 5.5e-3`` m²/s³, ``q_rate = 1e-5`` rad²/s³ instead of eq. 6.2's ``1e-5``
+  and ``1e-3``. The reference approach accelerates at up to 0.1 m/s² (a minimum-jerk
+  profile over 60 s); a white-acceleration density of ``1e-5`` lets the velocity wander
+  only 3 mm/s per √s, so the zero-acceleration filter lags by metres at 30–60 m and its
+  NEES is about 450 instead of 6 (approach, seed 1). ``5.5e-3`` covers the acceleration
+  (``1e-2`` leaves the filter conservative, NEES 5.0 over 100 seeds). The body rates
+  change slowly (≤ 1e-3 rad/s²), so ``q_rate = 1e-5`` suffices (``1e-4``: the attitude
+  errors fill only 75 % of their predicted variance).
+* ``q_accel_bias = 2e-5`` m²/s⁵ and ``q_gyro_bias = 3.5e-7`` rad²/s³ (eq. 6.4: ``1e-4``):
+  the Table 6 biases are sinusoids, drifting up to 3e-3 m/s³ and 3.5e-4 rad/s², far faster
   than their 1e-8 random walk; a bias random walk must cover that drift over the filter's
-  memory (q ≈ drift² × 10 s). With 1e-6 / 1e-9 the IMU filter's NEES is about 2400.
+  memory (q ≈ drift² × 10 s). With 1e-6 / 1e-9 the IMU filter's NEES is about 2400, with
+  1e-4 / 1e-6 it is conservative (5.1 over 100 seeds).
 
 Time and input checks (defaults and why):
 
@@ -206,15 +217,15 @@ class EstimatorConfig:
     max_iterations: int = 20
     tolerance: float = 2.5
     max_condition_number: float = 1.0e10
-    initial_covariance: float = 1.0e3
+    initial_covariance: float = 10.0
     initial_accel_bias_std: float = 0.5
     initial_gyro_bias_std: float = 0.05
-    q_velocity: float = 1.0e-2
-    q_rate: float = 1.0e-4
+    q_velocity: float = 5.5e-3
+    q_rate: float = 1.0e-5
     accel_noise: tuple[float, float, float] = (1.0e-4, 1.0e-4, 1.0e-4)
     gyro_noise: tuple[float, float, float] = (1.3963e-5, 1.7453e-6, 1.7453e-6)
-    q_accel_bias: float = 1.0e-4
-    q_gyro_bias: float = 1.0e-6
+    q_accel_bias: float = 2.0e-5
+    q_gyro_bias: float = 3.5e-7
     outlier_gate: float = 0.99999
     divergence_epochs: int = 50
     max_position_std: float = 1.0e3
