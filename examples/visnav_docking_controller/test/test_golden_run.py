@@ -3,8 +3,8 @@
 The offline loop's speed-ups (no rendering of the controller's odometry, the simulator's
 per-block work) must not change a single number of a run: this test holds the result of
 seed 3 on ``ekf_imu`` every float by its exact hex value. A deliberate change of the
-estimator's or the simulator's numbers re-records it (here: the estimates brought to
-their epoch stamps).
+estimator's or the simulator's numbers re-records it (here: the estimator's tuning for a
+consistent NEES).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from visnav_testbed.loop import LoopConfig, run_closed_loop
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "dock.yaml"
 
 #: sha256 of the canonical text of the DockRunResult of seed 3 (wall time left out).
-GOLDEN_SHA256 = "dd6b7b0f6758332d64856ca769f5eb72a465c9bcab8c9f14629992cd95424753"
+GOLDEN_SHA256 = "010bef78be8788bca560fb06d0dd82ac6b7c49ca7f09e5c8138582f8eb4ce894"
 
 
 def canonical(x: Any) -> str:
@@ -47,10 +47,10 @@ def test_seed_3_docks_with_the_recorded_numbers() -> None:
     r = run_closed_loop(DockingController(load_config(CONFIG)), LoopConfig(seed=3))
     assert r.docked
     # Readable first: the contact and the run time of the recording.
-    assert r.contact.t_ns == 90_572_362_486
-    assert r.contact.closing_speed_m_s.hex() == "0x1.510d196da1a74p-6"
-    assert r.contact.lateral_miss_m.hex() == "0x1.1914b06a72495p-10"
-    assert r.commands.sent == 1811
+    assert r.contact.t_ns == 90_319_640_672
+    assert r.contact.closing_speed_m_s.hex() == "0x1.517b1657a0df6p-6"
+    assert r.contact.lateral_miss_m.hex() == "0x1.de27a490de8ecp-10"
+    assert r.commands.sent == 1806
     # contact_offset_m came after the recording: its part across the port axis is the miss
     offset = r.contact_offset_m
     assert math.hypot(offset[1], offset[2]) == np.float64(r.contact.lateral_miss_m)
