@@ -24,7 +24,9 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py) $(foreach e,$(
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==26.3
 	$(PY) -m pip install -q -r requirements.txt
-	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p)) $(foreach e,$(EXAMPLES),-e $(e))
+	# visnav_msgs_py first: the driver's and the estimator's setup.py import its kernel_install
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e src/visnav_msgs_py
+	$(PY) -m pip install -q --no-deps --no-build-isolation $(foreach p,$(filter-out visnav_msgs_py,$(PKGS)),-e src/$(p)) $(foreach e,$(EXAMPLES),-e $(e))
 	$(KERNELS)
 	touch $(STAMP)
 
