@@ -10,6 +10,7 @@ Public API::
     StepResult(los, imu, truth, contact, command_timed_out, t_ns)
     ClosedLoopWorld(scenario, seed=0, start_time_ns=None)
         .period_ns, .t_ns (current sim time), .done, .timeouts, .epoch (next index)
+        .actuator_delay_ns               # receipt -> effect of a command, int ns
         .command(cmd, received_t_ns)     # effect from received + actuator delay; held;
                                          # zero after command_timeout
         .step() -> StepResult            # one sensor epoch (= step_block(1)[0])
@@ -299,7 +300,9 @@ class ClosedLoopWorld:
         self._pending: list[tuple[int, np.ndarray]] = []   # (effect step index, cmd)
         self._active_until: int | None = None              # step index of its timeout
         self._timeout_steps = round(ch.command_timeout * 1e9) // self.step_ns
-        self._delay_ns = round(ch.actuator_delay * 1e9)
+        #: A command's receipt → effect, int ns: the world may be stepped this far past
+        #: the receipt time of the next command without changing anything.
+        self.actuator_delay_ns: int = round(ch.actuator_delay * 1e9)
         self._j = 0                                         # inner steps done
         self.epoch = 0
         self.done = False
@@ -379,7 +382,7 @@ class ClosedLoopWorld:
             A_sb = sc.chaser.sensor_attitude
             lin, ang = A_sb.T @ lin, A_sb.T @ ang
         vec = np.concatenate([[1.0 if cmd.kind == "vel" else 0.0, frame], lin, ang])
-        effect_ns = int(received_t_ns) + self._delay_ns - self.start_time_ns
+        effect_ns = int(received_t_ns) + self.actuator_delay_ns - self.start_time_ns
         step = max(-(-effect_ns // self.step_ns), self._j)
         self._pending.append((step, vec))
         self._pending.sort(key=lambda item: item[0])

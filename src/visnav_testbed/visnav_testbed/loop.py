@@ -11,7 +11,12 @@ Public API::
     ControllerInput(t_ns, odom, health, contact)       # what the controller is called with
     DockRunResult(...), CommandStats(...), HealthChange(t_s, health, level)
 
-One step of the loop is one epoch of :class:`visnav_sim.closed_loop.ClosedLoopWorld`:
+One step of the loop is one epoch of :class:`visnav_sim.closed_loop.ClosedLoopWorld`
+(the world runs ahead of the controller: a command received at the next controller call
++ ``latency_s`` acts ``actuator_delay`` later, so the epochs up to there are stepped in
+one block under the commands the world holds, and their inputs go to the estimator in
+one block, which does not depend on the commands; the controller still sees each epoch
+only at its call, exactly as if the world had been stepped call by call):
 
 1. the world integrates the chaser under the commands it holds and returns the epoch's
    IMU samples, its line-of-sight set, the truth and, at the port plane, the contact;
@@ -50,6 +55,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -301,11 +307,13 @@ def default_estimator_params() -> Path:
 
 
 class _Faults:
-    """Fault state during a run."""
+    """Fault state during a run (ticked epoch by epoch; :meth:`on` answers for any time
+    up to the last tick, as the world runs ahead of the controller)."""
 
     def __init__(self, faults: tuple[Fault, ...]) -> None:
         self.pending = list(faults)
         self.active: list[tuple[Fault, int, int]] = []  # fault, start ns, end ns
+        self.started: list[tuple[Fault, int, int]] = []  # every fault started so far
         self.events: list[FaultEvent] = []
 
     def tick(self, t_ns: int, distance: float) -> list[Fault]:
@@ -319,13 +327,14 @@ class _Faults:
                 self.pending.remove(f)
                 end = t_ns + round(f.duration_s * 1e9)
                 self.active.append((f, t_ns, end))
+                self.started.append((f, t_ns, end))
                 self.events.append(FaultEvent(f.kind, t_ns * 1e-9, end * 1e-9, distance))
                 started.append(f)
         self.active = [a for a in self.active if a[2] > t_ns or a[0].duration_s == 0.0]
         return started
 
     def on(self, kind: str, t_ns: int) -> bool:
-        return any(f.kind == kind and start <= t_ns < end for f, start, end in self.active)
+        return any(f.kind == kind and start <= t_ns < end for f, start, end in self.started)
 
 
 def _command_to_world(cmd: Any) -> Any:
@@ -409,57 +418,53 @@ class _Run:
         self.last_health = ""
         self.timeline: list[HealthChange] = []
         self.pos_error = math.nan
-        self.pending: list[Any] = []
-        self.truths: list[Any] = []
-        worst_lateral = 0.0
+        self.pending: list[Any] = []            # estimator inputs not yet processed
+        self.pending_los: list[_Epoch] = []     # the epochs of their sets, in order
+        self.ahead: deque[_Epoch] = deque()     # epochs stepped, not yet given the controller
+        self.worst_lateral = 0.0
         n_cmd = dropped = timeouts = 0
         max_lin = max_ang = sum_lin2 = 0.0
         kind = ""
         contact = None
         self.t0 = t0 = world.t_ns
         end_ns = t0 + round(cfg.max_time_s * 1e9)
+        period = world.period_ns
+        # The next command is received no earlier than the next controller call +
+        # latency_s and acts actuator_delay later: the world can be stepped that far past
+        # the next call under the commands it holds, with the same results.
+        lead = (self.latency_ns + world.actuator_delay_ns) // period
         epoch = 0
+        t_ns = epoch_ns = t0
         wall = time.perf_counter()
         try:
-            while not world.done and world.t_ns < end_ns:
-                # The epochs up to the next controller call, under the commands queued
-                # now: the same results as one step() each (ClosedLoopWorld.step_block).
-                left = -(-(end_ns - world.t_ns) // world.period_ns)
+            while t_ns < end_ns and (self.ahead or not world.done):
+                # The epochs up to the next controller call.
+                left = -(-(end_ns - t_ns) // period)
                 n = min(cfg.control_every - epoch % cfg.control_every, left)
-                for res in world.step_block(n):
+                if len(self.ahead) < n and not world.done:
+                    w_left = -(-(end_ns - world.t_ns) // period)
+                    self._advance(world.step_block(min(n - len(self.ahead) + lead, w_left)))
+                segment: list[_Epoch] = []
+                for _ in range(min(n, len(self.ahead))):
+                    ep = self.ahead.popleft()
                     epoch += 1
-                    epoch_ns = res.t_ns
-                    truth = res.truth  # the probe at the epoch, from the true sensor pose
-                    rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
-                    axial = float(self.port_n @ rel)
-                    distance = math.sqrt(float(rel @ rel))
-                    if 0.0 <= axial <= cfg.corridor_length_m:
-                        lateral = math.sqrt(max(distance * distance - axial * axial, 0.0))
-                        worst_lateral = max(worst_lateral, lateral)
-                    los = res.los
-                    for f in (self.faults.tick(epoch_ns - t0, distance)
-                              if self.faults.pending or self.faults.active else ()):
-                        if f.kind == "estimator_reset":
-                            self._flush()
-                            self.estimator.reset()  # the node's ~/reset
+                    res = ep.res
+                    if ep.reset_before:  # the estimator was reset before this epoch's inputs
+                        self._view(segment)
+                        segment = []
                     if res.command_timed_out:
                         timeouts += 1
-                    if los is not None and self.faults.active and self.faults.on(
-                        "blackout", epoch_ns - t0
-                    ):
-                        los = _empty(los)
                     if self.writer is not None:
-                        self.writer.world_step(los, res, epoch_ns)
-                    self.pending.extend((int(s.t_ns), s.accel, s.gyro) for s in res.imu)
-                    if los is not None:
-                        self.pending.append(los)
-                        self.truths.append(res.truth)
+                        self.writer.world_step(ep.los, res, res.t_ns)
+                    if ep.los is not None:
+                        segment.append(ep)
                     if res.contact is not None:
                         contact = res.contact
-                t_ns = world.t_ns
-                self._flush()
-                # The set is complete, and published, at the end of its cycle (the world's
-                # time after the step); the command reaches the world latency_s later.
+                    epoch_ns = res.t_ns
+                self._view(segment)
+                # The set is complete, and published, at the end of its cycle; the command
+                # reaches the world latency_s later.
+                t_ns = contact.t_ns if contact is not None else epoch_ns + period
                 now = t_ns + self.latency_ns
                 cmd = self.controller(ControllerInput(now, self.odom, self.health, contact))
                 if self.writer is not None:
@@ -474,7 +479,8 @@ class _Run:
                 if self.faults.on("command_silence", epoch_ns - t0):
                     dropped += 1
                     continue
-                world.command(wcmd, now)
+                if not (self.ahead and world.done):  # else the run ends before it acts
+                    world.command(wcmd, now)
                 if self.writer is not None:
                     self.writer.command(wcmd, now)
                 n_cmd += 1
@@ -483,12 +489,11 @@ class _Run:
                 max_lin = max(max_lin, lin)
                 max_ang = max(max_ang, math.sqrt(float(wcmd.angular @ wcmd.angular)))
                 sum_lin2 += lin * lin
-            self._flush()
         finally:
             if self.writer is not None:
                 self.writer.close()
         wall_s = time.perf_counter() - wall
-        run_s = (world.t_ns - t0) * 1e-9
+        run_s = (t_ns - t0) * 1e-9
         ctrl = self.controller
         transitions = list(getattr(ctrl, "transitions", []) or [])
         state = getattr(ctrl, "state", None)
@@ -496,7 +501,7 @@ class _Run:
             docked=bool(contact is not None and contact.captured),
             contact=contact,
             time_s=run_s,
-            worst_lateral_error_m=worst_lateral,
+            worst_lateral_error_m=self.worst_lateral,
             health_timeline=self.timeline,
             commands=CommandStats(n_cmd, kind, max_lin, max_ang,
                                   math.sqrt(sum_lin2 / n_cmd) if n_cmd else 0.0, dropped,
@@ -516,18 +521,50 @@ class _Run:
                               if contact is not None else None),
         )
 
+    def _advance(self, results: list[Any]) -> None:
+        """Take the world's epochs: the corridor, the faults, the estimator's inputs (one
+        block, processed here: the estimator does not depend on the commands); the epochs
+        wait in ``ahead`` for the controller call they belong to."""
+        t0 = self.t0
+        for res in results:
+            truth = res.truth  # the probe at the epoch, from the true sensor pose
+            rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
+            axial = float(self.port_n @ rel)
+            distance = math.sqrt(float(rel @ rel))
+            if 0.0 <= axial <= self.cfg.corridor_length_m:
+                lateral = math.sqrt(max(distance * distance - axial * axial, 0.0))
+                self.worst_lateral = max(self.worst_lateral, lateral)
+            epoch_ns = res.t_ns
+            reset = False
+            for f in (self.faults.tick(epoch_ns - t0, distance)
+                      if self.faults.pending or self.faults.active else ()):
+                if f.kind == "estimator_reset":
+                    self._feed()
+                    self.estimator.reset()  # the node's ~/reset
+                    reset = True
+            los = res.los
+            if los is not None and self.faults.active and self.faults.on(
+                "blackout", epoch_ns - t0
+            ):
+                los = _empty(los)
+            ep = _Epoch(res, los, reset)
+            self.pending.extend((int(s.t_ns), s.accel, s.gyro) for s in res.imu)
+            if los is not None:
+                self.pending.append(los)
+                self.pending_los.append(ep)
+            self.ahead.append(ep)
+        self._feed()
 
-    def _flush(self) -> None:
-        """Feed the inputs since the last flush to the estimator (one block: the same
-        results as input by input), record the bag's and the controller's view."""
+    def _feed(self) -> None:
+        """Process the inputs taken so far (one block: the same results as input by
+        input); each set's output goes to its epoch."""
         if not self.pending:
             return
         from visnav_estimator.estimator import InputBlock, RejectedMeasurement
-        from visnav_estimator.outputs import diagnostic_status, render_epochs
         from visnav_msgs_py.errors import VisnavMsgsError
 
         inputs, self.pending = self.pending, []
-        truths, self.truths = self.truths, []
+        epochs, self.pending_los = self.pending_los, []
         results = self.estimator.process_block(InputBlock.from_inputs(inputs))
         outs = []
         for item, res in zip(inputs, results, strict=True):
@@ -535,8 +572,17 @@ class _Run:
                 raise LoopError(f"the estimator rejected the world's input {item!r}: {res}")
             if res is not None:
                 outs.append(res)
-        if not outs:
+        for ep, out in zip(epochs, outs, strict=True):
+            ep.out = out
+
+    def _view(self, epochs: list[_Epoch]) -> None:
+        """Record the estimator's outputs of ``epochs`` (those with a set) in the bag and
+        the health timeline, and update the controller's view (odometry, status)."""
+        if not epochs:
             return
+        from visnav_estimator.outputs import diagnostic_status, render_epochs
+
+        outs = [ep.out for ep in epochs]
         due = []
         for out in outs:
             stamp = int(out.stamp)
@@ -554,7 +600,7 @@ class _Run:
                                     strict=True):
                 self.writer.estimator([m for m in msgs if d or m.topic != "/diagnostics"],
                                       int(out.stamp))
-        last, truth = outs[-1], truths[-1]
+        last, truth = outs[-1], epochs[-1].res.truth
         stamp = int(last.stamp)
         if self.cfg.truth_navigation:
             self.odom = truth_nav_state(stamp, truth.p[0], truth.sigma[0], truth.v[0],
@@ -572,6 +618,20 @@ class _Run:
                 self.health = NavHealth(int(out.stamp), int(st.level), str(out.health),
                                         st.message)
                 break
+
+
+class _Epoch:
+    """One epoch of the world in the loop: its result, its set as the estimator got it
+    (a blackout empties it), the estimator's output of the set, and whether the
+    estimator was reset before the epoch's inputs."""
+
+    __slots__ = ("los", "out", "res", "reset_before")
+
+    def __init__(self, res: Any, los: Any, reset_before: bool) -> None:
+        self.res = res
+        self.los = los
+        self.out: Any = None
+        self.reset_before = reset_before
 
 
 def nav_state_of(out: Any, config: Any) -> NavState | None:
