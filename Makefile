@@ -32,7 +32,8 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),src/$(p)/setup.py) $(foreach e,$(
 # installs run them from), so that no node or test compiles them at its start. colcon
 # builds do the same through the packages' setup.py install hooks.
 KERNELS := env -u NUMBA_CACHE_DIR $(PY) -c "from visnav_driver.kernels import warm_up as d; \
-	from visnav_estimator.estimator import warm_up as e; d(); e()"
+	from visnav_estimator.estimator import warm_up as e; \
+	from visnav_sim.closed_loop import warm_up as s; d(); e(); s()"
 
 kernels: setup
 	$(KERNELS)

@@ -20,6 +20,7 @@ Public API::
         .port_pose() -> (position (3,), axis (3,))   # target frame
         .probe_position_target() -> (3,)              # probe tip now, target frame
         .state() -> TruthState                        # true sensor state now (T = 1)
+    warm_up(scenario=None)   # compile (or load from the disk cache) the world's kernels
 
 Time. Stamps are int ns of ROS time: epoch k is ``start_time_ns + k · period_ns``, the
 IMU sample j ``start_time_ns + j · imu_period_ns``. The physics runs on float seconds
@@ -86,13 +87,12 @@ import numpy as np
 import numpy.typing as npt
 from visnav_msgs_py.los import LosSet
 
-from visnav_sim import plant
+from visnav_sim import measure_kernels, plant
 from visnav_sim.dock_scenario import DockScenario, RangeWindow, load_dock_scenario
-from visnav_sim.energy import geometric_gain, snr_factor
-from visnav_sim.errors import WorldError
+from visnav_sim.errors import SensorModelError, WorldError
 from visnav_sim.imu import ImuSample, period_ns
 from visnav_sim.psd import TrueDistortion
-from visnav_sim.sensor import add_los_noise, ideal_los_dcm, in_fov, multiplex_offsets
+from visnav_sim.sensor import multiplex_offsets
 from visnav_sim.trajectory import TruthState
 from visnav_sim.world import check_start_time_ns
 
@@ -106,6 +106,7 @@ __all__ = [
     "DockScenario",
     "StepResult",
     "load_dock_scenario",
+    "warm_up",
 ]
 
 CLOSED_LOOP_STREAMS: dict[str, int] = {
@@ -265,6 +266,27 @@ class ClosedLoopWorld:
         n_beacons = base.beacon_ids.size
         self._t_offset = multiplex_offsets(n_beacons, sen.multiplex_slot)
         self._dist = TrueDistortion.from_scenario(base)
+        en, psd = base.energy, base.psd
+        mp = np.zeros(measure_kernels.MEASURE_PAR)
+        mp[measure_kernels.M_F] = sen.focal_length
+        mp[measure_kernels.M_COS_FOV] = np.cos(sen.fov_half_angle)
+        mp[measure_kernels.M_EMISSION] = en.emission_exponent
+        mp[measure_kernels.M_INCIDENCE] = en.incidence_exponent
+        mp[measure_kernels.M_SAT_RANGE] = en.saturation_range
+        mp[measure_kernels.M_TARGET] = en.target_level
+        mp[measure_kernels.M_MIN_POWER] = en.min_power
+        mp[measure_kernels.M_AMBIENT] = en.ambient
+        mp[measure_kernels.M_THRESHOLD] = en.detect_threshold
+        if sen.noise.model != "constant":
+            mp[measure_kernels.M_NOISE_QUAD] = 1.0
+            mp[measure_kernels.M_C0:measure_kernels.M_C2 + 1] = sen.noise.coefficients
+        else:
+            mp[measure_kernels.M_SIGMA_IMAGE] = sen.noise.sigma_image
+        mp[measure_kernels.M_FY] = self._dist.image_scale
+        mp[measure_kernels.M_FS2] = psd.full_scale**2
+        mp[measure_kernels.M_SIGMA_CENTER] = psd.sigma_center
+        mp[measure_kernels.M_EDGE] = psd.sigma_edge_ratio - 1.0
+        self._measure_par = mp
         self.max_epochs = round(scenario.duration * sen.epoch_rate)
 
         ch = scenario.chaser
@@ -693,52 +715,34 @@ class ClosedLoopWorld:
         k0: int,
     ) -> list[LosSet]:
         """The LOS sets of epochs ``k0, k0+1, ...``: beacon poses p_s (E, N, 3), A_s
-        (E, N, 3, 3), normals (E, N, 2); the open-loop world's layers over all of them."""
+        (E, N, 3, 3), normals (E, N, 2); the open-loop world's layers over all of them
+        (:mod:`visnav_sim.measure_kernels`: the same operations, compiled)."""
         n_ep = p_s.shape[0]
         if n_ep == 0:
             return []
         base = self.scenario.base
-        sen = base.sensor
-        en = base.energy
-        f = sen.focal_length
-        b = ideal_los_dcm(p_s, A_s, base.beacon_positions, per_beacon=True)
-        fov = in_fov(b, sen.fov_half_angle)
-        bx = np.where(fov, b[..., 0], 1.0)
-        yz = np.where(fov[..., None], -f * b[..., 1:] / bx[..., None], 0.0)
-        visible = fov & self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64))
-        gain = geometric_gain(
-            base.beacon_positions, p_s, A_s, en, base.beacon_axes, per_beacon=True
+        r, d, rng = measure_kernels.beacon_geometry(p_s, base.beacon_positions)
+        if float(rng.min()) < 1e-9:
+            raise SensorModelError(
+                f"a beacon coincides with the sensor (range {float(rng.min())!r} m)"
+            )
+        b = np.einsum("...ij,...j->...i", A_s, r)
+        Ad = np.einsum("...ij,...j->...i", A_s, d)
+        count, m_idx, vectors, sigma, lev, yz_m, vsig, npsd = measure_kernels.select_measured(
+            b, Ad, rng, self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64)), d,
+            base.beacon_axes, n_los, n_psd, self._measure_par,
         )
-        power = np.where(
-            gain > 0.0, en.target_level / np.where(gain > 0.0, gain, 1.0), 1.0
-        ).clip(en.min_power, 1.0)
-        signal = power * gain
-        total = signal + en.ambient
-        saturated = total >= 1.0
-        level = np.minimum(total, 1.0)
-        measured = visible & (signal >= en.detect_threshold) & ~saturated
-        # The measured beacons of every epoch, epoch after epoch, in beacon order.
-        sel = measured.ravel()
-        yz_m = yz.reshape(-1, 2)[sel]
-        sigma0 = sen.noise.sigma_image_at(np.linalg.norm(yz_m, axis=-1)) / f
-        snr = snr_factor(signal.ravel()[sel], en)
-        sigma = sigma0 * snr
-        vectors = add_los_noise(b.reshape(-1, 3)[sel], sigma, n_los.reshape(-1, 2)[sel])
-        v = self._dist.voltages(yz_m) + (
-            self._dist.voltage_sigma(yz_m) * snr
-        )[:, None] * n_psd.reshape(-1, 2)[sel]
-        v = np.clip(v, -1.0, 1.0)
-        v_y, v_z = v[:, 0].copy(), v[:, 1].copy()
-        lev = level.ravel()[sel]
-        m_idx = np.tile(np.arange(base.beacon_ids.size), n_ep)[sel]
+        v_y, v_z = measure_kernels.finish_voltages(self._dist.voltages(yz_m), vsig, npsd)
         ids = base.beacon_ids[m_idx]
         t_off = self._t_offset[m_idx]
-        bounds = [0, *np.cumsum(measured.sum(axis=1)).tolist()]
+        bounds = [0, *np.cumsum(count).tolist()]
         out = []
+        frame = base.sensor_frame
+        stamp = self.start_time_ns + k0 * self.period_ns
         for e in range(n_ep):
             s = slice(bounds[e], bounds[e + 1])
             out.append(LosSet(
-                stamp=self.start_time_ns + (k0 + e) * self.period_ns,
+                stamp=stamp + e * self.period_ns,
                 beacon_ids=ids[s],
                 vectors=vectors[s],
                 sigma=sigma[s],
@@ -746,6 +750,13 @@ class ClosedLoopWorld:
                 v_z=v_z[s],
                 intensity=lev[s],
                 t_offset=t_off[s],
-                frame_id=base.sensor_frame,
+                frame_id=frame,
             ))
         return out
+
+
+def warm_up(scenario: DockScenario | None = None) -> None:
+    """Compile, or load from the on-disk cache, the world's numba kernels (the plant's
+    and :mod:`visnav_sim.measure_kernels`), so that a run does not compile at its first
+    step: one epoch of ``scenario`` (default: ``dock``)."""
+    ClosedLoopWorld(scenario if scenario is not None else load_dock_scenario("dock"), 0).step()

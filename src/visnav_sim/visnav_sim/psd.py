@@ -7,6 +7,7 @@ Public API::
     TrueDistortion(psd, f, fov_half_angle)        # or TrueDistortion.from_scenario(sc)
         .voltages(yz) -> (N, 2) normalized voltages (v_y, v_z)
         .voltage_sigma(yz) -> (N,) voltage-noise 1-sigma
+        .image_scale -> f_y (m), the lens image radius at a voltage of 1
     terminal_voltages(v_y, v_z, level, full_scale_volts=10.0) -> (N, 4)
         V_left, V_right, V_up, V_down                  # consistent with eq. 2.11
     normalized_from_terminals(V) -> (v_y, v_z)         # eq. 2.11
@@ -128,6 +129,12 @@ class TrueDistortion:
         self._rip_on_axis = [self._rip_axis == ax for ax in (0, 1)]
         self._mix_t = self._mix.T
         self._rip_k_t = self._rip_k.T
+
+    @property
+    def image_scale(self) -> float:
+        """The lens image radius (m) that maps to a normalized voltage of 1 before the
+        radial terms (``lens(yz) / image_scale``)."""
+        return self._fy
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> TrueDistortion:

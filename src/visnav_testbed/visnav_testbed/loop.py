@@ -381,6 +381,7 @@ class _Run:
     def __init__(self, controller: Callable[[ControllerInput], Any], cfg: LoopConfig) -> None:
         from visnav_estimator.estimator import Estimator, warm_up
         from visnav_sim.closed_loop import ClosedLoopWorld, load_dock_scenario
+        from visnav_sim.closed_loop import warm_up as warm_up_world
 
         from visnav_estimator.config import EstimatorConfig
 
@@ -401,6 +402,7 @@ class _Run:
             )
         self.est_config = est_cfg
         warm_up()
+        warm_up_world(self.scenario)
         self.estimator = Estimator(est_cfg)
         self.latency_ns = round(cfg.latency_s * 1e9)
         self.faults = _Faults(tuple(cfg.faults))
