@@ -4,8 +4,9 @@
 reference here is the same block through :mod:`visnav_sim.sensor`,
 :mod:`visnav_sim.energy` and :mod:`visnav_sim.psd` as the world measured it before the
 kernels. Every field of every set must be the same bits: nominal poses, the radial image
-noise model, emission and incidence exponents other than 1, saturated and undetected
-beacons, beacons outside the field of view, an open dropout window.
+noise model, emission and incidence exponents other than 1, a PSD without ripples,
+saturated and undetected beacons, beacons outside the field of view, an open dropout
+window.
 """
 
 from __future__ import annotations
@@ -99,13 +100,16 @@ def _variant(name: str) -> DockScenario:
     elif name == "exponents":
         base = dataclasses.replace(base, energy=dataclasses.replace(
             base.energy, emission_exponent=2.0, incidence_exponent=1.7))
+    elif name == "no_ripples":
+        base = dataclasses.replace(base, psd=dataclasses.replace(base.psd, ripples=()))
     elif name == "saturating":
         base = dataclasses.replace(base, energy=dataclasses.replace(
             base.energy, ambient=0.35, min_power=0.6, detect_threshold=0.05))
     return dataclasses.replace(sc, base=base)
 
 
-@pytest.mark.parametrize("variant", ["dock", "radial_noise", "exponents", "saturating"])
+@pytest.mark.parametrize("variant", ["dock", "radial_noise", "exponents", "no_ripples",
+                                     "saturating"])
 def test_compiled_layers_give_the_bits_of_the_numpy_layers(variant: str) -> None:
     world = ClosedLoopWorld(_variant(variant), 5)
     p, A, n_los, n_psd = _poses(world, 24, 11)

@@ -266,7 +266,7 @@ class ClosedLoopWorld:
         n_beacons = base.beacon_ids.size
         self._t_offset = multiplex_offsets(n_beacons, sen.multiplex_slot)
         self._dist = TrueDistortion.from_scenario(base)
-        en, psd = base.energy, base.psd
+        en = base.energy
         mp = np.zeros(measure_kernels.MEASURE_PAR)
         mp[measure_kernels.M_F] = sen.focal_length
         mp[measure_kernels.M_COS_FOV] = np.cos(sen.fov_half_angle)
@@ -282,10 +282,11 @@ class ClosedLoopWorld:
             mp[measure_kernels.M_C0:measure_kernels.M_C2 + 1] = sen.noise.coefficients
         else:
             mp[measure_kernels.M_SIGMA_IMAGE] = sen.noise.sigma_image
-        mp[measure_kernels.M_FY] = self._dist.image_scale
-        mp[measure_kernels.M_FS2] = psd.full_scale**2
-        mp[measure_kernels.M_SIGMA_CENTER] = psd.sigma_center
-        mp[measure_kernels.M_EDGE] = psd.sigma_edge_ratio - 1.0
+        self._psd = self._dist.arrays()
+        mp[measure_kernels.M_FY] = self._psd.fy
+        mp[measure_kernels.M_FS2] = self._psd.fs2
+        mp[measure_kernels.M_SIGMA_CENTER] = self._psd.sigma_center
+        mp[measure_kernels.M_EDGE] = self._psd.sigma_edge
         self._measure_par = mp
         self.max_epochs = round(scenario.duration * sen.epoch_rate)
 
@@ -728,11 +729,20 @@ class ClosedLoopWorld:
             )
         b = np.einsum("...ij,...j->...i", A_s, r)
         Ad = np.einsum("...ij,...j->...i", A_s, d)
-        count, m_idx, vectors, sigma, lev, yz_m, vsig, npsd = measure_kernels.select_measured(
+        (count, m_idx, vectors, sigma, lev, yz_m, rad, vsig,
+         npsd) = measure_kernels.select_measured(
             b, Ad, rng, self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64)), d,
             base.beacon_axes, n_los, n_psd, self._measure_par,
         )
-        v_y, v_z = measure_kernels.finish_voltages(self._dist.voltages(yz_m), vsig, npsd)
+        m = self._psd
+        u, x = measure_kernels.psd_distort(
+            yz_m, rad, np.arctan2(rad, m.f), m.f, m.kappa, m.fy, m.fs2, m.k1, m.k2,
+            m.rip_centre, m.rip_w2x2,
+        )
+        v_y, v_z = measure_kernels.finish_voltages(
+            u @ m.mix_t, np.exp(x), np.sin(u @ m.rip_k_t + m.rip_phase), m.rip_amp,
+            m.rip_at_zero, m.rip_on_y, m.rip_on_z, m.offset, vsig, npsd,
+        )
         ids = base.beacon_ids[m_idx]
         t_off = self._t_offset[m_idx]
         bounds = [0, *np.cumsum(count).tolist()]

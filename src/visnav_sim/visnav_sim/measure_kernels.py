@@ -17,8 +17,11 @@ Public API::
     select_measured(b, Ad (E, N, 3), rng, allowed (E, N), d, axes (N, 3),
                     n_los (E, N, 2), n_psd (E, N, 2), par (MEASURE_PAR,))
         -> (count (E,), index (K,), vectors (K, 3), sigma, level, yz (K, 2),
-            voltage_sigma, n_psd (K, 2))
-    finish_voltages(volts (K, 2), voltage_sigma (K,), n_psd (K, 2)) -> (v_y, v_z)
+            radius (K, 1), voltage_sigma, n_psd (K, 2))
+    psd_distort(yz, radius, atan2(radius, f), f, kappa, fy, fs2, k1, k2, centre (R, 2),
+                2 w² (R,)) -> (u (K, 2), envelope exponents (K, R))
+    finish_voltages(u @ mix_t, exp(exponents), sin(u @ k_t + phase), amp, at_zero, on_y,
+                    on_z, offset, voltage_sigma, n_psd) -> (v_y, v_z)
 
 ``par`` (:data:`MEASURE_PAR` floats, see the ``M_*`` offsets): focal length, cos of the
 field-of-view half-angle, the energy settings, the image-noise model, the PSD's voltage
@@ -44,6 +47,7 @@ __all__ = [
     "MEASURE_PAR",
     "beacon_geometry",
     "finish_voltages",
+    "psd_distort",
     "select_measured",
     "warm_up",
 ]
@@ -104,15 +108,16 @@ def select_measured(
     b: FloatArray, Ad: FloatArray, rng: FloatArray, allowed: BoolArray, d: FloatArray,
     axes: FloatArray, n_los: FloatArray, n_psd: FloatArray, par: FloatArray,
 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-           FloatArray]:
+           FloatArray, FloatArray]:
     """The measured beacons of a block, epoch after epoch in beacon order.
 
     ``b`` are the ideal unit LOS (``A r``), ``Ad`` the rotated ``A d``; the field of view
     and image points (:mod:`visnav_sim.sensor`), the gain, the ideal power, the signal,
     level and saturation (:mod:`visnav_sim.energy`), the detection, the calibrated-LOS
     sigma with the shot-noise factor, the noisy unit vectors
-    (:func:`visnav_sim.sensor.add_los_noise`) and the PSD voltage sigma
-    (:meth:`visnav_sim.psd.TrueDistortion.voltage_sigma`) times the same factor.
+    (:func:`visnav_sim.sensor.add_los_noise`), the image points and their radii (K, 1),
+    and the PSD voltage sigma (:meth:`visnav_sim.psd.TrueDistortion.voltage_sigma`)
+    times the same factor.
     """
     E, N = b.shape[0], b.shape[1]
     f = par[M_F]
@@ -125,6 +130,7 @@ def select_measured(
     yz = np.empty((cap, 2))
     vsig = np.empty(cap)
     npsd = np.empty((cap, 2))
+    rad = np.empty((cap, 1))
     k = 0
     for e in range(E):
         for i in range(N):
@@ -152,8 +158,9 @@ def select_measured(
             index[k] = i
             level[k] = min(total, 1.0)
             yz[k, 0], yz[k, 1] = y, z
+            rr = math.sqrt(y * y + z * z)
+            rad[k, 0] = rr
             if par[M_NOISE_QUAD] == 1.0:
-                rr = math.sqrt(y * y + z * z)
                 s0 = (par[M_C0] + par[M_C1] * rr + par[M_C2] * rr * rr) / f
             else:
                 s0 = par[M_SIGMA_IMAGE] / f
@@ -186,20 +193,62 @@ def select_measured(
             count[e] += 1
             k += 1
     return (count, index[:k].copy(), vec[:k].copy(), sigma[:k].copy(), level[:k].copy(),
-            yz[:k].copy(), vsig[:k].copy(), npsd[:k].copy())
+            yz[:k].copy(), rad[:k].copy(), vsig[:k].copy(), npsd[:k].copy())
+
+
+@_kernel
+def psd_distort(
+    yz: FloatArray, rad: FloatArray, theta: FloatArray, f: float, kappa: float, fy: float,
+    fs2: float, k1: float, k2: float, centre: FloatArray, w2x2: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """The PSD map's lens and radial steps (:meth:`visnav_sim.psd.TrueDistortion.lens`,
+    ``voltages``) of image points yz (K, 2), their radii (K, 1) and ``θ = atan2(r, f)``
+    (K, 1): the distorted voltages ``u`` (K, 2), and the exponents of the ripples'
+    envelopes ``−|u − c|² / (2 w²)`` (K, R)."""
+    K, R = yz.shape[0], centre.shape[0]
+    u = np.empty((K, 2))
+    x = np.empty((K, R))
+    for k in range(K):
+        r = rad[k, 0]
+        ratio = (1.0 - kappa) + kappa * theta[k, 0] * f / r if r > 0.0 else 1.0
+        u0 = yz[k, 0] * ratio / fy
+        u1 = yz[k, 1] * ratio / fy
+        rho2 = (u0 * u0 + u1 * u1) / fs2
+        g = 1.0 + k1 * rho2 + k2 * rho2 * rho2
+        u0, u1 = u0 * g, u1 * g
+        u[k, 0], u[k, 1] = u0, u1
+        for j in range(R):
+            c0, c1 = u0 - centre[j, 0], u1 - centre[j, 1]
+            x[k, j] = -(c0 * c0 + c1 * c1) / w2x2[j]
+    return u, x
 
 
 @_kernel
 def finish_voltages(
-    volts: FloatArray, vsig: FloatArray, npsd: FloatArray
+    mixed: FloatArray, env: FloatArray, sin_phase: FloatArray, amp: FloatArray,
+    at_zero: FloatArray, on_y: FloatArray, on_z: FloatArray, offset: FloatArray,
+    vsig: FloatArray, npsd: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
-    """``clip(volts + σ_v n, −1, 1)`` per axis: the measured normalized voltages."""
-    K = volts.shape[0]
+    """The measured normalized voltages: the mixed voltages (K, 2) plus the ripples
+    ``amp (E sin φ − E₀ sin φ₀)`` on their axes, the offset, the noise ``σ_v n``,
+    clipped to [−1, 1]."""
+    K, R = mixed.shape[0], amp.shape[0]
     v_y = np.empty(K)
     v_z = np.empty(K)
     for k in range(K):
-        v_y[k] = min(max(volts[k, 0] + vsig[k] * npsd[k, 0], -1.0), 1.0)
-        v_z[k] = min(max(volts[k, 1] + vsig[k] * npsd[k, 1], -1.0), 1.0)
+        a, b = mixed[k, 0], mixed[k, 1]
+        if R > 0:
+            sy = 0.0
+            sz = 0.0
+            for j in range(R):
+                t = amp[j] * (env[k, j] * sin_phase[k, j] - at_zero[j])
+                ty, tz = t * on_y[j], t * on_z[j]
+                sy = ty if j == 0 else sy + ty
+                sz = tz if j == 0 else sz + tz
+            a, b = a + sy, b + sz
+        a, b = a + offset[0], b + offset[1]
+        v_y[k] = min(max(a + vsig[k] * npsd[k, 0], -1.0), 1.0)
+        v_z[k] = min(max(b + vsig[k] * npsd[k, 1], -1.0), 1.0)
     return v_y, v_z
 
 
@@ -210,4 +259,7 @@ def warm_up() -> None:
     r, d, rng = beacon_geometry(p, beacons)
     select_measured(r, -r, rng, np.ones((1, 1), dtype=np.bool_), d, beacons,
                     np.zeros((1, 1, 2)), np.zeros((1, 1, 2)), np.zeros(MEASURE_PAR))
-    finish_voltages(np.zeros((1, 2)), np.zeros(1), np.zeros((1, 2)))
+    u, x = psd_distort(np.zeros((1, 2)), np.zeros((1, 1)), np.zeros((1, 1)), 1.0, 0.0, 1.0,
+                       1.0, 0.0, 0.0, np.zeros((1, 2)), np.ones(1))
+    z1 = np.zeros(1)
+    finish_voltages(u, x, x, z1, z1, z1, z1, np.zeros(2), z1, np.zeros((1, 2)))

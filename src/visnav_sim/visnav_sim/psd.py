@@ -7,7 +7,7 @@ Public API::
     TrueDistortion(psd, f, fov_half_angle)        # or TrueDistortion.from_scenario(sc)
         .voltages(yz) -> (N, 2) normalized voltages (v_y, v_z)
         .voltage_sigma(yz) -> (N,) voltage-noise 1-sigma
-        .image_scale -> f_y (m), the lens image radius at a voltage of 1
+        .arrays() -> DistortionArrays                 # its numbers, for a compiled map
     terminal_voltages(v_y, v_z, level, full_scale_volts=10.0) -> (N, 4)
         V_left, V_right, V_up, V_down                  # consistent with eq. 2.11
     normalized_from_terminals(V) -> (v_y, v_z)         # eq. 2.11
@@ -42,6 +42,7 @@ centre to edge (seed Figures 11, 15–16).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -52,6 +53,7 @@ from visnav_sim.scenario import PsdSettings, Scenario
 FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
+    "DistortionArrays",
     "TrueDistortion",
     "ideal_voltages",
     "image_from_ideal_voltages",
@@ -97,6 +99,39 @@ def image_from_ideal_voltages(
     return _pairs(v, "v") * _scale(f, full_scale, fov_half_angle)
 
 
+class DistortionArrays(NamedTuple):
+    """The numbers of a :class:`TrueDistortion` (:meth:`TrueDistortion.arrays`).
+
+    Attributes:
+        f: focal length, m. kappa: fisheye fraction. fy: image radius at voltage 1, m.
+        fs2: full_scale². k1, k2: radial terms. mix_t: (2, 2) transposed gain and
+        coupling. rip_k_t: (2, R) transposed wavenumbers. rip_phase, rip_amp: (R,).
+        rip_centre: (R, 2). rip_w2x2: (R,) ``2 w²``. rip_at_zero: (R,) the ripples'
+        value at the centre. rip_on_y, rip_on_z: (R,) 1.0 for a ripple on that axis.
+        offset: (2,). sigma_center: voltage-noise 1-sigma at the centre.
+        sigma_edge: ``sigma_edge_ratio − 1``.
+    """
+
+    f: float
+    kappa: float
+    fy: float
+    fs2: float
+    k1: float
+    k2: float
+    mix_t: FloatArray
+    rip_k_t: FloatArray
+    rip_phase: FloatArray
+    rip_amp: FloatArray
+    rip_centre: FloatArray
+    rip_w2x2: FloatArray
+    rip_at_zero: FloatArray
+    rip_on_y: FloatArray
+    rip_on_z: FloatArray
+    offset: FloatArray
+    sigma_center: float
+    sigma_edge: float
+
+
 class TrueDistortion:
     """The true image → voltage map of one sensor (see the module docstring).
 
@@ -130,11 +165,18 @@ class TrueDistortion:
         self._mix_t = self._mix.T
         self._rip_k_t = self._rip_k.T
 
-    @property
-    def image_scale(self) -> float:
-        """The lens image radius (m) that maps to a normalized voltage of 1 before the
-        radial terms (``lens(yz) / image_scale``)."""
-        return self._fy
+    def arrays(self) -> DistortionArrays:
+        """The map's numbers as :meth:`voltages` uses them, for a compiled evaluation
+        (:mod:`visnav_sim.measure_kernels`)."""
+        return DistortionArrays(
+            self.f, float(self.psd.fisheye), self._fy, self.psd.full_scale**2,
+            float(self.psd.radial[0]), float(self.psd.radial[1]), self._mix_t,
+            self._rip_k_t, self._rip_phase, self._rip_amp,
+            np.ascontiguousarray(self._rip_centre), 2.0 * self._rip_width**2,
+            np.asarray(self._rip_at_zero, dtype=np.float64),
+            self._rip_on_axis[0].astype(np.float64), self._rip_on_axis[1].astype(np.float64),
+            self._offset, float(self.psd.sigma_center), self.psd.sigma_edge_ratio - 1.0,
+        )
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> TrueDistortion:
