@@ -1,5 +1,7 @@
 """The closed-loop world's compiled measurement layers against the open-loop numpy layers.
 
+(And its compiled IMU layer against the same samples through numpy.)
+
 :meth:`ClosedLoopWorld._measure_block` runs :mod:`visnav_sim.measure_kernels`; the
 reference here is the same block through :mod:`visnav_sim.sensor`,
 :mod:`visnav_sim.energy` and :mod:`visnav_sim.psd` as the world measured it before the
@@ -149,3 +151,49 @@ def test_a_beacon_at_the_sensor_is_refused() -> None:
     z = np.zeros((1, base.beacon_ids.size, 2))
     with pytest.raises(SensorModelError, match="coincides with the sensor"):
         world._measure_block(p, A, z, z, 0)
+
+
+def _imu_reference(world: ClosedLoopWorld, j: np.ndarray, kin: object, rows: np.ndarray,
+                   d_a: np.ndarray, d_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The IMU samples through numpy (the world's IMU layer before the kernels)."""
+    base = world.scenario.base
+    imu = base.imu
+    idx = j // world._imu_steps
+    t = kin.t[rows]  # type: ignore[attr-defined]
+    h = np.where(idx == 0, 0.0, world.imu_period_ns / 1e9)
+    root_h = np.sqrt(h)[:, None]
+    walk_a = np.cumsum(np.vstack([world._walk_a, d_a[:, 1] * imu.accel.bias_walk_sigma
+                                  * root_h]), axis=0)[1:]
+    walk_g = np.cumsum(np.vstack([world._walk_g, d_g[:, 1] * imu.gyro.bias_walk_sigma
+                                  * root_h]), axis=0)[1:]
+    b_a = imu.accel.bias_shape(t) + walk_a
+    b_g = imu.gyro.bias_shape(t) + walk_g
+    specific = np.einsum("mij,mj->mi", kin.A_si[rows],  # type: ignore[attr-defined]
+                         kin.a_i[rows] - base.gravity)  # type: ignore[attr-defined]
+    f = specific + b_a + d_a[:, 0] * imu.accel.white_sigma
+    w = kin.w_si[rows] + b_g + d_g[:, 0] * imu.gyro.white_sigma  # type: ignore[attr-defined]
+    return f, w
+
+
+def test_compiled_imu_samples_are_the_bits_of_the_numpy_layer() -> None:
+    world = ClosedLoopWorld(load_dock_scenario("dock"), 9)
+    for _ in range(3):
+        world.step_block(7)  # the walks away from zero, the bias shapes at t > 0
+    j0 = world._j
+    n = 5 * world._steps_per_epoch
+    X = np.repeat(world._x[None], n + 1, axis=0)
+    D = np.repeat(world._dx[None], n + 1, axis=0)
+    D[:, 3:6] += np.random.default_rng(1).normal(0.0, 0.1, (n + 1, 3))  # accelerating
+    kin = world._kin_rows(j0, X, D)
+    rows = np.arange(world._imu_steps - j0 % world._imu_steps, n + 1, world._imu_steps)
+    state_a = world._rng_acc.bit_generator.state
+    state_g = world._rng_gyro.bit_generator.state
+    d_a = world._rng_acc.standard_normal((rows.size, 2, 3))
+    d_g = world._rng_gyro.standard_normal((rows.size, 2, 3))
+    want_f, want_w = _imu_reference(world, j0 + rows, kin, rows, d_a, d_g)
+    world._rng_acc.bit_generator.state = state_a  # the same draws again
+    world._rng_gyro.bit_generator.state = state_g
+    got = world._imu_block(j0 + rows, kin, rows)
+    assert len(got) == rows.size > 3
+    assert np.stack([s.accel for s in got]).tobytes() == want_f.tobytes()
+    assert np.stack([s.gyro for s in got]).tobytes() == want_w.tobytes()

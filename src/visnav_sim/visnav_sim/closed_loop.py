@@ -594,18 +594,17 @@ class ClosedLoopWorld:
         h = np.where(idx == 0, 0.0, self.imu_period_ns / 1e9)
         d_a = self._rng_acc.standard_normal((j.size, 2, 3))
         d_g = self._rng_gyro.standard_normal((j.size, 2, 3))
-        root_h = np.sqrt(h)[:, None]
-        walk_a = np.cumsum(np.vstack([self._walk_a, d_a[:, 1] * imu.accel.bias_walk_sigma
-                                      * root_h]), axis=0)[1:]
-        walk_g = np.cumsum(np.vstack([self._walk_g, d_g[:, 1] * imu.gyro.bias_walk_sigma
-                                      * root_h]), axis=0)[1:]
+        walk_a, walk_g = measure_kernels.imu_walks(
+            h, d_a, d_g, self._walk_a, self._walk_g, imu.accel.bias_walk_sigma,
+            imu.gyro.bias_walk_sigma,
+        )
         self._walk_a, self._walk_g = walk_a[-1].copy(), walk_g[-1].copy()
-        b_a = imu.accel.bias_shape(t) + walk_a
-        b_g = imu.gyro.bias_shape(t) + walk_g
         A_si = kin.A_si[rows]
         specific = np.einsum("mij,mj->mi", A_si, kin.a_i[rows] - base.gravity)
-        f = specific + b_a + d_a[:, 0] * imu.accel.white_sigma
-        w = kin.w_si[rows] + b_g + d_g[:, 0] * imu.gyro.white_sigma
+        f, w = measure_kernels.imu_measure(
+            specific, kin.w_si[rows], imu.accel.bias_shape(t), imu.gyro.bias_shape(t),
+            walk_a, walk_g, d_a, d_g, imu.accel.white_sigma, imu.gyro.white_sigma,
+        )
         stamps = (self.start_time_ns + idx * self.imu_period_ns).tolist()
         return [ImuSample(int(stamps[i]), f[i], w[i]) for i in range(j.size)]
 

@@ -1,8 +1,9 @@
-"""Compiled per-block layers of the closed-loop world's line-of-sight sets (numba, float64).
+"""Compiled per-block layers of the closed-loop world's measurements (numba, float64).
 
 The closed-loop world measures a block of epochs (E epochs × N beacons, each beacon from
 the pose of its own multiplexing slot) through the open-loop layers of
-:mod:`visnav_sim.sensor`, :mod:`visnav_sim.energy` and :mod:`visnav_sim.psd`. Written
+:mod:`visnav_sim.sensor`, :mod:`visnav_sim.energy` and :mod:`visnav_sim.psd`, and its IMU
+samples through the Table 6 error model. Written
 with numpy, that is about a hundred small array operations per block, which cost far
 more than their arithmetic; these kernels do the elementwise parts in one pass each,
 with the very operations of those layers in the same order (IEEE-754 ``+ − × ÷ √``,
@@ -22,6 +23,10 @@ Public API::
                 2 w² (R,)) -> (u (K, 2), envelope exponents (K, R))
     finish_voltages(u @ mix_t, exp(exponents), sin(u @ k_t + phase), amp, at_zero, on_y,
                     on_z, offset, voltage_sigma, n_psd) -> (v_y, v_z)
+    imu_walks(h (M,), d_a, d_g (M, 2, 3), walk_a, walk_g, σ_walk_a, σ_walk_g (3,))
+        -> (walk_a, walk_g (M, 3))                       # the IMU's bias random walks
+    imu_measure(A_SI (a − g), ω_SI, shape_a, shape_g, walk_a, walk_g (M, 3), d_a, d_g,
+                σ_white_a, σ_white_g) -> (f, ω (M, 3))
 
 ``par`` (:data:`MEASURE_PAR` floats, see the ``M_*`` offsets): focal length, cos of the
 field-of-view half-angle, the energy settings, the image-noise model, the PSD's voltage
@@ -47,6 +52,8 @@ __all__ = [
     "MEASURE_PAR",
     "beacon_geometry",
     "finish_voltages",
+    "imu_measure",
+    "imu_walks",
     "psd_distort",
     "select_measured",
     "warm_up",
@@ -252,6 +259,50 @@ def finish_voltages(
     return v_y, v_z
 
 
+@_kernel
+def imu_walks(
+    h: FloatArray, d_a: FloatArray, d_g: FloatArray, walk_a: FloatArray, walk_g: FloatArray,
+    walk_sigma_a: FloatArray, walk_sigma_g: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """The bias random walks at M IMU samples (:meth:`ClosedLoopWorld._imu_block`): from
+    ``walk_a``, ``walk_g`` (3,), each sample adds ``d[:, 1] σ_walk √h`` (its interval
+    h s, draws d (M, 2, 3)), accumulated in order as ``np.cumsum``."""
+    M = h.shape[0]
+    wa = np.empty((M, 3))
+    wg = np.empty((M, 3))
+    a0, a1, a2 = walk_a[0], walk_a[1], walk_a[2]
+    g0, g1, g2 = walk_g[0], walk_g[1], walk_g[2]
+    for m in range(M):
+        r = math.sqrt(h[m])
+        a0 += d_a[m, 1, 0] * walk_sigma_a[0] * r
+        a1 += d_a[m, 1, 1] * walk_sigma_a[1] * r
+        a2 += d_a[m, 1, 2] * walk_sigma_a[2] * r
+        g0 += d_g[m, 1, 0] * walk_sigma_g[0] * r
+        g1 += d_g[m, 1, 1] * walk_sigma_g[1] * r
+        g2 += d_g[m, 1, 2] * walk_sigma_g[2] * r
+        wa[m, 0], wa[m, 1], wa[m, 2] = a0, a1, a2
+        wg[m, 0], wg[m, 1], wg[m, 2] = g0, g1, g2
+    return wa, wg
+
+
+@_kernel
+def imu_measure(
+    specific: FloatArray, rate: FloatArray, shape_a: FloatArray, shape_g: FloatArray,
+    walk_a: FloatArray, walk_g: FloatArray, d_a: FloatArray, d_g: FloatArray,
+    white_a: FloatArray, white_g: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """The IMU's measurements (M, 3) each: ``f = A_SI (a − g) + (shape + walk) + d σ_w``
+    and ``ω = ω_SI + (shape + walk) + d σ_w`` (the white draws ``d[:, 0]``)."""
+    M = specific.shape[0]
+    f = np.empty((M, 3))
+    w = np.empty((M, 3))
+    for m in range(M):
+        for c in range(3):
+            f[m, c] = specific[m, c] + (shape_a[m, c] + walk_a[m, c]) + d_a[m, 0, c] * white_a[c]
+            w[m, c] = rate[m, c] + (shape_g[m, c] + walk_g[m, c]) + d_g[m, 0, c] * white_g[c]
+    return f, w
+
+
 def warm_up() -> None:
     """Compile, or load from the on-disk cache, the kernels (a block of one beacon)."""
     p = np.zeros((1, 1, 3))
@@ -263,3 +314,6 @@ def warm_up() -> None:
                        1.0, 0.0, 0.0, np.zeros((1, 2)), np.ones(1))
     z1 = np.zeros(1)
     finish_voltages(u, x, x, z1, z1, z1, z1, np.zeros(2), z1, np.zeros((1, 2)))
+    z3, d = np.zeros(3), np.zeros((1, 2, 3))
+    wa, wg = imu_walks(z1, d, d, z3, z3, z3, z3)
+    imu_measure(wa, wg, wa, wg, wa, wg, d, d, z3, z3)
