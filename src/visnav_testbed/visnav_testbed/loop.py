@@ -21,9 +21,10 @@ only at its call, exactly as if the world had been stepped call by call):
 1. the world integrates the chaser under the commands it holds and returns the epoch's
    IMU samples, its line-of-sight set, the truth and, at the port plane, the contact;
 2. the estimator takes the IMU samples and then the set (the order of a bag and of
-   ``estimator_node``'s sequencer); the inputs of the ``control_every`` epochs between two
-   controller calls go in as one block (``Estimator.process_block``: the same results,
-   bit for bit, as one ``on_imu``/``on_los`` call per input, which the node makes);
+   ``estimator_node``'s sequencer); the inputs of the epochs the world stepped in one
+   block go in as one block (``Estimator.process_block``: the same results, bit for bit,
+   as one ``on_imu``/``on_los`` call per input, which the node makes; an
+   ``estimator_reset`` cuts it);
 3. the controller is called with what a node subscribed to ``odom`` and ``/diagnostics``
    holds at that moment: the latest odometry, with the numbers of the bytes the node
    publishes (:func:`nav_state_of`: the values
