@@ -321,6 +321,9 @@ class ClosedLoopWorld:
         self._zero = np.zeros(8)
         self._dx = plant.derivative(0.0, self._x, self._cmd, np.zeros(6), par)
         self._pending: list[tuple[int, np.ndarray]] = []   # (effect step index, cmd)
+        self._frames = frozenset(
+            (scenario.sensor_frame, scenario.body_frame, scenario.chaser_frame,
+             scenario.target_frame))
         self._active_until: int | None = None              # step index of its timeout
         self._timeout_steps = round(ch.command_timeout * 1e9) // self.step_ns
         #: A command's receipt → effect, int ns: the world may be stepped this far past
@@ -385,8 +388,8 @@ class ClosedLoopWorld:
         if cmd.kind not in KINDS:
             raise WorldError(f"command kind must be one of {KINDS!r}, got {cmd.kind!r}")
         sc = self.scenario
-        body_frames = {sc.sensor_frame, sc.body_frame, sc.chaser_frame}
-        if cmd.frame_id not in (*body_frames, sc.target_frame):
+        if cmd.frame_id not in self._frames:
+            body_frames = {sc.sensor_frame, sc.body_frame, sc.chaser_frame}
             raise WorldError(
                 f"command frame_id must be {sorted(body_frames)!r} or {sc.target_frame!r}, "
                 f"got {cmd.frame_id!r}"
@@ -394,7 +397,7 @@ class ClosedLoopWorld:
         lin = np.asarray(cmd.linear, dtype=np.float64)
         ang = np.asarray(cmd.angular, dtype=np.float64)
         if lin.shape != (3,) or ang.shape != (3,) or not (
-            np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
+            np.isfinite(lin).all() and np.isfinite(ang).all()
         ):
             raise WorldError(
                 f"command linear and angular must be finite (3,) vectors, got "
@@ -404,7 +407,11 @@ class ClosedLoopWorld:
         if frame == 0.0 and cmd.frame_id == sc.sensor_frame and sc.chaser.mounted:
             A_sb = sc.chaser.sensor_attitude
             lin, ang = A_sb.T @ lin, A_sb.T @ ang
-        vec = np.concatenate([[1.0 if cmd.kind == "vel" else 0.0, frame], lin, ang])
+        vec = np.empty(8)
+        vec[0] = 1.0 if cmd.kind == "vel" else 0.0
+        vec[1] = frame
+        vec[2:5] = lin
+        vec[5:8] = ang
         effect_ns = int(received_t_ns) + self.actuator_delay_ns - self.start_time_ns
         step = max(-(-effect_ns // self.step_ns), self._j)
         self._pending.append((step, vec))

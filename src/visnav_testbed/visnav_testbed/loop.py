@@ -529,12 +529,9 @@ class _Run:
         block, processed here: the estimator does not depend on the commands); the epochs
         wait in ``ahead`` for the controller call they belong to."""
         t0 = self.t0
-        for res in results:
-            truth = res.truth  # the probe at the epoch, from the true sensor pose
-            rel = truth.p[0] + truth.A[0].T @ self.probe_s - self.port_p
-            axial = float(self.port_n @ rel)
-            distance = math.sqrt(float(rel @ rel))
-            if 0.0 <= axial <= self.cfg.corridor_length_m:
+        corridor = self.cfg.corridor_length_m
+        for res, axial, distance in zip(results, *self._probe_offsets(results), strict=True):
+            if 0.0 <= axial <= corridor:
                 lateral = math.sqrt(max(distance * distance - axial * axial, 0.0))
                 self.worst_lateral = max(self.worst_lateral, lateral)
             epoch_ns = res.t_ns
@@ -557,6 +554,22 @@ class _Run:
                 self.pending_los.append(ep)
             self.ahead.append(ep)
         self._feed()
+
+    def _probe_offsets(self, results: list[Any]) -> tuple[list[float], list[float]]:
+        """The true probe's axial distance from the port and its distance to the port
+        point at each epoch (``rel = p + Aᵀ probe − port``, ``n · rel``, ``|rel|``, the
+        products summed in axis order), elementwise over the epochs."""
+        p = np.concatenate([r.truth.p for r in results])
+        A = np.concatenate([r.truth.A for r in results])
+        s0, s1, s2 = self.probe_s.tolist()
+        c0, c1, c2 = self.port_p.tolist()
+        n0, n1, n2 = self.port_n.tolist()
+        r0 = p[:, 0] + ((A[:, 0, 0] * s0 + A[:, 1, 0] * s1) + A[:, 2, 0] * s2) - c0
+        r1 = p[:, 1] + ((A[:, 0, 1] * s0 + A[:, 1, 1] * s1) + A[:, 2, 1] * s2) - c1
+        r2 = p[:, 2] + ((A[:, 0, 2] * s0 + A[:, 1, 2] * s1) + A[:, 2, 2] * s2) - c2
+        axial = (n0 * r0 + n1 * r1) + n2 * r2
+        distance = np.sqrt((r0 * r0 + r1 * r1) + r2 * r2)
+        return axial.tolist(), distance.tolist()
 
     def _feed(self) -> None:
         """Process the inputs taken so far (one block: the same results as input by
