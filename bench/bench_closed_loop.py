@@ -1,8 +1,9 @@
 """Closed-loop docking: offline speed, the acceptance table, and the live loop's latency.
 
 1. Offline speed: one docking of the reference controller on ``ekf_imu`` in the offline
-   closed loop (:mod:`visnav_testbed.loop`), run time / wall time, split into the world
-   (``ClosedLoopWorld.step_block``) and the rest (estimator, rendering, controller).
+   closed loop (:mod:`visnav_testbed.loop`), run time / wall time, the median of
+   ``REPEATS`` runs, split into the world (``ClosedLoopWorld.step_block``) and the rest
+   (estimator, rendering, controller).
 2. Acceptance (issue 18): ``--seeds`` dockings from the approach start on ``ekf_imu`` and
    the same on ideal navigation, metric by metric (docked, time, closing speed, lateral
    miss, misalignment; worst and median over the seeds), and the three faults.
@@ -28,6 +29,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "examples" / "visnav_docking_controller" / "config" / "dock.yaml"
+#: Timed runs of the offline speed (the median is the figure: the machine is shared).
+REPEATS = 3
 
 
 def _controller():  # type: ignore[no-untyped-def]
@@ -52,22 +55,29 @@ def offline_speed(seed: int) -> None:
             spent[0] += time.perf_counter() - t
 
     ClosedLoopWorld.step_block = timed  # type: ignore[method-assign]
+    runs = []
     try:
         run_closed_loop(_controller(), LoopConfig(seed=seed, max_time_s=1.0))  # warm
-        spent[0] = 0.0
-        r = run_closed_loop(_controller(), LoopConfig(seed=seed))
+        for _ in range(REPEATS):
+            spent[0] = 0.0
+            r = run_closed_loop(_controller(), LoopConfig(seed=seed))
+            runs.append((r.real_time_factor, spent[0], r))
     finally:
         ClosedLoopWorld.step_block = step  # type: ignore[method-assign]
+    runs.sort(key=lambda item: item[0])
+    _, spent[0], r = runs[len(runs) // 2]  # the median run
     rest = r.wall_time_s - spent[0]
-    print(f"offline closed loop, seed {seed}: {r.time_s:.1f} s of run in {r.wall_time_s:.1f} s "
-          f"wall = {r.real_time_factor:.1f} x real time (docked {r.docked})")
+    print(f"offline closed loop, seed {seed} (median of {REPEATS} runs): {r.time_s:.1f} s of run "
+          f"in {r.wall_time_s:.2f} s wall = {r.real_time_factor:.1f} x real time (docked "
+          f"{r.docked}; runs {', '.join(f'{x[0]:.1f}' for x in runs)} x)")
     print(f"  world.step_block {spent[0]:.1f} s ({r.time_s / max(spent[0], 1e-9):.1f} x alone), "
           f"estimator + rendering + controller {rest:.1f} s "
           f"({r.time_s / max(rest, 1e-9):.1f} x alone)")
     from _results import record
 
     record("Closed-loop docking: the offline loop (reference controller, ekf_imu)",
-           f"seed {seed}: run time over wall time", f"{r.real_time_factor:.1f} x",
+           f"seed {seed}: run time over wall time (median of {REPEATS} runs)",
+           f"{r.real_time_factor:.1f} x",
            f"world alone {r.time_s / max(spent[0], 1e-9):.1f} x, estimator + controller alone "
            f"{r.time_s / max(rest, 1e-9):.1f} x", ">= 50 x", r.real_time_factor >= 50.0)
 
