@@ -10,6 +10,7 @@ Public API::
     StepResult(los, imu, truth, contact, command_timed_out, t_ns)
     ClosedLoopWorld(scenario, seed=0, start_time_ns=None)
         .period_ns, .t_ns (current sim time), .done, .timeouts, .epoch (next index)
+        .actuator_delay_ns               # receipt -> effect of a command, int ns
         .command(cmd, received_t_ns)     # effect from received + actuator delay; held;
                                          # zero after command_timeout
         .step() -> StepResult            # one sensor epoch (= step_block(1)[0])
@@ -19,6 +20,7 @@ Public API::
         .port_pose() -> (position (3,), axis (3,))   # target frame
         .probe_position_target() -> (3,)              # probe tip now, target frame
         .state() -> TruthState                        # true sensor state now (T = 1)
+    warm_up(scenario=None)   # compile (or load from the disk cache) the world's kernels
 
 Time. Stamps are int ns of ROS time: epoch k is ``start_time_ns + k · period_ns``, the
 IMU sample j ``start_time_ns + j · imu_period_ns``. The physics runs on float seconds
@@ -85,13 +87,12 @@ import numpy as np
 import numpy.typing as npt
 from visnav_msgs_py.los import LosSet
 
-from visnav_sim import plant
+from visnav_sim import measure_kernels, plant
 from visnav_sim.dock_scenario import DockScenario, RangeWindow, load_dock_scenario
-from visnav_sim.energy import geometric_gain, snr_factor
-from visnav_sim.errors import WorldError
+from visnav_sim.errors import SensorModelError, WorldError
 from visnav_sim.imu import ImuSample, period_ns
 from visnav_sim.psd import TrueDistortion
-from visnav_sim.sensor import add_los_noise, ideal_los_dcm, in_fov, multiplex_offsets
+from visnav_sim.sensor import multiplex_offsets
 from visnav_sim.trajectory import TruthState
 from visnav_sim.world import check_start_time_ns
 
@@ -105,6 +106,7 @@ __all__ = [
     "DockScenario",
     "StepResult",
     "load_dock_scenario",
+    "warm_up",
 ]
 
 CLOSED_LOOP_STREAMS: dict[str, int] = {
@@ -264,6 +266,28 @@ class ClosedLoopWorld:
         n_beacons = base.beacon_ids.size
         self._t_offset = multiplex_offsets(n_beacons, sen.multiplex_slot)
         self._dist = TrueDistortion.from_scenario(base)
+        en = base.energy
+        mp = np.zeros(measure_kernels.MEASURE_PAR)
+        mp[measure_kernels.M_F] = sen.focal_length
+        mp[measure_kernels.M_COS_FOV] = np.cos(sen.fov_half_angle)
+        mp[measure_kernels.M_EMISSION] = en.emission_exponent
+        mp[measure_kernels.M_INCIDENCE] = en.incidence_exponent
+        mp[measure_kernels.M_SAT_RANGE] = en.saturation_range
+        mp[measure_kernels.M_TARGET] = en.target_level
+        mp[measure_kernels.M_MIN_POWER] = en.min_power
+        mp[measure_kernels.M_AMBIENT] = en.ambient
+        mp[measure_kernels.M_THRESHOLD] = en.detect_threshold
+        if sen.noise.model != "constant":
+            mp[measure_kernels.M_NOISE_QUAD] = 1.0
+            mp[measure_kernels.M_C0:measure_kernels.M_C2 + 1] = sen.noise.coefficients
+        else:
+            mp[measure_kernels.M_SIGMA_IMAGE] = sen.noise.sigma_image
+        self._psd = self._dist.arrays()
+        mp[measure_kernels.M_FY] = self._psd.fy
+        mp[measure_kernels.M_FS2] = self._psd.fs2
+        mp[measure_kernels.M_SIGMA_CENTER] = self._psd.sigma_center
+        mp[measure_kernels.M_EDGE] = self._psd.sigma_edge
+        self._measure_par = mp
         self.max_epochs = round(scenario.duration * sen.epoch_rate)
 
         ch = scenario.chaser
@@ -297,9 +321,14 @@ class ClosedLoopWorld:
         self._zero = np.zeros(8)
         self._dx = plant.derivative(0.0, self._x, self._cmd, np.zeros(6), par)
         self._pending: list[tuple[int, np.ndarray]] = []   # (effect step index, cmd)
+        self._frames = frozenset(
+            (scenario.sensor_frame, scenario.body_frame, scenario.chaser_frame,
+             scenario.target_frame))
         self._active_until: int | None = None              # step index of its timeout
         self._timeout_steps = round(ch.command_timeout * 1e9) // self.step_ns
-        self._delay_ns = round(ch.actuator_delay * 1e9)
+        #: A command's receipt → effect, int ns: the world may be stepped this far past
+        #: the receipt time of the next command without changing anything.
+        self.actuator_delay_ns: int = round(ch.actuator_delay * 1e9)
         self._j = 0                                         # inner steps done
         self.epoch = 0
         self.done = False
@@ -359,8 +388,8 @@ class ClosedLoopWorld:
         if cmd.kind not in KINDS:
             raise WorldError(f"command kind must be one of {KINDS!r}, got {cmd.kind!r}")
         sc = self.scenario
-        body_frames = {sc.sensor_frame, sc.body_frame, sc.chaser_frame}
-        if cmd.frame_id not in (*body_frames, sc.target_frame):
+        if cmd.frame_id not in self._frames:
+            body_frames = {sc.sensor_frame, sc.body_frame, sc.chaser_frame}
             raise WorldError(
                 f"command frame_id must be {sorted(body_frames)!r} or {sc.target_frame!r}, "
                 f"got {cmd.frame_id!r}"
@@ -368,7 +397,7 @@ class ClosedLoopWorld:
         lin = np.asarray(cmd.linear, dtype=np.float64)
         ang = np.asarray(cmd.angular, dtype=np.float64)
         if lin.shape != (3,) or ang.shape != (3,) or not (
-            np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
+            np.isfinite(lin).all() and np.isfinite(ang).all()
         ):
             raise WorldError(
                 f"command linear and angular must be finite (3,) vectors, got "
@@ -378,8 +407,12 @@ class ClosedLoopWorld:
         if frame == 0.0 and cmd.frame_id == sc.sensor_frame and sc.chaser.mounted:
             A_sb = sc.chaser.sensor_attitude
             lin, ang = A_sb.T @ lin, A_sb.T @ ang
-        vec = np.concatenate([[1.0 if cmd.kind == "vel" else 0.0, frame], lin, ang])
-        effect_ns = int(received_t_ns) + self._delay_ns - self.start_time_ns
+        vec = np.empty(8)
+        vec[0] = 1.0 if cmd.kind == "vel" else 0.0
+        vec[1] = frame
+        vec[2:5] = lin
+        vec[5:8] = ang
+        effect_ns = int(received_t_ns) + self.actuator_delay_ns - self.start_time_ns
         step = max(-(-effect_ns // self.step_ns), self._j)
         self._pending.append((step, vec))
         self._pending.sort(key=lambda item: item[0])
@@ -568,18 +601,17 @@ class ClosedLoopWorld:
         h = np.where(idx == 0, 0.0, self.imu_period_ns / 1e9)
         d_a = self._rng_acc.standard_normal((j.size, 2, 3))
         d_g = self._rng_gyro.standard_normal((j.size, 2, 3))
-        root_h = np.sqrt(h)[:, None]
-        walk_a = np.cumsum(np.vstack([self._walk_a, d_a[:, 1] * imu.accel.bias_walk_sigma
-                                      * root_h]), axis=0)[1:]
-        walk_g = np.cumsum(np.vstack([self._walk_g, d_g[:, 1] * imu.gyro.bias_walk_sigma
-                                      * root_h]), axis=0)[1:]
+        walk_a, walk_g = measure_kernels.imu_walks(
+            h, d_a, d_g, self._walk_a, self._walk_g, imu.accel.bias_walk_sigma,
+            imu.gyro.bias_walk_sigma,
+        )
         self._walk_a, self._walk_g = walk_a[-1].copy(), walk_g[-1].copy()
-        b_a = imu.accel.bias_shape(t) + walk_a
-        b_g = imu.gyro.bias_shape(t) + walk_g
         A_si = kin.A_si[rows]
         specific = np.einsum("mij,mj->mi", A_si, kin.a_i[rows] - base.gravity)
-        f = specific + b_a + d_a[:, 0] * imu.accel.white_sigma
-        w = kin.w_si[rows] + b_g + d_g[:, 0] * imu.gyro.white_sigma
+        f, w = measure_kernels.imu_measure(
+            specific, kin.w_si[rows], imu.accel.bias_shape(t), imu.gyro.bias_shape(t),
+            walk_a, walk_g, d_a, d_g, imu.accel.white_sigma, imu.gyro.white_sigma,
+        )
         stamps = (self.start_time_ns + idx * self.imu_period_ns).tolist()
         return [ImuSample(int(stamps[i]), f[i], w[i]) for i in range(j.size)]
 
@@ -690,52 +722,43 @@ class ClosedLoopWorld:
         k0: int,
     ) -> list[LosSet]:
         """The LOS sets of epochs ``k0, k0+1, ...``: beacon poses p_s (E, N, 3), A_s
-        (E, N, 3, 3), normals (E, N, 2); the open-loop world's layers over all of them."""
+        (E, N, 3, 3), normals (E, N, 2); the open-loop world's layers over all of them
+        (:mod:`visnav_sim.measure_kernels`: the same operations, compiled)."""
         n_ep = p_s.shape[0]
         if n_ep == 0:
             return []
         base = self.scenario.base
-        sen = base.sensor
-        en = base.energy
-        f = sen.focal_length
-        b = ideal_los_dcm(p_s, A_s, base.beacon_positions, per_beacon=True)
-        fov = in_fov(b, sen.fov_half_angle)
-        bx = np.where(fov, b[..., 0], 1.0)
-        yz = np.where(fov[..., None], -f * b[..., 1:] / bx[..., None], 0.0)
-        visible = fov & self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64))
-        gain = geometric_gain(
-            base.beacon_positions, p_s, A_s, en, base.beacon_axes, per_beacon=True
+        r, d, rng = measure_kernels.beacon_geometry(p_s, base.beacon_positions)
+        if float(rng.min()) < 1e-9:
+            raise SensorModelError(
+                f"a beacon coincides with the sensor (range {float(rng.min())!r} m)"
+            )
+        b = np.einsum("...ij,...j->...i", A_s, r)
+        Ad = np.einsum("...ij,...j->...i", A_s, d)
+        (count, m_idx, vectors, sigma, lev, yz_m, rad, vsig,
+         npsd) = measure_kernels.select_measured(
+            b, Ad, rng, self._allowed(np.arange(k0, k0 + n_ep, dtype=np.int64)), d,
+            base.beacon_axes, n_los, n_psd, self._measure_par,
         )
-        power = np.where(
-            gain > 0.0, en.target_level / np.where(gain > 0.0, gain, 1.0), 1.0
-        ).clip(en.min_power, 1.0)
-        signal = power * gain
-        total = signal + en.ambient
-        saturated = total >= 1.0
-        level = np.minimum(total, 1.0)
-        measured = visible & (signal >= en.detect_threshold) & ~saturated
-        # The measured beacons of every epoch, epoch after epoch, in beacon order.
-        sel = measured.ravel()
-        yz_m = yz.reshape(-1, 2)[sel]
-        sigma0 = sen.noise.sigma_image_at(np.linalg.norm(yz_m, axis=-1)) / f
-        snr = snr_factor(signal.ravel()[sel], en)
-        sigma = sigma0 * snr
-        vectors = add_los_noise(b.reshape(-1, 3)[sel], sigma, n_los.reshape(-1, 2)[sel])
-        v = self._dist.voltages(yz_m) + (
-            self._dist.voltage_sigma(yz_m) * snr
-        )[:, None] * n_psd.reshape(-1, 2)[sel]
-        v = np.clip(v, -1.0, 1.0)
-        v_y, v_z = v[:, 0].copy(), v[:, 1].copy()
-        lev = level.ravel()[sel]
-        m_idx = np.tile(np.arange(base.beacon_ids.size), n_ep)[sel]
+        m = self._psd
+        u, x = measure_kernels.psd_distort(
+            yz_m, rad, np.arctan2(rad, m.f), m.f, m.kappa, m.fy, m.fs2, m.k1, m.k2,
+            m.rip_centre, m.rip_w2x2,
+        )
+        v_y, v_z = measure_kernels.finish_voltages(
+            u @ m.mix_t, np.exp(x), np.sin(u @ m.rip_k_t + m.rip_phase), m.rip_amp,
+            m.rip_at_zero, m.rip_on_y, m.rip_on_z, m.offset, vsig, npsd,
+        )
         ids = base.beacon_ids[m_idx]
         t_off = self._t_offset[m_idx]
-        bounds = [0, *np.cumsum(measured.sum(axis=1)).tolist()]
+        bounds = [0, *np.cumsum(count).tolist()]
         out = []
+        frame = base.sensor_frame
+        stamp = self.start_time_ns + k0 * self.period_ns
         for e in range(n_ep):
             s = slice(bounds[e], bounds[e + 1])
             out.append(LosSet(
-                stamp=self.start_time_ns + (k0 + e) * self.period_ns,
+                stamp=stamp + e * self.period_ns,
                 beacon_ids=ids[s],
                 vectors=vectors[s],
                 sigma=sigma[s],
@@ -743,6 +766,13 @@ class ClosedLoopWorld:
                 v_z=v_z[s],
                 intensity=lev[s],
                 t_offset=t_off[s],
-                frame_id=base.sensor_frame,
+                frame_id=frame,
             ))
         return out
+
+
+def warm_up(scenario: DockScenario | None = None) -> None:
+    """Compile, or load from the on-disk cache, the world's numba kernels (the plant's
+    and :mod:`visnav_sim.measure_kernels`), so that a run does not compile at its first
+    step: one epoch of ``scenario`` (default: ``dock``)."""
+    ClosedLoopWorld(scenario if scenario is not None else load_dock_scenario("dock"), 0).step()
