@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
+from visnav_msgs_py.kernel_install import kernel_commands
 
 PACKAGE = "visnav_sim"
+
+#: The function that compiles (or loads) every numba kernel of the simulator's world; the
+#: install compiles them (visnav_msgs_py.kernel_install).
+WARM_UP = "visnav_sim.closed_loop:warm_up"
 
 setup(
     name=PACKAGE,
@@ -20,6 +26,7 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],
+    cmdclass=kernel_commands(PACKAGE, WARM_UP, Path(__file__).resolve().parent),
     zip_safe=False,
     maintainer="VisNav maintainers",
     maintainer_email="visnav@example.com",

@@ -1,13 +1,13 @@
 """Install-time compilation of a package's numba kernels (the ``setup.py`` commands).
 
-The numba kernels (``cache=True``) of ``visnav_driver`` and ``visnav_estimator`` are
-compiled when the package is installed, into the ``__pycache__`` directories beside the
-installed sources where numba looks for them, so that a node on a fresh install loads
-machine code instead of compiling at its first start. ``VISNAV_BUILD_KERNELS=0`` skips
-the step (the kernels then compile at first use). Cache files the source tree holds
-already (a checkout where ``make setup`` or the tests ran) are copied first: numba keys
-each on the SHA-256 of its source file and compiles again whatever does not match, so
-only what is missing is compiled.
+The numba kernels (``cache=True``) of ``visnav_driver``, ``visnav_estimator`` and
+``visnav_sim`` are compiled when the package is installed, into the ``__pycache__``
+directories beside the installed sources where numba looks for them, so that a node on a
+fresh install loads machine code instead of compiling at its first start.
+``VISNAV_BUILD_KERNELS=0`` skips the step (the kernels then compile at first use). Cache
+files the source tree holds already (a checkout where ``make setup`` or the tests ran)
+are copied first: numba keys each on the SHA-256 of its source file and compiles again
+whatever does not match, so only what is missing is compiled.
 
 A package's ``setup.py`` takes the commands from here (``visnav_msgs_py`` is its build
 dependency, so colcon builds it first and puts it on the path)::
