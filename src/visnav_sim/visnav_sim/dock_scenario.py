@@ -60,13 +60,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from visnav_sim.errors import ScenarioError
 from visnav_sim.scenario import (
@@ -76,6 +74,7 @@ from visnav_sim.scenario import (
     _unit,
     _vector,
     load_scenario,
+    read_scenario_yaml,
     scenario_from_dict,
 )
 from visnav_sim.trajectory import euler321
@@ -462,24 +461,6 @@ def load_dock_scenario(name_or_path: str | Path) -> DockScenario:
     Raises:
         ScenarioError: unknown name, unreadable file, bad YAML or invalid content.
     """
-    name = str(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in SHIPPED_DOCK_SCENARIOS:
-        text = (resources.files("visnav_sim") / "data" / f"{name_or_path}.yaml").read_text()
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise ScenarioError(
-                f"unknown dock scenario {name!r}: not one of {list(SHIPPED_DOCK_SCENARIOS)!r} "
-                "and not a file"
-            )
-        try:
-            text = path.read_text()
-        except OSError as err:
-            raise ScenarioError(f"cannot read dock scenario file {name!r}: {err}") from err
-        name = path.stem
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ScenarioError(f"dock scenario {name!r} is not valid YAML: {err}") from err
+    data, name = read_scenario_yaml(name_or_path, SHIPPED_DOCK_SCENARIOS, "dock scenario")
     return dock_scenario_from_dict(data, name)
 

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -812,6 +813,43 @@ def scenario_from_dict(data: Any, name: str = "scenario") -> Scenario:
     )
 
 
+def read_scenario_yaml(
+    name_or_path: str | Path, shipped: Sequence[str], what: str = "scenario"
+) -> tuple[Any, str]:
+    """The parsed YAML of a shipped scenario file (by name) or of a file (by path).
+
+    Args:
+        name_or_path: one of ``shipped`` (a file ``visnav_sim/data/<name>.yaml``), or a
+            path to a YAML file.
+        shipped: the shipped names; what: the kind named in errors.
+
+    Returns:
+        ``(data, name)``: the YAML document and the scenario's name (the file's stem).
+
+    Raises:
+        ScenarioError: unknown name, unreadable file or bad YAML.
+    """
+    text: str
+    name = str(name_or_path)
+    if isinstance(name_or_path, str) and name_or_path in shipped:
+        text = (resources.files("visnav_sim") / "data" / f"{name_or_path}.yaml").read_text()
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ScenarioError(
+                f"unknown {what} {name!r}: not one of {list(shipped)!r} and not a file"
+            )
+        try:
+            text = path.read_text()
+        except OSError as err:
+            raise ScenarioError(f"cannot read {what} file {name!r}: {err}") from err
+        name = path.stem
+    try:
+        return yaml.safe_load(text), name
+    except yaml.YAMLError as err:
+        raise ScenarioError(f"{what} {name!r} is not valid YAML: {err}") from err
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a shipped scenario by name or a scenario YAML file by path.
 
@@ -821,24 +859,5 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     Raises:
         ScenarioError: unknown name, unreadable file, bad YAML or invalid content.
     """
-    text: str
-    name = str(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in SHIPPED_SCENARIOS:
-        text = (resources.files("visnav_sim") / "data" / f"{name_or_path}.yaml").read_text()
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise ScenarioError(
-                f"unknown scenario {name!r}: not one of {list(SHIPPED_SCENARIOS)!r} "
-                "and not a file"
-            )
-        try:
-            text = path.read_text()
-        except OSError as err:
-            raise ScenarioError(f"cannot read scenario file {name!r}: {err}") from err
-        name = path.stem
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ScenarioError(f"scenario {name!r} is not valid YAML: {err}") from err
+    data, name = read_scenario_yaml(name_or_path, SHIPPED_SCENARIOS)
     return scenario_from_dict(data, name)
