@@ -121,8 +121,10 @@ def test_the_controller_gets_odometry_and_health_with_the_loop_latency() -> None
     assert first.odom is not None and first.odom.stamp_ns >= 40_000_000
     assert first.health is not None and first.health.health in ("initializing", "ok")
     assert last.odom.stamp_ns > first.odom.stamp_ns
-    # The filter converges: its velocity variance falls from the initial 1000 m^2/s^2.
-    assert last.odom.twist_covariance[0, 0] < 0.01 * first.odom.twist_covariance[0, 0]
+    # The filter converges: its velocity variance falls from the prior (initial_covariance,
+    # 10 m^2/s^2) to about 0.35 m^2/s^2 in 2 s at 66 m.
+    assert first.odom.twist_covariance[0, 0] > 5.0
+    assert last.odom.twist_covariance[0, 0] < 0.1 * first.odom.twist_covariance[0, 0]
     assert result.commands.sent == 40 and result.commands.kind == "accel"
     assert result.health_timeline[0].health == "initializing"
 
