@@ -42,6 +42,13 @@ def test_shipped_hold_file_differs_only_in_process_noise() -> None:
     assert hold.with_updates(**{n: getattr(approach, n) for n in names}) == approach
 
 
+def test_shipped_flyaround_file_differs_only_in_velocity_noise() -> None:
+    fly = EstimatorConfig.from_ros_yaml(SHIPPED.with_name("flyaround.yaml"))
+    approach = EstimatorConfig.from_ros_yaml(SHIPPED)
+    assert fly.q_velocity == 1.2e-2
+    assert fly.with_updates(q_velocity=approach.q_velocity) == approach
+
+
 def test_parameter_dict_round_trip() -> None:
     c = EstimatorConfig(mode="glsdc", gravity=(0.0, 0.0, -9.80665), accel_noise=2e-4)
     d = c.to_parameter_dict()
