@@ -24,10 +24,12 @@ arrived for ``DRAIN`` seconds. A node slower than the epoch rate queues (reliabl
 keep-all QoS), so its latency grows through the block; the table then shows it as a
 large p50 rather than as drops.
 
-All of that runs with both node processes blocking between messages (the estimator's
-default ``spin:=wait``); then the 100 Hz blocks run again with both polling
-(``estimator_node`` ``spin:=busy``, the pass-through ``--busy``), which keeps a core
-busy each and spares them the slow start after an idle wait.
+All of that runs with the estimator's default ``spin:=predict`` (it blocks between
+epochs, but shortly before each expected epoch of a regular stream it rehearses its pose
+path and polls: :mod:`visnav_estimator.prewarm`) beside the pass-through node blocking
+between messages; then the 100 Hz blocks run again with both blocking (``spin:=wait``)
+and with both polling (``estimator_node`` ``spin:=busy``, the pass-through ``--busy``,
+a core kept busy each).
 
 Targets (benchmark, not a test): no dropped epoch, every pose stamp equal to its los
 stamp, a p50 within 0.5 ms and a p90 within 1 ms of the floor, at 100 Hz and 1 kHz.
@@ -79,7 +81,7 @@ class Block:
 
     node: str          # "floor" or "estimator"
     mode: str          # estimator mode the block belongs to
-    spin: str          # how both node processes wait: "wait" (block) or "busy" (poll)
+    spin: str          # the estimator's spin mode: "predict", "wait" or "busy" (SPIN_MODES)
     rate: int          # Hz
     latencies: list[float]  # s, matched epochs
     published: int
@@ -332,20 +334,27 @@ def _floor_argv(spin: str) -> list[str]:
             "-r", "__ns:=/visnav_floor", "--log-level", "warn"]  # fmt: skip
 
 
+#: The estimator's spin modes measured, and at which rates (the default first).
+SPIN_BLOCKS: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("predict", (100, 1000)), ("wait", (100,)), ("busy", (100,)),
+)
+SPINS = tuple(spin for spin, _ in SPIN_BLOCKS)
+
+
 def measure(harness: Harness, rounds: int, seconds_100: float, seconds_1k: float,
-            warmup: float) -> list[Block]:
+            warmup: float, spins: tuple[str, ...] = SPINS) -> list[Block]:
     """Run every block; return them in run order.
 
-    First with both node processes blocking between messages (the estimator's default
-    ``spin:=wait``), at 100 Hz and 1 kHz; then, at 100 Hz, with both polling
-    (``spin:=busy`` and the pass-through's ``--busy``).
+    First with the estimator's default ``spin:=predict`` beside the blocking pass-through,
+    at 100 Hz and 1 kHz; then, at 100 Hz, with both blocking (``spin:=wait``) and with
+    both polling (``spin:=busy`` and the pass-through's ``--busy``).
     """
     per_mode = int(warmup * 100) + rounds * (int(seconds_100 * 100) + int(seconds_1k * 1000))
     scen = Scenario(per_mode)
     blocks: list[Block] = []
     wall = time.time_ns() // 10**6 * 10**6 + 123_457  # wall-clock stamps, ns
     clock = {"floor": wall, "estimator": wall}  # next stamp per node process, ns
-    for spin, rates in (("wait", (100, 1000)), ("busy", (100,))):
+    for spin, rates in (block for block in SPIN_BLOCKS if block[0] in spins):
         floor = Child(f"floor_{spin}", _floor_argv(spin))
         try:
             harness.wait_matched("floor", floor, with_imu=True)
@@ -407,7 +416,7 @@ def print_table(blocks: list[Block]) -> None:
             f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7}")
     print(head)
     print("-" * len(head))
-    for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
+    for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
                              for r in (100, 1000)]:
         est = [b for b in blocks if b.node == "estimator" and b.mode == mode
                and b.rate == rate and b.spin == spin]
@@ -431,45 +440,74 @@ def print_table(blocks: list[Block]) -> None:
               f"{delta90:>9.3f} {ok:>7}")
     print("target: 0 dropped, every pose stamp == its los stamp (exact), p50 within 0.5 ms and "
           "p90 within 1 ms of the floor; p99 for information")
-    print("spin: wait = both processes block between messages (the estimator's default); "
-          "busy = both poll (estimator spin:=busy), one core each kept at 100 %")
+    print("spin: predict = the estimator's default (it blocks, but rehearses its pose path "
+          "and polls shortly before each expected epoch), the pass-through blocks; wait = both "
+          "block between messages; busy = both poll (estimator spin:=busy), one core each kept "
+          "at 100 %")
+
+
+#: In-process conditions of the stage costs: back to back; 10 ms idle before each epoch;
+#: 9 ms idle, then the rehearsal of ``spin:=predict`` and polling to 10 ms.
+CONDITIONS = ("hot", "idle", "rehearsed")
 
 
 def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[str, str, bytes]]]:
     """Per-epoch cost of the node's stages, in this process, on the approach epochs (µs).
 
-    Measured back to back (hot) and with the process idle for 10 ms before each epoch, as
-    a 100 Hz stream leaves it. ``to pose`` runs from the start of ``on_los`` to the
-    estimate the node publishes as ``pose`` (``on_estimate``), ``after`` from there to
-    the end of ``on_los`` (the epoch's GLSDC solution, the output record).
+    Three estimators take the same epochs, one condition each (CONDITIONS), alternating
+    epoch by epoch so that a load change hits all alike: back to back (hot); with the
+    process idle for 10 ms before each epoch, as a 100 Hz stream leaves it; and idle for
+    9 ms, then :class:`visnav_estimator.prewarm.Rehearsal` of the previous epoch (what
+    ``spin:=predict`` runs ``PREWARM_LEAD`` before an epoch is due) and polling until
+    10 ms. ``to pose`` runs from the start of ``on_los`` to the estimate the node
+    publishes as ``pose`` and its bytes (``on_estimate``), ``after`` from there to the end of
+    ``on_los`` (the epoch's GLSDC solution, the output record).
     """
     from visnav_estimator.estimator import Estimator
+    from visnav_estimator.estimator_node import PREWARM_LEAD
     from visnav_estimator.los_decode import decode_los
     from visnav_estimator.outputs import render_epoch
+    from visnav_estimator.prewarm import Rehearsal
+    from visnav_msgs_py.builders import pose_stamped_cdr
     from visnav_msgs_py.cdr import imu_from_cdr
 
     from visnav_estimator.config import EstimatorConfig
 
     scen = Scenario(n_epochs)
     print(f"\nper-epoch stage cost in-process (median of {n_epochs - 100} epochs after 100 "
-          "warm-up, µs); 'idle': the process sleeps 10 ms before each epoch")
-    print(f"{'mode':>16} | {'decode los':>10} {'decode imu':>10} {'imu':>6} {'to pose':>8} "
-          f"{'after':>6} {'render':>7} {'total':>7}")
+          "warm-up, µs); 'idle': the process sleeps 10 ms before each epoch; 'rehearsed': 9 ms, "
+          "then spin:=predict's rehearsal of the previous epoch and polling to 10 ms; the "
+          "three alternate epoch by epoch")
+    print(f"{'mode':>18} | {'decode los':>10} {'decode imu':>10} {'imu':>6} {'to pose':>8} "
+          f"{'after':>6} {'render':>7} {'total':>7} | {'rehearsal':>9}")
     medians: dict[str, np.ndarray] = {}
     rendered: list = []
     clock = time.perf_counter
     for mode in ("ekf", "ekf_imu"):
-        for idle in (0.0, 0.01):
-            config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
-            estimator = Estimator(config)
-            los_b, imu_b, _ = scen.take(n_epochs, 1_800_000_000_123_456_789, 0.01, with_imu=True)
-            scen.next = 0
-            cost = np.zeros((n_epochs, 6))
-            marks: list[float] = []
-            mark = marks.append  # called with the estimate: its time is the pose's
-            for k in range(n_epochs):
-                if idle:
-                    time.sleep(idle)
+        config = EstimatorConfig.from_ros_yaml(PARAMS).with_updates(mode=mode)
+        los_b, imu_b, _ = scen.take(n_epochs, 1_800_000_000_123_456_789, 0.01, with_imu=True)
+        scen.next = 0
+        estimators = {c: Estimator(config) for c in CONDITIONS}
+        frame = config.target_frame
+        rehearsal = Rehearsal(lambda stamp, e, frame=frame: pose_stamped_cdr(
+            stamp, frame, e.position, e.sigma))
+        cost = {c: np.zeros((n_epochs, 7)) for c in CONDITIONS}
+        marks: list[float] = []
+        mark = marks.append  # called with the estimate: its time is the pose's
+        for k in range(n_epochs):
+            for cond in CONDITIONS:
+                estimator = estimators[cond]
+                r0 = r1 = 0.0
+                if cond == "idle":
+                    time.sleep(0.01)
+                elif cond == "rehearsed":
+                    due = clock() + 0.01
+                    time.sleep(0.01 - PREWARM_LEAD)
+                    r0 = clock()
+                    rehearsal.run()
+                    r1 = clock()
+                    while clock() < due:
+                        pass
                 marks.clear()
                 t0 = clock()
                 los = decode_los(los_b[k], default_sigma=config.default_sigma)  # as the node
@@ -480,17 +518,28 @@ def stage_costs(n_epochs: int = 600) -> tuple[dict[str, np.ndarray], list[tuple[
                 if mode == "ekf_imu":
                     estimator.on_imu(imu.t_ns, imu.linear_acceleration, imu.angular_velocity)
                 t3 = clock()
-                out = estimator.on_los(los, lambda _e, mark=mark: mark(clock()))
+                out = estimator.on_los(los, lambda e, mark=mark, at=los.stamp, frame=frame: (
+                    pose_stamped_cdr(at, frame, e.position, e.sigma), mark(clock())))
                 t5 = clock()
                 t4 = marks[0] if marks else t5
                 rendered = render_epoch(out, config, diagnostics=False)
                 t6 = clock()
-                cost[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)
-            med = np.median(cost[100:], axis=0) * 1e6
-            name = f"{mode} idle" if idle else mode
-            print(f"{name:>16} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>6.1f} {med[3]:>8.1f} "
-                  f"{med[4]:>6.1f} {med[5]:>7.1f} {med.sum():>7.1f}")
-            medians[name] = med
+                cost[cond][k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, r1 - r0)
+                if cond == "rehearsed":  # what the node records for the next rehearsal
+                    rehearsal.follow(estimator, 0)
+                    rehearsal.last_los = los_b[k]
+                    if mode == "ekf_imu":
+                        rehearsal.last_imu = imu_b[k]
+                        rehearsal.record(False, (imu.t_ns, imu.linear_acceleration,
+                                                 imu.angular_velocity))
+                    rehearsal.record(True, los)
+        for cond in CONDITIONS:
+            med = np.median(cost[cond][100:], axis=0) * 1e6
+            name = mode if cond == "hot" else f"{mode} {cond}"
+            print(f"{name:>18} | {med[0]:>10.1f} {med[1]:>10.1f} {med[2]:>6.1f} {med[3]:>8.1f} "
+                  f"{med[4]:>6.1f} {med[5]:>7.1f} {med[:6].sum():>7.1f} | "
+                  + (f"{med[6]:>9.1f}" if cond == "rehearsed" else f"{'':>9}"))
+            medians[name] = med[:6]
     return medians, [(m.topic, m.msgtype, m.data) for m in rendered]
 
 
@@ -499,24 +548,27 @@ def budget(blocks: list[Block], medians: dict[str, np.ndarray], publish: float,
     """The 100 Hz latency above the floor beside the in-process cost of the pose path (µs).
 
     The pose path is decoding (los and imu), the IMU sample, the filter up to the estimate
-    and one publish; its cost is given hot and after 10 ms idle, between which a node fed
-    at 100 Hz runs (the executor and DDS wake the process before the callback).
+    and its bytes, and one publish; its cost is given hot, after 10 ms idle (which a node
+    fed at 100 Hz blocking between epochs runs at: the executor and DDS wake the process
+    before the callback) and rehearsed (what ``spin:=predict`` runs at).
     """
-    print("\nbudget at 100 Hz, µs: p50 above the floor beside the pose path (decode los + imu, "
-          "IMU sample, filter to the estimate, one publish) measured hot and after 10 ms idle")
-    print(f"{'mode':>8} | {'p50-floor':>9} {'pose path hot':>13} {'after idle':>10}")
+    print("\nbudget at 100 Hz, µs: p50 above the floor per spin mode beside the pose path "
+          "(decode los + imu, IMU sample, filter to the estimate and its bytes, one publish) "
+          "measured in-process hot, after 10 ms idle and rehearsed")
+    print(f"{'mode':>8} | {'p50-floor predict':>17} {'wait':>6} {'busy':>6} | "
+          f"{'pose path hot':>13} {'after idle':>10} {'rehearsed':>9}")
     one = publish * 1e6 / n_messages  # the pose alone
+
+    def delta(mode: str, spin: str) -> str:
+        est, flo = ([x for b in blocks if b.node == who and b.mode == mode and b.rate == 100
+                     and b.spin == spin for x in b.latencies] for who in ("estimator", "floor"))
+        return f"{(_pct(est, 50) - _pct(flo, 50)) * 1e3:.0f}" if est and flo else "-"
+
     for mode in ("ekf", "ekf_imu"):
-        hot, idle = medians.get(mode), medians.get(f"{mode} idle")
-        est = [x for b in blocks if b.node == "estimator" and b.mode == mode and b.rate == 100
-               and b.spin == "wait" for x in b.latencies]
-        flo = [x for b in blocks if b.node == "floor" and b.mode == mode and b.rate == 100
-               and b.spin == "wait" for x in b.latencies]
-        if hot is None or idle is None or not est or not flo:
-            continue
-        delta = (_pct(est, 50) - _pct(flo, 50)) * 1e3
-        print(f"{mode:>8} | {delta:>9.0f} {hot[:4].sum() + one:>13.0f} "
-              f"{idle[:4].sum() + one:>10.0f}")
+        costs = [medians.get(name) for name in (mode, f"{mode} idle", f"{mode} rehearsed")]
+        path = [f"{c[:4].sum() + one:.0f}" if c is not None else "-" for c in costs]
+        print(f"{mode:>8} | {delta(mode, 'predict'):>17} {delta(mode, 'wait'):>6} "
+              f"{delta(mode, 'busy'):>6} | {path[0]:>13} {path[1]:>10} {path[2]:>9}")
 
 
 def codec_check(cases: int = 1000, seed: int = 7) -> bool:
@@ -588,7 +640,7 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
 
 def record_latency(blocks: list[Block]) -> None:
     """Record each cell's p50 above the floor and its drops for docs/performance.md."""
-    for spin, mode, rate in [(sp, m, r) for sp in ("wait", "busy") for m in ("ekf", "ekf_imu")
+    for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
                              for r in (100, 1000)]:
         est = [b for b in blocks if b.node == "estimator" and b.mode == mode
                and b.rate == rate and b.spin == spin]
@@ -612,6 +664,8 @@ def main() -> int:
     parser.add_argument("--seconds-100", type=float, default=3.0, help="100 Hz block, s")
     parser.add_argument("--seconds-1k", type=float, default=2.0, help="1 kHz block, s")
     parser.add_argument("--warmup", type=float, default=1.0, help="100 Hz warm-up, s")
+    parser.add_argument("--spins", default=",".join(SPINS),
+                        help=f"estimator spin modes measured, comma-separated ({','.join(SPINS)})")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID of this run (default: inherited, else from the pid)")
     args = parser.parse_args()
@@ -624,7 +678,11 @@ def main() -> int:
     start = time.perf_counter()
     harness = Harness()
     try:
-        blocks = measure(harness, args.rounds, args.seconds_100, args.seconds_1k, args.warmup)
+        spins = tuple(args.spins.split(","))
+        if not set(spins) <= set(SPINS):
+            parser.error(f"--spins {args.spins!r}: each one of {SPINS}")
+        blocks = measure(harness, args.rounds, args.seconds_100, args.seconds_1k, args.warmup,
+                         spins)
         print_table(blocks)
         record_latency(blocks)
         medians, messages = stage_costs()

@@ -680,4 +680,4 @@ def test_unknown_spin_mode_refused_at_start() -> None:
         capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
     assert proc.returncode == 2
-    assert "spin 'spinning' must be one of ('wait', 'busy')" in proc.stderr
+    assert "spin 'spinning' must be one of ('predict', 'wait', 'busy')" in proc.stderr

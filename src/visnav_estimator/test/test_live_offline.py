@@ -3,15 +3,17 @@
 A 6 s simulated approach is estimated twice in ``ekf_imu`` mode (the mode whose result
 depends on the order of ``los`` against ``imu``): offline by
 :func:`visnav_estimator.estimate_cli.main`, and live by an ``estimator_node`` process with
-``record_path`` set, fed by ``visnav-replay --rate 0`` over localhost DDS. Every output
-message of every epoch must agree to 1e-9 (each numeric field), with the same log time
-and frame ids.
+``record_path`` set, fed by ``visnav-replay --rate 0`` over localhost DDS (and at
+``--rate 1``, a regular 100 Hz stream, under ``spin:=predict``: the rehearsals it runs
+before each epoch change nothing). Every output message of every epoch must agree to
+1e-9 (each numeric field), with the same log time and frame ids.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -108,8 +110,11 @@ def _wait_published(ctx: Context, node: Node, want_poses: int, proc: subprocess.
 
 @pytest.mark.ros
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("spin", ["wait", "busy"])
-def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path, spin: str) -> None:
+@pytest.mark.parametrize(("spin", "rate"), [
+    ("predict", "0"), ("predict", "1"), ("wait", "0"), ("busy", "0"),
+])
+def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path, spin: str,
+                                                      rate: str) -> None:
     bag = tmp_path / "approach"
     assert sim_cli.main([
         "--scenario", "approach", "--seed", "1", "--duration", str(DURATION), "--out", str(bag),
@@ -142,7 +147,7 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path, spin: str)
     watcher = rclpy.create_node("live_offline_watcher", context=ctx)
     try:
         replay_proc = subprocess.Popen(
-            [sys.executable, "-m", "visnav_msgs_py.replay", "--bag", str(bag), "--rate", "0",
+            [sys.executable, "-m", "visnav_msgs_py.replay", "--bag", str(bag), "--rate", rate,
              "--topics", "/visnav/los", "/visnav/imu", "--no-clock", "--ack-timeout", "30",
              "--wait-subscribers", "20"],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -167,6 +172,11 @@ def test_node_on_replayed_bag_matches_visnav_estimate(tmp_path: Path, spin: str)
             node_proc.send_signal(signal.SIGINT)
         node_out, _ = node_proc.communicate(timeout=20)
     assert node_proc.returncode == 0, node_out.decode()
+    if rate == "1":  # the node rehearsed before epochs of the regular stream (how many
+        # depends on how regular the replay's pacing is on a loaded machine)
+        found = re.search(r"rehearsals: (\d+)", node_out.decode())
+        assert found is not None, node_out.decode()
+        assert int(found.group(1)) >= 0.1 * n_poses, node_out.decode()
 
     live = _read(live_bag)
     worst = 0.0

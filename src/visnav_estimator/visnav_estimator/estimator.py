@@ -863,7 +863,10 @@ class Estimator:
                 this epoch's GLSDC solution (which a running filter does not need) is
                 computed: the live node publishes the pose from it. Not called when the
                 epoch starts or re-initializes the filter, nor in ``glsdc`` mode; the
-                estimate is the one the returned output carries. It must not raise.
+                estimate is the one the returned output carries. It must not raise: an
+                exception from it ends the epoch there, the filter having taken it
+                (:class:`visnav_estimator.prewarm.Rehearsal` does that on purpose, on an
+                estimator of its own).
 
         Returns:
             The epoch's :class:`EstimatorOutput`.

@@ -104,6 +104,7 @@ from visnav_estimator.estimator import (
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.node_profile import from_environment as stage_profile
 from visnav_estimator.outputs import render_epoch
+from visnav_estimator.prewarm import ArrivalPredictor, Rehearsal
 from visnav_estimator.process_memory import bound_process_memory
 from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
@@ -202,16 +203,31 @@ SYNC_WAIT_DOC = (
 
 #: The node parameter that chooses how the process waits for its next message.
 SPIN_PARAM = "spin"
-#: ``wait``: the executor blocks until a message arrives (the default; the core idles).
-#: ``busy``: it polls without blocking, so the core never idles. On this machine the same
-#: code runs 2-5 times slower for a while after the process has idled, which is what a
-#: 100 Hz stream makes it do between epochs; ``busy`` keeps it warm, for the price of one
-#: core kept at 100 % (meant for a core given to the estimator).
-SPIN_MODES: tuple[str, ...] = ("wait", "busy")
+#: The same code runs 3-5 times slower for its first pass after the process has idled
+#: (caches and predictors refilled by whatever ran meanwhile), which is what a 100 Hz
+#: stream makes it do between epochs.
+#: ``predict`` (the default): the executor blocks between epochs, but once the los
+#: stream is regular (period 3-500 ms) the node wakes PREWARM_LEAD before the next
+#: epoch is due, runs the pose path on the previous epoch in a private estimator
+#: (:mod:`visnav_estimator.prewarm`) and polls until the epoch comes, at most
+#: PREWARM_LATE after it was due: the pose path then runs hot, for about 10 % of a core
+#: at 100 Hz; at 1 kHz and on irregular streams it is ``wait``.
+#: ``wait``: the executor always blocks until a message arrives (the least CPU).
+#: ``busy``: it polls without blocking, so the core never idles: hot on any stream, even
+#: an irregular one, for the price of one core kept at 100 % (a core given to the
+#: estimator).
+SPIN_MODES: tuple[str, ...] = ("predict", "wait", "busy")
 SPIN_DOC = (
-    "how the node waits for its next message: wait (block; the default) or busy (poll, "
-    "one core kept at 100 %, lower latency at low epoch rates); read-only"
+    "how the node waits for its next message: predict (the default: block, but warm up "
+    "and poll shortly before each epoch of a regular 2-333 Hz stream, about 10 % of a "
+    "core at 100 Hz), wait (always block: the least CPU, the pose path runs cold at low "
+    "epoch rates) or busy (poll: one core kept at 100 %); read-only"
 )
+#: ``predict``: wake this long before an epoch is due (a rehearsal takes 0.3-0.5 ms
+#: cold, the wake-up itself up to a few tenths), s.
+PREWARM_LEAD = 0.001
+#: ``predict``: poll until this long after the epoch was due, then block again, s.
+PREWARM_LATE = 0.001
 
 #: The node parameter that sets the history depth of the output publishers.
 OUTPUT_DEPTH_PARAM = "output_depth"
@@ -340,6 +356,13 @@ class EstimatorNode(Node):
         self._early_pose: StateEstimate | None = None  # the estimate whose pose is out
         self._last_good_wall = -math.inf
         self._last_status_stamp: int | None = None
+        # spin:=predict: when the next epoch comes, and the pose path rehearsed before it.
+        self._generation = 0  # counts resets of the live estimator
+        self.predictor: ArrivalPredictor | None = None
+        self._rehearsal: Rehearsal | None = None
+        if self.spin_mode == "predict":
+            self.predictor = ArrivalPredictor()
+            self._rehearsal = Rehearsal(self._pose_bytes)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos_in = measurement_qos(self._config.measurement_qos)
@@ -364,6 +387,7 @@ class EstimatorNode(Node):
         if self._config.record_path:
             self._open_recording(self._config.record_path)
         self._profile = stage_profile()  # $VISNAV_NODE_PROFILE: stage timing, off by default
+        self.profile = self._profile
         if self._profile is not None:
             self._instrument(self._profile)
         self.create_subscription(
@@ -393,7 +417,8 @@ class EstimatorNode(Node):
         """Time the callbacks and stages (:mod:`visnav_estimator.node_profile`)."""
         for name, attr in (("los", "_on_los_raw"), ("imu", "_on_imu_raw"),
                            ("flush", "_flush_sequencer"), ("diagnostics", "_publish_diagnostics"),
-                           ("beacons", "_publish_beacons"), ("after_pose", "_publish")):
+                           ("beacons", "_publish_beacons"), ("after_pose", "_publish"),
+                           ("rehearse", "rehearse")):
             setattr(self, attr, profile.wrap(name, getattr(self, attr)))
         publish_pose = self._publish_pose
 
@@ -491,6 +516,7 @@ class EstimatorNode(Node):
         self._on_event(Reason.TIME_JUMP_BACK, f"/clock jumped back "
                        f"{-jump.delta.nanoseconds / 1e9:.9g} s: estimator reset")
         self._estimator.reset()
+        self._generation += 1
 
     def _ahead_of_clock(self, stamp: int) -> bool:
         """Whether ``stamp`` (ns) is too far ahead of the sim clock (use_sim_time only)."""
@@ -501,6 +527,8 @@ class EstimatorNode(Node):
         return now > 0 and stamp - now > round(limit * 1e9)
 
     def _on_los_raw(self, data: bytes) -> None:
+        if self.predictor is not None:
+            self.predictor.observe(time.monotonic())
         self._counts["los"] += 1
         points = los_point_count(data)
         limit = self._config.max_los_points
@@ -520,6 +548,8 @@ class EstimatorNode(Node):
             self._reject(Reason.FUTURE_STAMP, f"los stamp {los.stamp} ns is more than "
                          f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
+        if self._rehearsal is not None:
+            self._rehearsal.last_los = data
         now = time.monotonic()
         self._last_arrival[Kind.LOS] = now
         key = los.stamp
@@ -545,6 +575,8 @@ class EstimatorNode(Node):
             self._reject(Reason.FUTURE_STAMP, f"imu stamp {key} ns is more than "
                          f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
+        if self._rehearsal is not None:
+            self._rehearsal.last_imu = data
         now = time.monotonic()
         self._last_arrival[Kind.IMU] = now
         if self._sequencer.order_imu and key > self._los_seen:
@@ -580,6 +612,9 @@ class EstimatorNode(Node):
 
     def _process(self, kind: Kind, payload: Any) -> None:
         """Feed one released measurement to the estimator and publish its outputs."""
+        if self._rehearsal is not None:  # the same input for the rehearsal, one epoch late
+            self._rehearsal.follow(self._estimator, self._generation)
+            self._rehearsal.record(kind is Kind.LOS, payload)
         try:
             if kind is Kind.IMU:
                 self._estimator.on_imu(*payload)
@@ -597,15 +632,32 @@ class EstimatorNode(Node):
 
         :meth:`_publish` publishes it otherwise, and says why if it cannot.
         """
-        if not _finite(e):
-            return
-        try:
-            pose = builders.pose_stamped_cdr(self._epoch_stamp, self._config.target_frame,
-                                             e.position, e.sigma)
-        except VisnavMsgsError:
+        pose = self._pose_bytes(self._epoch_stamp, e)
+        if pose is None:
             return
         self._pubs["pose"].publish(pose)
         self._early_pose = e
+
+    def _pose_bytes(self, stamp: int, e: StateEstimate) -> bytes | None:
+        """The ``pose`` bytes of a running filter's estimate, ``None`` when it is not
+        finite or does not serialize (:meth:`_publish` then says why)."""
+        if not _finite(e):
+            return None
+        try:
+            return builders.pose_stamped_cdr(stamp, self._config.target_frame, e.position,
+                                             e.sigma)
+        except VisnavMsgsError:
+            return None
+
+    @property
+    def los_arrivals(self) -> int:
+        """``los`` messages received so far."""
+        return self._counts["los"]
+
+    def rehearse(self) -> None:
+        """``spin:=predict``: run the pose path on the previous epoch (privately)."""
+        if self._rehearsal is not None:
+            self._rehearsal.run()
 
     # ------------------------------------------------------------------ outputs
     def _publish(self, out: EstimatorOutput) -> None:
@@ -615,6 +667,7 @@ class EstimatorNode(Node):
             self._rejected[key] = self._rejected.get(key, 0) + 1
             self.get_logger().error("the estimate became non-finite; re-initializing")
             self._estimator.reset()
+            self._generation += 1
             return
         try:
             # The pose first: it is what a docking controller closes its loop on. A running
@@ -716,6 +769,7 @@ class EstimatorNode(Node):
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._estimator.reset()
+        self._generation += 1
         self._last = None
         response.success = True
         response.message = "estimator reset; it re-initializes from the next GLSDC solution"
@@ -743,7 +797,10 @@ class EstimatorNode(Node):
             self._writer.close()
         if self._profile is not None:
             self._profile.write(f"mode {self._config.mode}, spin {self.spin_mode}")
-        summary = ", ".join(f"{k}: {v}" for k, v in self._counts.items())
+        counts = dict(self._counts)
+        if self._rehearsal is not None:
+            counts["rehearsals"] = self._rehearsal.runs
+        summary = ", ".join(f"{k}: {v}" for k, v in counts.items())
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self._rejected.items())) or "none"
         self.get_logger().info(f"processed {summary}; rejected {rejected}")
 
@@ -779,9 +836,40 @@ def _spin(node: EstimatorNode, stop: StopSignals) -> None:
     executor.add_node(node)
     # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run; a busy
     # node polls (SPIN_MODES).
+    if node.predictor is not None:
+        _spin_predict(node, node.predictor, executor, stop)
+        return
     timeout = 0.0 if node.spin_mode == "busy" else SPIN_SLICE
     while stop.running:
         executor.spin_once(timeout_sec=timeout)
+
+
+def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Executor,
+                  stop: StopSignals) -> None:
+    """``spin:=predict`` (SPIN_MODES): block, but rehearse and poll around each epoch."""
+    clock = time.monotonic
+    profile = node.profile
+    while stop.running:
+        now = clock()
+        due = predictor.next_arrival(now, PREWARM_LATE)
+        if due is None:  # not a regular stream (yet): as spin:=wait
+            executor.spin_once(timeout_sec=SPIN_SLICE)
+            continue
+        if now < due - PREWARM_LEAD:
+            before = node.los_arrivals
+            executor.spin_once(timeout_sec=min(due - PREWARM_LEAD - now, SPIN_SLICE))
+            if profile is not None and node.los_arrivals != before:
+                profile.count_poll("early")
+            continue
+        arrived = node.los_arrivals
+        node.rehearse()
+        end = due + PREWARM_LATE
+        t0 = time.perf_counter_ns()
+        while stop.running and node.los_arrivals == arrived and clock() < end:
+            executor.spin_once(timeout_sec=0.0)
+        if profile is not None:
+            profile.record("poll", t0, time.perf_counter_ns())
+            profile.count_poll("caught" if node.los_arrivals != arrived else "missed")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

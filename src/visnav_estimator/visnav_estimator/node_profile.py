@@ -12,7 +12,10 @@ Stages: ``los`` (the whole callback), ``los_to_pose`` (callback start to the ``p
 publish, when the pose goes out in that callback; the summary counts the poses each
 callback published: in ``ekf_imu`` an epoch waiting for its IMU goes out in ``imu``),
 ``imu``, ``flush`` (the sync timer), ``diagnostics`` (1 Hz), ``beacons`` (5 s), ``gc<N>``
-(one collection of generation N, from :data:`gc.callbacks`).
+(one collection of generation N, from :data:`gc.callbacks`); under ``spin:=predict``
+``rehearse`` (the pose path rehearsed before an epoch) and ``poll`` (the polling after
+it), with the count of epochs the poll caught and of those that came before it began
+or after it gave up.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ class StageProfile:
         self.slow: list[tuple[int, str, int]] = []  # (start ns since creation, stage, ns)
         self.current = ""  # the callback running now
         self.poses_in: dict[str, int] = {}  # callback -> poses published inside it
+        self.polls: dict[str, int] = {}  # spin:=predict: how each poll ended
         gc.callbacks.append(self._on_gc)
 
     def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
@@ -94,6 +98,17 @@ class StageProfile:
 
         return timed
 
+    def record(self, name: str, start: int, end: int) -> None:
+        """Record one duration of stage ``name`` from ``start`` to ``end``
+        (:func:`time.perf_counter_ns`)."""
+        self._record(name, start, end)
+
+    def count_poll(self, outcome: str) -> None:
+        """``spin:=predict``: one poll ended with ``outcome`` (``caught``: the epoch came
+        while polling; ``early``: it came before the rehearsal; ``missed``: not within the
+        window)."""
+        self.polls[outcome] = self.polls.get(outcome, 0) + 1
+
     def mark_pose(self) -> None:
         """The ``pose`` of the current line-of-sight callback is published now."""
         self.poses_in[self.current] = self.poses_in.get(self.current, 0) + 1
@@ -117,6 +132,8 @@ class StageProfile:
         lines.append(f"los callbacks {self.los_calls}, queued behind the previous "
                      f"{self.queued}; gc thresholds {gc.get_threshold()}, frozen "
                      f"{gc.get_freeze_count()}; poses published in callbacks {self.poses_in}")
+        if self.polls:
+            lines.append(f"spin:=predict polls {self.polls}")
         longest = sorted(self.slow, key=lambda x: -x[2])[:MAX_SLOW]
         lines += [f"slow: {name} at {at * 1e-9:.3f} s took {ns * 1e-3:.0f} µs"
                   for at, name, ns in sorted(longest)]
