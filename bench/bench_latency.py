@@ -639,7 +639,8 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
 
 
 def record_latency(blocks: list[Block]) -> None:
-    """Record each cell's p50 above the floor and its drops for docs/performance.md."""
+    """Record each cell's p50 and p90 above the floor, its drops and exact stamps for
+    docs/performance.md."""
     for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
                              for r in (100, 1000)]:
         est = [b for b in blocks if b.node == "estimator" and b.mode == mode
@@ -648,13 +649,20 @@ def record_latency(blocks: list[Block]) -> None:
                and b.rate == rate and b.spin == spin]
         if not est or not flo:
             continue
-        floor = _pct([x for b in flo for x in b.latencies], 50)
-        delta = _pct([x for b in est for x in b.latencies], 50) - floor
+        e_lat = [x for b in est for x in b.latencies]
+        f_lat = [x for b in flo for x in b.latencies]
+        d50 = _pct(e_lat, 50) - _pct(f_lat, 50)
+        d90 = _pct(e_lat, 90) - _pct(f_lat, 90)
         drop = sum(b.dropped for b in est)
+        received = sum(b.published for b in est) - drop
+        exact = sum(b.exact for b in est)
+        ok = drop == 0 and d50 <= 0.5 and d90 <= 1.0 and exact == received
         record("Live latency: `los` published -> `pose` received over localhost DDS",
-               f"{rate} Hz, {mode}, spin:={spin}: p50 above the pass-through floor, dropped "
-               "(reference: the floor's p50)", f"{fmt(delta, 'ms')}, {drop} dropped",
-               fmt(floor, "ms"), "<= 0.5 ms, 0 dropped", drop == 0 and delta <= 0.5)
+               f"{rate} Hz, {mode}, spin:={spin}: p50 / p90 above the pass-through floor, "
+               "dropped, exact stamps (reference: the floor's p50 / p90)",
+               f"{fmt(d50, 'ms')} / {fmt(d90, 'ms')}, {drop} dropped, {exact}/{received} exact",
+               f"{fmt(_pct(f_lat, 50), 'ms')} / {fmt(_pct(f_lat, 90), 'ms')}",
+               "p50 <= 0.5 ms, p90 <= 1 ms, 0 dropped, all exact", ok)
 
 
 def main() -> int:

@@ -657,6 +657,8 @@ class EstimatorNode(Node):
     def rehearse(self) -> None:
         """``spin:=predict``: run the pose path on the previous epoch (privately)."""
         if self._rehearsal is not None:
+            if self._rehearsal.last_los is not None:
+                los_point_count(self._rehearsal.last_los)  # the callback's first check
             self._rehearsal.run()
 
     # ------------------------------------------------------------------ outputs
@@ -855,20 +857,34 @@ def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Ex
         if due is None:  # not a regular stream (yet): as spin:=wait
             executor.spin_once(timeout_sec=SPIN_SLICE)
             continue
-        if now < due - PREWARM_LEAD:
+        wake = due - PREWARM_LEAD
+        if now < wake:
             before = node.los_arrivals
-            executor.spin_once(timeout_sec=min(due - PREWARM_LEAD - now, SPIN_SLICE))
+            executor.spin_once(timeout_sec=min(wake - now, SPIN_SLICE))
             if profile is not None and node.los_arrivals != before:
                 profile.count_poll("early")
+            continue
+        if now > wake + PREWARM_LEAD / 2:
+            # Busy until well into the lead (an epoch that came late, a slow callback):
+            # no time to rehearse, and a node falling behind must not take more work.
+            if profile is not None:
+                profile.count_poll("skipped")
+            executor.spin_once(timeout_sec=max(0.0, min(due + PREWARM_LATE - now, SPIN_SLICE)))
             continue
         arrived = node.los_arrivals
         node.rehearse()
         end = due + PREWARM_LATE
         t0 = time.perf_counter_ns()
+        # Polling, not blocking: waiting blocked after the rehearsal gave back much of its
+        # gain at 100 Hz (ekf_imu p50 +0.42 ms over the floor against +0.21 polling).
         while stop.running and node.los_arrivals == arrived and clock() < end:
             executor.spin_once(timeout_sec=0.0)
         if profile is not None:
-            profile.record("poll", t0, time.perf_counter_ns())
+            t1 = time.perf_counter_ns()
+            profile.record("poll", t0, t1)
+            if node.los_arrivals != arrived and predictor.last_arrival is not None:
+                profile.record("wake_to_arrival", 0,
+                               round((predictor.last_arrival - (due - PREWARM_LEAD)) * 1e9))
             profile.count_poll("caught" if node.los_arrivals != arrived else "missed")
 
 

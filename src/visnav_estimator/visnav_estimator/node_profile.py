@@ -13,9 +13,10 @@ publish, when the pose goes out in that callback; the summary counts the poses e
 callback published: in ``ekf_imu`` an epoch waiting for its IMU goes out in ``imu``),
 ``imu``, ``flush`` (the sync timer), ``diagnostics`` (1 Hz), ``beacons`` (5 s), ``gc<N>``
 (one collection of generation N, from :data:`gc.callbacks`); under ``spin:=predict``
-``rehearse`` (the pose path rehearsed before an epoch) and ``poll`` (the polling after
-it), with the count of epochs the poll caught and of those that came before it began
-or after it gave up.
+``rehearse`` (the pose path rehearsed before an epoch), ``poll`` (the polling after it,
+with the epoch's callback when it came) and ``wake_to_arrival`` (from the planned
+wake-up to the epoch's arrival, when the poll caught it), with how each wake-up ended
+(:meth:`StageProfile.count_poll`).
 """
 
 from __future__ import annotations
@@ -104,9 +105,10 @@ class StageProfile:
         self._record(name, start, end)
 
     def count_poll(self, outcome: str) -> None:
-        """``spin:=predict``: one poll ended with ``outcome`` (``caught``: the epoch came
-        while polling; ``early``: it came before the rehearsal; ``missed``: not within the
-        window)."""
+        """``spin:=predict``: one epoch's wake-up ended with ``outcome`` (``caught``: the
+        epoch came while polling after the rehearsal; ``early``: it came before the
+        rehearsal; ``missed``: not within the window; ``skipped``: the node was still busy
+        well into the lead, so it did not rehearse)."""
         self.polls[outcome] = self.polls.get(outcome, 0) + 1
 
     def mark_pose(self) -> None:

@@ -63,6 +63,11 @@ class ArrivalPredictor:
         """An epoch arrived at ``t`` (monotonic s)."""
         self._arrivals.append(t)
 
+    @property
+    def last_arrival(self) -> float | None:
+        """The latest arrival (monotonic s), ``None`` before the first."""
+        return self._arrivals[-1] if self._arrivals else None
+
     def clear(self) -> None:
         """Forget the history (the stream is restarting)."""
         self._arrivals.clear()
