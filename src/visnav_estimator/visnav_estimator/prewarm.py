@@ -58,10 +58,13 @@ class ArrivalPredictor:
 
     def __init__(self) -> None:
         self._arrivals: deque[float] = deque(maxlen=HISTORY + 1)
+        self._fit: tuple[float, float] | None = None  # (period, phase) of the arrivals
+        self._fitted = True  # whether _fit is up to date
 
     def observe(self, t: float) -> None:
         """An epoch arrived at ``t`` (monotonic s)."""
         self._arrivals.append(t)
+        self._fitted = False
 
     @property
     def last_arrival(self) -> float | None:
@@ -71,9 +74,14 @@ class ArrivalPredictor:
     def clear(self) -> None:
         """Forget the history (the stream is restarting)."""
         self._arrivals.clear()
+        self._fit, self._fitted = None, True
 
-    def period(self) -> float | None:
-        """The stream's period (s), or ``None`` unless it is regular and in range."""
+    def _refit(self) -> tuple[float, float] | None:
+        """(period, phase) of the recent arrivals, once per new arrival."""
+        if self._fitted:
+            return self._fit
+        self._fitted = True
+        self._fit = None
         a = self._arrivals
         if len(a) < MIN_INTERVALS + 1:
             return None
@@ -84,19 +92,25 @@ class ArrivalPredictor:
         close = sum(abs(s - p) <= PERIOD_TOLERANCE * p for s in steps)
         if close < REGULAR_SHARE * len(steps):
             return None
-        return p
+        last = a[-1]
+        shifted = sorted(t + round((last - t) / p) * p for t in a)
+        self._fit = (p, shifted[int(PHASE_QUANTILE * (len(shifted) - 1))])
+        return self._fit
+
+    def period(self) -> float | None:
+        """The stream's period (s), or ``None`` unless it is regular and in range."""
+        fit = self._refit()
+        return None if fit is None else fit[0]
 
     def next_arrival(self, now: float, late: float = 0.0) -> float | None:
         """The predicted arrival (monotonic s) of the first epoch still to come: the
         earliest one after the last arrival that is not more than ``late`` s in the past
         at ``now``. ``None`` when the stream is not regular, or that epoch would be more
         than MAX_MISSED periods after the last arrival (a dropout, the stream's end)."""
-        p = self.period()
-        if p is None:
+        fit = self._refit()
+        if fit is None:
             return None
-        last = self._arrivals[-1]
-        shifted = sorted(t + round((last - t) / p) * p for t in self._arrivals)
-        phase = shifted[int(PHASE_QUANTILE * (len(shifted) - 1))]
+        p, phase = fit
         k = max(1, math.floor((now - late - phase) / p) + 1)
         if k > MAX_MISSED:
             return None
