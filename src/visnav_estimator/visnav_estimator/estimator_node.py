@@ -41,6 +41,11 @@ The ``estimator_node`` process gives back the memory of a burst of huge messages
 (:func:`visnav_estimator.process_memory.bound_process_memory`: Fast DDS readers that free
 each sample's buffer, glibc's mmap threshold fixed), unless the user configures Fast DDS.
 
+How the process waits for messages is the ``spin`` parameter (SPIN_MODES): by default
+(``predict``) it blocks, but shortly before each epoch of a regular stream is due it
+runs its pose path on the previous epoch in a private estimator and polls
+(:mod:`visnav_estimator.prewarm`), so the epoch's pose path runs hot.
+
 Nothing slow runs between epochs: the 5 s ``beacons`` markers are restamped bytes made
 once, the 1 Hz ``/diagnostics`` summary uses the CDR fast path (at 1 kHz a callback of
 milliseconds queues that many epochs behind it). With ``VISNAV_NODE_PROFILE=<file>`` in
