@@ -33,10 +33,11 @@ a core kept busy each).
 
 Targets (benchmark, not a test): no dropped epoch, every pose stamp equal to its los
 stamp, a p50 within 0.5 ms and a p90 within 1 ms of the floor, at 100 Hz and 1 kHz.
-The script also prints the per-epoch cost of the node's stages,
-measured in this process on the same epochs, back to back and after 10 ms of idle (what
-a 100 Hz stream leaves between epochs: this machine runs the same code several times
-slower just after idling), and checks the CDR fast paths of
+The script also prints the per-epoch cost of the node's stages, measured in this
+process on the same epochs, back to back, after 10 ms of idle (what a 100 Hz stream
+leaves between epochs: this machine runs the same code several times slower just after
+idling) and after ``spin:=predict``'s rehearsal (an A/B of the three, alternating epoch
+by epoch), and checks the CDR fast paths of
 ``visnav_msgs_py`` byte for byte against rosbags' serializer. Exits 0 when the run
 completes and the fast paths agree, 1 otherwise.
 """
