@@ -88,6 +88,7 @@ class Block:
     published: int
     dropped: int
     exact: int = 0     # poses whose stamp equals their los stamp
+    cpu: float = float("nan")  # the node process's CPU time over the block's wall time
 
 
 class Scenario:
@@ -156,6 +157,14 @@ class Child:
 
     def alive(self) -> bool:
         return self.proc.poll() is None
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU time of the process so far, s (NaN once it is gone)."""
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return float("nan")
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def tail(self, lines: int = 15) -> str:
         self.log.flush()
@@ -393,10 +402,13 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, int], mode: 
                 for who in ("floor", "estimator"):
                     scen.next = start_geo
                     los, imu, stamps = scen.take(n, clock[who], period, with_imu)
+                    cpu0, wall0 = est.cpu_seconds(), time.perf_counter()
                     lat, dropped = harness.run_block(who, los, imu, stamps, period)
+                    cpu = (est.cpu_seconds() - cpu0) / (time.perf_counter() - wall0)
                     exact = harness.exact[who]
                     clock[who] += n * round(period * 1e9) + 10_000_000
-                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped, exact))
+                    blocks.append(Block(who, mode, spin, rate, lat, n, dropped, exact,
+                                        cpu if who == "estimator" else float("nan")))
     finally:
         rc = est.stop()
         if rc not in (0, -signal.SIGINT):
@@ -412,9 +424,9 @@ def print_table(blocks: list[Block]) -> None:
     """Estimator figures beside the floor measured in the alternate blocks."""
     print("\nLOS published -> pose received (ms), floor = pass-through node, same run, "
           "alternating blocks")
-    head = (f"{'rate':>6} {'mode':>8} {'spin':>5} | {'epochs':>6} {'drop':>5} {'exact':>6} "
+    head = (f"{'rate':>6} {'mode':>8} {'spin':>7} | {'epochs':>6} {'drop':>5} {'exact':>6} "
             f"{'p50':>7} {'p90':>7} {'p99':>7} | {'floor p50':>9} {'p90':>7} {'drop':>5} | "
-            f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7}")
+            f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7} | {'cpu':>5}")
     print(head)
     print("-" * len(head))
     for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
@@ -435,12 +447,14 @@ def print_table(blocks: list[Block]) -> None:
         delta90 = _pct(e_lat, 90) - _pct(f_lat, 90)
         ok = "met" if e_drop == 0 and delta <= 0.5 and delta90 <= 1.0 and exact == n - e_drop \
             else "missed"
-        print(f"{rate:>4}Hz {mode:>8} {spin:>5} | {n:>6} {e_drop:>5} {exact:>6} "
+        cpu = float(np.mean([b.cpu for b in est])) * 100
+        print(f"{rate:>4}Hz {mode:>8} {spin:>7} | {n:>6} {e_drop:>5} {exact:>6} "
               f"{_pct(e_lat, 50):>7.3f} {_pct(e_lat, 90):>7.3f} {_pct(e_lat, 99):>7.3f} | "
               f"{_pct(f_lat, 50):>9.3f} {_pct(f_lat, 90):>7.3f} {f_drop:>5} | {delta:>9.3f} "
-              f"{delta90:>9.3f} {ok:>7}")
+              f"{delta90:>9.3f} {ok:>7} | {cpu:>4.0f}%")
     print("target: 0 dropped, every pose stamp == its los stamp (exact), p50 within 0.5 ms and "
-          "p90 within 1 ms of the floor; p99 for information")
+          "p90 within 1 ms of the floor; p99 for information; cpu: the estimator process's CPU "
+          "time over the block's wall time (100 % = one core)")
     print("spin: predict = the estimator's default (it blocks, but rehearses its pose path "
           "and polls shortly before each expected epoch), the pass-through blocks; wait = both "
           "block between messages; busy = both poll (estimator spin:=busy), one core each kept "
@@ -660,8 +674,9 @@ def record_latency(blocks: list[Block]) -> None:
         ok = drop == 0 and d50 <= 0.5 and d90 <= 1.0 and exact == received
         record("Live latency: `los` published -> `pose` received over localhost DDS",
                f"{rate} Hz, {mode}, spin:={spin}: p50 / p90 above the pass-through floor, "
-               "dropped, exact stamps (reference: the floor's p50 / p90)",
-               f"{fmt(d50, 'ms')} / {fmt(d90, 'ms')}, {drop} dropped, {exact}/{received} exact",
+               "dropped, exact stamps, the node's CPU (reference: the floor's p50 / p90)",
+               f"{fmt(d50, 'ms')} / {fmt(d90, 'ms')}, {drop} dropped, {exact}/{received} exact, "
+               f"{np.mean([b.cpu for b in est]) * 100:.0f} % CPU",
                f"{fmt(_pct(f_lat, 50), 'ms')} / {fmt(_pct(f_lat, 90), 'ms')}",
                "p50 <= 0.5 ms, p90 <= 1 ms, 0 dropped, all exact", ok)
 
