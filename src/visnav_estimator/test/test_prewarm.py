@@ -52,6 +52,20 @@ def test_no_prediction_without_a_regular_stream_in_range() -> None:
     assert _fed(ArrivalPredictor(), irregular).next_arrival(irregular[-1]) is None
 
 
+def test_no_prediction_while_the_rate_changes() -> None:
+    """From 100 Hz to 1 kHz: the first fast interval stops the prediction at once (the
+    median would still say 10 ms for eight more epochs)."""
+    times = [0.01 * k for k in range(20)]
+    p = _fed(ArrivalPredictor(), times)
+    assert p.period() == pytest.approx(0.01)
+    p.observe(times[-1] + 0.001)
+    assert p.period() is None and p.next_arrival(times[-1] + 0.0015) is None
+    gap = _fed(ArrivalPredictor(), [*times, 0.22, 0.23])  # a 30 ms pause, then 10 ms again
+    assert gap.period() is None
+    gap.observe(0.24)
+    assert gap.period() == pytest.approx(0.01)
+
+
 def test_no_prediction_after_a_dropout() -> None:
     p = _fed(ArrivalPredictor(), [0.01 * k for k in range(20)])
     assert p.next_arrival(0.19 + (MAX_MISSED - 0.5) * 0.01) is not None

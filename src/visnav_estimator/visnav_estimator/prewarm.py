@@ -39,6 +39,9 @@ MAX_PERIOD = 0.5
 #: PERIOD_TOLERANCE of their median.
 REGULAR_SHARE = 0.75
 PERIOD_TOLERANCE = 0.25
+#: The latest intervals must each lie within PERIOD_TOLERANCE of the period: a stream
+#: that has just changed its rate (or paused) is not predicted from its past.
+RECENT = 2
 #: Quantile of the recent arrivals (brought to one epoch) taken as the stream's phase.
 PHASE_QUANTILE = 0.25
 #: Periods after the last arrival beyond which no epoch is predicted (a dropout or the
@@ -92,6 +95,9 @@ class ArrivalPredictor:
         close = sum(abs(s - p) <= PERIOD_TOLERANCE * p for s in steps)
         if close < REGULAR_SHARE * len(steps):
             return None
+        n = len(a)
+        if any(abs(a[i] - a[i - 1] - p) > PERIOD_TOLERANCE * p for i in range(n - RECENT, n)):
+            return None  # the stream is changing (a new rate, a gap): wait until it settles
         last = a[-1]
         shifted = sorted(t + round((last - t) / p) * p for t in a)
         self._fit = (p, shifted[int(PHASE_QUANTILE * (len(shifted) - 1))])
