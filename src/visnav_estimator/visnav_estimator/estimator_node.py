@@ -212,7 +212,7 @@ SPIN_PARAM = "spin"
 #: (caches and predictors refilled by whatever ran meanwhile), which is what a 100 Hz
 #: stream makes it do between epochs.
 #: ``predict`` (the default): the executor blocks between epochs, but once the los
-#: stream is regular (period 3-500 ms) the node wakes PREWARM_LEAD before the next
+#: stream is regular (period 3-500 ms) the node wakes PREWARM_LEAD (or more) before the next
 #: epoch is due, runs the pose path on the previous epoch in a private estimator
 #: (:mod:`visnav_estimator.prewarm`) and polls until the epoch comes, at most
 #: PREWARM_LATE after it was due: the pose path then runs hot, for about 10 % of a core
@@ -228,9 +228,13 @@ SPIN_DOC = (
     "core at 100 Hz), wait (always block: the least CPU, the pose path runs cold at low "
     "epoch rates) or busy (poll: one core kept at 100 %); read-only"
 )
-#: ``predict``: wake this long before an epoch is due (a rehearsal takes 0.3-0.5 ms
-#: cold, the wake-up itself up to a few tenths), s.
+#: ``predict``: wake at least this long before an epoch is due, s; longer when the
+#: rehearsals take longer: their recent duration (an envelope that decays slowly) plus
+#: PREWARM_MARGIN, at most PREWARM_MAX_LEAD. A rehearsal takes 0.3-0.9 ms cold on this
+#: machine, the wake-up itself up to a few tenths.
 PREWARM_LEAD = 0.001
+PREWARM_MARGIN = 0.0005
+PREWARM_MAX_LEAD = 0.003
 #: ``predict``: poll until this long after the epoch was due, then block again, s.
 PREWARM_LATE = 0.001
 
@@ -856,20 +860,22 @@ def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Ex
     """``spin:=predict`` (SPIN_MODES): block, but rehearse and poll around each epoch."""
     clock = time.monotonic
     profile = node.profile
+    lead = PREWARM_LEAD
+    took = 0.0  # envelope of the rehearsals' durations, s
     while stop.running:
         now = clock()
         due = predictor.next_arrival(now, PREWARM_LATE)
         if due is None:  # not a regular stream (yet): as spin:=wait
             executor.spin_once(timeout_sec=SPIN_SLICE)
             continue
-        wake = due - PREWARM_LEAD
+        wake = due - lead
         if now < wake:
             before = node.los_arrivals
             executor.spin_once(timeout_sec=min(wake - now, SPIN_SLICE))
             if profile is not None and node.los_arrivals != before:
                 profile.count_poll("early")
             continue
-        if now > wake + PREWARM_LEAD / 2:
+        if now > wake + lead / 2:
             # Busy until well into the lead (an epoch that came late, a slow callback):
             # no time to rehearse, and a node falling behind must not take more work.
             if profile is not None:
@@ -879,6 +885,8 @@ def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Ex
         arrived = node.los_arrivals
         node.rehearse()
         end = due + PREWARM_LATE
+        took = max(clock() - now, 0.95 * took)
+        lead = min(max(PREWARM_LEAD, took + PREWARM_MARGIN), PREWARM_MAX_LEAD)
         t0 = time.perf_counter_ns()
         # Polling, not blocking: waiting blocked after the rehearsal gave back much of its
         # gain at 100 Hz (ekf_imu p50 +0.42 ms over the floor against +0.21 polling).
@@ -889,7 +897,7 @@ def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Ex
             profile.record("poll", t0, t1)
             if node.los_arrivals != arrived and predictor.last_arrival is not None:
                 profile.record("wake_to_arrival", 0,
-                               round((predictor.last_arrival - (due - PREWARM_LEAD)) * 1e9))
+                               round((predictor.last_arrival - wake) * 1e9))
             profile.count_poll("caught" if node.los_arrivals != arrived else "missed")
 
 
