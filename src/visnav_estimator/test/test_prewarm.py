@@ -142,3 +142,10 @@ def test_rehearsal_follows_resets_and_survives_its_own_faults(
     rehearsal.record(True, approach[10][0])
     rehearsal.run()
     assert rehearsal.runs == 3
+    rehearsal.record(True, approach[11][0])
+    rehearsal.drop()  # not recording for a while: nothing pending, a fresh estimator next
+    rehearsal.run()
+    assert rehearsal.runs == 3
+    rehearsal.record(True, approach[12][0])
+    rehearsal.run()
+    assert rehearsal.runs == 4

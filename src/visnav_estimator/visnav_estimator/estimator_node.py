@@ -621,9 +621,14 @@ class EstimatorNode(Node):
 
     def _process(self, kind: Kind, payload: Any) -> None:
         """Feed one released measurement to the estimator and publish its outputs."""
-        if self._rehearsal is not None:  # the same input for the rehearsal, one epoch late
-            self._rehearsal.follow(self._estimator, self._generation)
-            self._rehearsal.record(kind is Kind.LOS, payload)
+        if self._rehearsal is not None and self.predictor is not None:
+            # The same input for the rehearsal, one epoch late; nothing while no epoch is
+            # predicted (a fast or irregular stream: the private estimator starts afresh).
+            if self.predictor.period() is None:
+                self._rehearsal.drop()
+            else:
+                self._rehearsal.follow(self._estimator, self._generation)
+                self._rehearsal.record(kind is Kind.LOS, payload)
         try:
             if kind is Kind.IMU:
                 self._estimator.on_imu(*payload)

@@ -172,6 +172,13 @@ class Rehearsal:
             self._pending.clear()
             self._default_sigma = config.default_sigma
 
+    def drop(self) -> None:
+        """Forget the pending inputs and the private estimator (inputs are not being
+        recorded: it starts afresh from the next one recorded)."""
+        if self._pending or self._estimator is not None:
+            self._pending.clear()
+            self._estimator = None
+
     def record(self, is_los: bool, payload: Any) -> None:
         """The live estimator took ``payload``: a LosSet, or an IMU sample
         ``(t_ns, accel, gyro)``."""
