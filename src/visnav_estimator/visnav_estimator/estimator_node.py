@@ -41,6 +41,11 @@ The ``estimator_node`` process gives back the memory of a burst of huge messages
 (:func:`visnav_estimator.process_memory.bound_process_memory`: Fast DDS readers that free
 each sample's buffer, glibc's mmap threshold fixed), unless the user configures Fast DDS.
 
+How the process waits for messages is the ``spin`` parameter (SPIN_MODES): by default
+(``predict``) it blocks, but shortly before each epoch of a regular stream is due it
+runs its pose path on the previous epoch in a private estimator and polls
+(:mod:`visnav_estimator.prewarm`), so the epoch's pose path runs hot.
+
 Nothing slow runs between epochs: the 5 s ``beacons`` markers are restamped bytes made
 once, the 1 Hz ``/diagnostics`` summary uses the CDR fast path (at 1 kHz a callback of
 milliseconds queues that many epochs behind it). With ``VISNAV_NODE_PROFILE=<file>`` in
@@ -104,6 +109,7 @@ from visnav_estimator.estimator import (
 from visnav_estimator.los_decode import decode_los
 from visnav_estimator.node_profile import from_environment as stage_profile
 from visnav_estimator.outputs import render_epoch
+from visnav_estimator.prewarm import ArrivalPredictor, Rehearsal
 from visnav_estimator.process_memory import bound_process_memory
 from visnav_estimator.reasons import Reason, classify_decode_error
 from visnav_estimator.sequencer import Kind, MeasurementSequencer
@@ -202,16 +208,35 @@ SYNC_WAIT_DOC = (
 
 #: The node parameter that chooses how the process waits for its next message.
 SPIN_PARAM = "spin"
-#: ``wait``: the executor blocks until a message arrives (the default; the core idles).
-#: ``busy``: it polls without blocking, so the core never idles. On this machine the same
-#: code runs 2-5 times slower for a while after the process has idled, which is what a
-#: 100 Hz stream makes it do between epochs; ``busy`` keeps it warm, for the price of one
-#: core kept at 100 % (meant for a core given to the estimator).
-SPIN_MODES: tuple[str, ...] = ("wait", "busy")
+#: The same code runs 3-5 times slower for its first pass after the process has idled
+#: (caches and predictors refilled by whatever ran meanwhile), which is what a 100 Hz
+#: stream makes it do between epochs.
+#: ``predict`` (the default): the executor blocks between epochs, but once the los
+#: stream is regular (period 3-500 ms) the node wakes PREWARM_LEAD (or more) before the next
+#: epoch is due, runs the pose path on the previous epoch in a private estimator
+#: (:mod:`visnav_estimator.prewarm`) and polls until the epoch comes, at most
+#: PREWARM_LATE after it was due: the pose path then runs hot, for about 10 % of a core
+#: at 100 Hz; at 1 kHz and on irregular streams it is ``wait``.
+#: ``wait``: the executor always blocks until a message arrives (the least CPU).
+#: ``busy``: it polls without blocking, so the core never idles: hot on any stream, even
+#: an irregular one, for the price of one core kept at 100 % (a core given to the
+#: estimator).
+SPIN_MODES: tuple[str, ...] = ("predict", "wait", "busy")
 SPIN_DOC = (
-    "how the node waits for its next message: wait (block; the default) or busy (poll, "
-    "one core kept at 100 %, lower latency at low epoch rates); read-only"
+    "how the node waits for its next message: predict (the default: block, but warm up "
+    "and poll shortly before each epoch of a regular 2-333 Hz stream, about 10 % of a "
+    "core at 100 Hz), wait (always block: the least CPU, the pose path runs cold at low "
+    "epoch rates) or busy (poll: one core kept at 100 %); read-only"
 )
+#: ``predict``: wake at least this long before an epoch is due, s; longer when the
+#: rehearsals take longer: their recent duration (an envelope that decays slowly) plus
+#: PREWARM_MARGIN, at most PREWARM_MAX_LEAD. A rehearsal takes 0.3-0.9 ms cold on this
+#: machine, the wake-up itself up to a few tenths.
+PREWARM_LEAD = 0.001
+PREWARM_MARGIN = 0.0005
+PREWARM_MAX_LEAD = 0.003
+#: ``predict``: poll until this long after the epoch was due, then block again, s.
+PREWARM_LATE = 0.001
 
 #: The node parameter that sets the history depth of the output publishers.
 OUTPUT_DEPTH_PARAM = "output_depth"
@@ -340,6 +365,13 @@ class EstimatorNode(Node):
         self._early_pose: StateEstimate | None = None  # the estimate whose pose is out
         self._last_good_wall = -math.inf
         self._last_status_stamp: int | None = None
+        # spin:=predict: when the next epoch comes, and the pose path rehearsed before it.
+        self._generation = 0  # counts resets of the live estimator
+        self.predictor: ArrivalPredictor | None = None
+        self._rehearsal: Rehearsal | None = None
+        if self.spin_mode == "predict":
+            self.predictor = ArrivalPredictor()
+            self._rehearsal = Rehearsal(self._pose_bytes)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos_in = measurement_qos(self._config.measurement_qos)
@@ -364,6 +396,7 @@ class EstimatorNode(Node):
         if self._config.record_path:
             self._open_recording(self._config.record_path)
         self._profile = stage_profile()  # $VISNAV_NODE_PROFILE: stage timing, off by default
+        self.profile = self._profile
         if self._profile is not None:
             self._instrument(self._profile)
         self.create_subscription(
@@ -393,7 +426,8 @@ class EstimatorNode(Node):
         """Time the callbacks and stages (:mod:`visnav_estimator.node_profile`)."""
         for name, attr in (("los", "_on_los_raw"), ("imu", "_on_imu_raw"),
                            ("flush", "_flush_sequencer"), ("diagnostics", "_publish_diagnostics"),
-                           ("beacons", "_publish_beacons"), ("after_pose", "_publish")):
+                           ("beacons", "_publish_beacons"), ("after_pose", "_publish"),
+                           ("rehearse", "rehearse")):
             setattr(self, attr, profile.wrap(name, getattr(self, attr)))
         publish_pose = self._publish_pose
 
@@ -491,6 +525,7 @@ class EstimatorNode(Node):
         self._on_event(Reason.TIME_JUMP_BACK, f"/clock jumped back "
                        f"{-jump.delta.nanoseconds / 1e9:.9g} s: estimator reset")
         self._estimator.reset()
+        self._generation += 1
 
     def _ahead_of_clock(self, stamp: int) -> bool:
         """Whether ``stamp`` (ns) is too far ahead of the sim clock (use_sim_time only)."""
@@ -501,6 +536,8 @@ class EstimatorNode(Node):
         return now > 0 and stamp - now > round(limit * 1e9)
 
     def _on_los_raw(self, data: bytes) -> None:
+        if self.predictor is not None:
+            self.predictor.observe(time.monotonic())
         self._counts["los"] += 1
         points = los_point_count(data)
         limit = self._config.max_los_points
@@ -520,6 +557,8 @@ class EstimatorNode(Node):
             self._reject(Reason.FUTURE_STAMP, f"los stamp {los.stamp} ns is more than "
                          f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
+        if self._rehearsal is not None:
+            self._rehearsal.last_los = data
         now = time.monotonic()
         self._last_arrival[Kind.LOS] = now
         key = los.stamp
@@ -545,6 +584,8 @@ class EstimatorNode(Node):
             self._reject(Reason.FUTURE_STAMP, f"imu stamp {key} ns is more than "
                          f"max_clock_ahead {self._config.max_clock_ahead!r} s ahead of the clock")
             return
+        if self._rehearsal is not None:
+            self._rehearsal.last_imu = data
         now = time.monotonic()
         self._last_arrival[Kind.IMU] = now
         if self._sequencer.order_imu and key > self._los_seen:
@@ -580,6 +621,14 @@ class EstimatorNode(Node):
 
     def _process(self, kind: Kind, payload: Any) -> None:
         """Feed one released measurement to the estimator and publish its outputs."""
+        if self._rehearsal is not None and self.predictor is not None:
+            # The same input for the rehearsal, one epoch late; nothing while no epoch is
+            # predicted (a fast or irregular stream: the private estimator starts afresh).
+            if self.predictor.period() is None:
+                self._rehearsal.drop()
+            else:
+                self._rehearsal.follow(self._estimator, self._generation)
+                self._rehearsal.record(kind is Kind.LOS, payload)
         try:
             if kind is Kind.IMU:
                 self._estimator.on_imu(*payload)
@@ -597,15 +646,34 @@ class EstimatorNode(Node):
 
         :meth:`_publish` publishes it otherwise, and says why if it cannot.
         """
-        if not _finite(e):
-            return
-        try:
-            pose = builders.pose_stamped_cdr(self._epoch_stamp, self._config.target_frame,
-                                             e.position, e.sigma)
-        except VisnavMsgsError:
+        pose = self._pose_bytes(self._epoch_stamp, e)
+        if pose is None:
             return
         self._pubs["pose"].publish(pose)
         self._early_pose = e
+
+    def _pose_bytes(self, stamp: int, e: StateEstimate) -> bytes | None:
+        """The ``pose`` bytes of a running filter's estimate, ``None`` when it is not
+        finite or does not serialize (:meth:`_publish` then says why)."""
+        if not _finite(e):
+            return None
+        try:
+            return builders.pose_stamped_cdr(stamp, self._config.target_frame, e.position,
+                                             e.sigma)
+        except VisnavMsgsError:
+            return None
+
+    @property
+    def los_arrivals(self) -> int:
+        """``los`` messages received so far."""
+        return self._counts["los"]
+
+    def rehearse(self) -> None:
+        """``spin:=predict``: run the pose path on the previous epoch (privately)."""
+        if self._rehearsal is not None:
+            if self._rehearsal.last_los is not None:
+                los_point_count(self._rehearsal.last_los)  # the callback's first check
+            self._rehearsal.run()
 
     # ------------------------------------------------------------------ outputs
     def _publish(self, out: EstimatorOutput) -> None:
@@ -615,6 +683,7 @@ class EstimatorNode(Node):
             self._rejected[key] = self._rejected.get(key, 0) + 1
             self.get_logger().error("the estimate became non-finite; re-initializing")
             self._estimator.reset()
+            self._generation += 1
             return
         try:
             # The pose first: it is what a docking controller closes its loop on. A running
@@ -716,6 +785,7 @@ class EstimatorNode(Node):
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._estimator.reset()
+        self._generation += 1
         self._last = None
         response.success = True
         response.message = "estimator reset; it re-initializes from the next GLSDC solution"
@@ -743,7 +813,10 @@ class EstimatorNode(Node):
             self._writer.close()
         if self._profile is not None:
             self._profile.write(f"mode {self._config.mode}, spin {self.spin_mode}")
-        summary = ", ".join(f"{k}: {v}" for k, v in self._counts.items())
+        counts = dict(self._counts)
+        if self._rehearsal is not None:
+            counts["rehearsals"] = self._rehearsal.runs
+        summary = ", ".join(f"{k}: {v}" for k, v in counts.items())
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self._rejected.items())) or "none"
         self.get_logger().info(f"processed {summary}; rejected {rejected}")
 
@@ -779,9 +852,58 @@ def _spin(node: EstimatorNode, stop: StopSignals) -> None:
     executor.add_node(node)
     # Back in Python at least every SPIN_SLICE so that SIGINT/SIGTERM end the run; a busy
     # node polls (SPIN_MODES).
+    if node.predictor is not None:
+        _spin_predict(node, node.predictor, executor, stop)
+        return
     timeout = 0.0 if node.spin_mode == "busy" else SPIN_SLICE
     while stop.running:
         executor.spin_once(timeout_sec=timeout)
+
+
+def _spin_predict(node: EstimatorNode, predictor: ArrivalPredictor, executor: Executor,
+                  stop: StopSignals) -> None:
+    """``spin:=predict`` (SPIN_MODES): block, but rehearse and poll around each epoch."""
+    clock = time.monotonic
+    profile = node.profile
+    lead = PREWARM_LEAD
+    took = 0.0  # envelope of the rehearsals' durations, s
+    while stop.running:
+        now = clock()
+        due = predictor.next_arrival(now, PREWARM_LATE)
+        if due is None:  # not a regular stream (yet): as spin:=wait
+            executor.spin_once(timeout_sec=SPIN_SLICE)
+            continue
+        wake = due - lead
+        if now < wake:
+            before = node.los_arrivals
+            executor.spin_once(timeout_sec=min(wake - now, SPIN_SLICE))
+            if profile is not None and node.los_arrivals != before:
+                profile.count_poll("early")
+            continue
+        if now > wake + lead / 2:
+            # Busy until well into the lead (an epoch that came late, a slow callback):
+            # no time to rehearse, and a node falling behind must not take more work.
+            if profile is not None:
+                profile.count_poll("skipped")
+            executor.spin_once(timeout_sec=max(0.0, min(due + PREWARM_LATE - now, SPIN_SLICE)))
+            continue
+        arrived = node.los_arrivals
+        node.rehearse()
+        end = due + PREWARM_LATE
+        took = max(clock() - now, 0.95 * took)
+        lead = min(max(PREWARM_LEAD, took + PREWARM_MARGIN), PREWARM_MAX_LEAD)
+        t0 = time.perf_counter_ns()
+        # Polling, not blocking: waiting blocked after the rehearsal gave back much of its
+        # gain at 100 Hz (ekf_imu p50 +0.42 ms over the floor against +0.21 polling).
+        while stop.running and node.los_arrivals == arrived and clock() < end:
+            executor.spin_once(timeout_sec=0.0)
+        if profile is not None:
+            t1 = time.perf_counter_ns()
+            profile.record("poll", t0, t1)
+            if node.los_arrivals != arrived and predictor.last_arrival is not None:
+                profile.record("wake_to_arrival", 0,
+                               round((predictor.last_arrival - wake) * 1e9))
+            profile.count_poll("caught" if node.los_arrivals != arrived else "missed")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
