@@ -6,7 +6,12 @@ from pathlib import Path
 
 import pytest
 from visnav_testbed.errors import CampaignError, CaseKindUnavailable
-from visnav_testbed.spec import campaign_from_dict, case_key, load_campaign
+from visnav_testbed.spec import (
+    campaign_from_dict,
+    case_key,
+    load_campaign,
+    shipped_params_file,
+)
 
 BASE = {"scenarios": ["flyaround"], "modes": ["ekf"], "seeds": [0]}
 
@@ -35,8 +40,9 @@ def test_the_product_of_scenarios_settings_seeds_and_modes() -> None:
     assert len({s.key for s in cases}) == len(cases)
     assert cases[0].label == "q_rate=1e-05 q_velocity=0.001"
     assert cases[0].duration == 4.0 and cases[0].kind == "open_loop"
-    # the parameter file of a scenario without its own is approach.yaml
-    assert Path(c.params_files["flyaround"]).name == "approach.yaml"
+    # each scenario runs with its own shipped parameter file; one without takes approach.yaml
+    assert Path(c.params_files["flyaround"]).name == "flyaround.yaml"
+    assert shipped_params_file("my_site_scenario.yaml").name == "approach.yaml"
     assert cases[0].base_params["q_velocity"] > 0
 
 
