@@ -30,7 +30,8 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO
+
+from visnav_msgs_py.processes import Proc, ros_node
 
 NAMESPACE = "/visnav"
 OUTPUT_TOPICS = (
@@ -58,43 +59,6 @@ def _share_config(name: str) -> Path:
         return here.parent / "config" / name
 
 
-class Proc:
-    """One node process, its output teed to a log file."""
-
-    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_dir: Path) -> None:
-        self.name = name
-        self.log_path = log_dir / f"{name}.log"
-        self._log: IO[str] = self.log_path.open("w", encoding="utf-8")
-        self.popen = subprocess.Popen(
-            argv, env=env, stdout=self._log, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True,
-        )
-
-    def running(self) -> bool:
-        return self.popen.poll() is None
-
-    def stop(self, timeout: float = 15.0) -> int:
-        """SIGINT, wait; SIGTERM, wait; SIGKILL. Returns the exit status."""
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if self.popen.poll() is not None:
-                break
-            self.popen.send_signal(sig)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                continue
-        if self.popen.poll() is None:
-            self.popen.kill()
-            self.popen.wait()
-        self._log.close()
-        return int(self.popen.returncode)
-
-    def tail(self, lines: int = 15) -> str:
-        self._log.flush()
-        text = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()
-        return "\n".join(f"    [{self.name}] {line}" for line in text[-lines:])
-
-
 def _ros_env() -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -102,10 +66,6 @@ def _ros_env() -> dict[str, str]:
     env.setdefault("MPLBACKEND", "Agg")
     env["PYTHONUNBUFFERED"] = "1"
     return env
-
-
-def _node(module: str, *ros_args: str) -> list[str]:
-    return [sys.executable, "-m", module, "--ros-args", *ros_args]
 
 
 class Watcher:
@@ -253,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sim_time = "use_sim_time:=false"
     watcher = Watcher()
     try:
-        procs.append(Proc("recorder_node", _node(
+        procs.append(Proc("recorder_node", ros_node(
             "visnav_msgs_py.recorder_node", "-p", f"topics:={topics}", "-p", f"output:={bag}",
             "-p", sim_time), env, logs))
         # Outputs come at args.rate x 100 Hz: the recorder may lag 1 s of them (ros.OUTPUT_DEPTH
@@ -263,14 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "-p", f"output_depth:={depth}"]
         if args.hardware:
             estimator_args += ["-p", "mode:=ekf"]  # the serial sensor has no IMU
-        procs.append(Proc("estimator_node", _node(
+        procs.append(Proc("estimator_node", ros_node(
             "visnav_estimator.estimator_node", *estimator_args), env, logs))
         if args.hardware:
             watcher.wait_graph(60.0, {"/visnav/los": 1}, procs)
             source = _start_hardware_path(args, env, logs, procs, calibration)
         else:
             watcher.wait_graph(60.0, {"/visnav/los": 2, "/visnav/pose": 2}, procs)
-            source = Proc("sim_node", _node(
+            source = Proc("sim_node", ros_node(
                 "visnav_sim.sim_node", "-r", f"__ns:={NAMESPACE}", "-p", "scenario:=approach",
                 "-p", f"seed:={args.seed}", "-p", f"rate_factor:={args.rate}",
                 # Every topic then has two subscribers matched before the first epoch:
@@ -301,7 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         watcher.close()
         for p in reversed(procs):
-            code = p.stop()
+            code = p.stop(timeout=15.0)
             if code not in (0, -signal.SIGINT, 130) and status == 0:
                 print(f"visnav demo: {p.name} exited with status {code}", file=sys.stderr)
                 print(p.tail(), file=sys.stderr)
@@ -365,7 +325,7 @@ def _start_hardware_path(
         if not emulator.running() or time.monotonic() > deadline:
             raise RuntimeError(f"the emulator did not create {link}")
         time.sleep(0.02)
-    procs.append(Proc("driver_node", _node(
+    procs.append(Proc("driver_node", ros_node(
         "visnav_driver.driver_node", "-r", f"__ns:={NAMESPACE}", "-p", f"port:={link}",
         "-p", f"calibration_file:={calibration}", "-p", "stamp_source:=sensor",
         # activate once the estimator and the recorder are matched on los; the power

@@ -24,20 +24,17 @@ every process it started with SIGINT, then SIGTERM, then SIGKILL.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from visnav_msgs_py.processes import Proc, ros_node
 
 from visnav_testbed.errors import VisnavTestbedError
 
@@ -80,55 +77,6 @@ def contact_from_values(level: int, values: dict[str, str]) -> LiveContact:
     captured = values.get("captured", "").strip().lower() in ("true", "1", "yes")
     return LiveContact(captured, number("closing_speed_m_s"), number("lateral_miss_m"),
                        number("misalignment_deg"), number("time_s"), int(level), dict(values))
-
-
-class Proc:
-    """One process, its output written to a log file."""
-
-    def __init__(self, name: str, argv: Sequence[str], env: dict[str, str], log_dir: Path) -> None:
-        self.name = name
-        self.argv = list(argv)
-        self.log_path = log_dir / f"{name}.log"
-        self._log: IO[str] = self.log_path.open("w", encoding="utf-8")
-        self.popen = subprocess.Popen(
-            self.argv, env=env, stdout=self._log, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True,
-        )
-
-    def running(self) -> bool:
-        return self.popen.poll() is None
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGINT, wait; SIGTERM, wait; SIGKILL (the process group). Returns the status."""
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if self.popen.poll() is not None:
-                break
-            try:
-                os.killpg(self.popen.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                continue
-        if self.popen.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.popen.pid, signal.SIGKILL)
-            self.popen.wait()
-        if not self._log.closed:
-            self._log.close()
-        return int(self.popen.returncode)
-
-    def tail(self, lines: int = 20) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        text = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()
-        return "\n".join(f"    [{self.name}] {line}" for line in text[-lines:])
-
-
-def ros_node(module: str, *ros_args: str) -> list[str]:
-    """The command of a node module run as ``ros2 run`` would (``python -m module``)."""
-    return [sys.executable, "-m", module, "--ros-args", *ros_args]
 
 
 class _Observer:
