@@ -53,6 +53,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -416,6 +417,20 @@ def _mode_blocks(harness: Harness, scen: Scenario, clock: dict[str, int], mode: 
     return blocks
 
 
+def _cells(blocks: list[Block]) -> Iterator[tuple[str, str, int, list[Block], list[Block]]]:
+    """Each measured (spin, mode, rate) cell: ``(spin, mode, rate, estimator blocks, floor
+    blocks)``, in table order; cells without both kinds of block are left out."""
+    for spin in SPINS:
+        for mode in ("ekf", "ekf_imu"):
+            for rate in (100, 1000):
+                cell = [b for b in blocks if b.mode == mode and b.rate == rate
+                        and b.spin == spin]
+                est = [b for b in cell if b.node == "estimator"]
+                flo = [b for b in cell if b.node == "floor"]
+                if est and flo:
+                    yield spin, mode, rate, est, flo
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) * 1e3 if values else float("nan")
 
@@ -429,14 +444,7 @@ def print_table(blocks: list[Block]) -> None:
             f"{'p50-floor':>9} {'p90-floor':>9} {'target':>7} | {'cpu':>5}")
     print(head)
     print("-" * len(head))
-    for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
-                             for r in (100, 1000)]:
-        est = [b for b in blocks if b.node == "estimator" and b.mode == mode
-               and b.rate == rate and b.spin == spin]
-        flo = [b for b in blocks if b.node == "floor" and b.mode == mode
-               and b.rate == rate and b.spin == spin]
-        if not est or not flo:
-            continue
+    for spin, mode, rate, est, flo in _cells(blocks):
         e_lat = [x for b in est for x in b.latencies]
         f_lat = [x for b in flo for x in b.latencies]
         e_drop = sum(b.dropped for b in est)
@@ -656,14 +664,7 @@ def codec_check(cases: int = 1000, seed: int = 7) -> bool:
 def record_latency(blocks: list[Block]) -> None:
     """Record each cell's p50 and p90 above the floor, its drops and exact stamps for
     docs/performance.md."""
-    for spin, mode, rate in [(sp, m, r) for sp in SPINS for m in ("ekf", "ekf_imu")
-                             for r in (100, 1000)]:
-        est = [b for b in blocks if b.node == "estimator" and b.mode == mode
-               and b.rate == rate and b.spin == spin]
-        flo = [b for b in blocks if b.node == "floor" and b.mode == mode
-               and b.rate == rate and b.spin == spin]
-        if not est or not flo:
-            continue
+    for spin, mode, rate, est, flo in _cells(blocks):
         e_lat = [x for b in est for x in b.latencies]
         f_lat = [x for b in flo for x in b.latencies]
         d50 = _pct(e_lat, 50) - _pct(f_lat, 50)
